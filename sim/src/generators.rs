@@ -1,0 +1,527 @@
+//! Built-in scene generators: the three curriculum phases and the evaluation sets.
+//!
+//! | name            | target | fixtures                                   | clutter |
+//! |-----------------|--------|--------------------------------------------|---------|
+//! | `phase1`        | parcel | one anchored wall or box                   | 1       |
+//! | `phase2`        | parcel | two anchored walls or boxes                | 1       |
+//! | `phase3`        | parcel | two identical boxes: one anchored, one light decoy | 1 |
+//! | `known`         | parcel | a phase 1, 2 or 3 layout, uniformly        | 0–2     |
+//! | `novel-fixture` | parcel | one anchored cylinder (a round wall)       | 0–2     |
+//! | `novel-target`  | plate  | a phase 1, 2 or 3 layout, uniformly        | 0–2     |
+//!
+//! Targets are flat and wider than the gripper opening in every direction. Fixtures are placed
+//! beside the target in directions the configured rotations can push towards (for the paper's
+//! 0°–90° rotations: towards −x and +y), a small gap away, so that every scene has a
+//! successful trajectory.
+
+use std::f32::consts::{FRAC_PI_2, PI, TAU};
+use std::fmt;
+use std::str::FromStr;
+
+use rand::Rng;
+
+use crate::config::SimConfig;
+use crate::error::SceneError;
+use crate::scene::{Footprint, ObjectSpec, Placement, Role, SceneSpec, Shape};
+
+/// A built-in family of scenes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SceneGenerator {
+    /// Curriculum phase 1: one fixture.
+    Phase1,
+    /// Curriculum phase 2: two fixtures.
+    Phase2,
+    /// Curriculum phase 3: two identical boxes, one anchored, one decoy.
+    Phase3,
+    /// Evaluation on the training distribution, with 0–2 clutter objects.
+    Known,
+    /// Evaluation with a cylindrical wall as the only fixture.
+    NovelFixture,
+    /// Evaluation with a plate as the target.
+    NovelTarget,
+}
+
+impl SceneGenerator {
+    /// Every generator, in the order above.
+    pub const ALL: [SceneGenerator; 6] = [
+        Self::Phase1,
+        Self::Phase2,
+        Self::Phase3,
+        Self::Known,
+        Self::NovelFixture,
+        Self::NovelTarget,
+    ];
+
+    /// The generator's name as written in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Phase1 => "phase1",
+            Self::Phase2 => "phase2",
+            Self::Phase3 => "phase3",
+            Self::Known => "known",
+            Self::NovelFixture => "novel-fixture",
+            Self::NovelTarget => "novel-target",
+        }
+    }
+
+    /// Whether this is a training (curriculum) generator.
+    pub fn is_training(self) -> bool {
+        matches!(self, Self::Phase1 | Self::Phase2 | Self::Phase3)
+    }
+
+    /// Generates one scene with fixed placements, drawing from `rng`.
+    pub fn generate(self, config: &SimConfig, rng: &mut impl Rng) -> Result<SceneSpec, SceneError> {
+        const SCENE_ATTEMPTS: usize = 200;
+        for _ in 0..SCENE_ATTEMPTS {
+            if let Some(scene) = Layout::new(config).try_generate(self, rng) {
+                return Ok(scene);
+            }
+        }
+        Err(SceneError::new(format!(
+            "generator `{}` could not place its objects in a {} m workspace after {SCENE_ATTEMPTS} attempts",
+            self.name(),
+            config.workspace.size_m
+        )))
+    }
+}
+
+impl fmt::Display for SceneGenerator {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for SceneGenerator {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|g| g.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Self::ALL.iter().map(|g| g.name()).collect();
+                format!(
+                    "unknown scene generator `{s}`; expected one of {}",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
+/// The fixture layouts of the curriculum phases.
+#[derive(Debug, Clone, Copy)]
+enum FixtureLayout {
+    One,
+    Two,
+    BoxAndDecoy,
+}
+
+impl FixtureLayout {
+    /// One of the three curriculum layouts, uniformly.
+    fn random(rng: &mut impl Rng) -> Self {
+        match rng.random_range(0..3) {
+            0 => Self::One,
+            1 => Self::Two,
+            _ => Self::BoxAndDecoy,
+        }
+    }
+}
+
+const TARGET_COLOR: [u8; 3] = [35, 35, 40];
+const PLATE_COLOR: [u8; 3] = [130, 60, 160];
+const BOX_COLOR: [u8; 3] = [225, 225, 220];
+const ROUND_WALL_COLOR: [u8; 3] = [100, 140, 110];
+const WALL_COLORS: [[u8; 3]; 4] = [
+    [120, 90, 60],
+    [90, 110, 140],
+    [170, 160, 130],
+    [140, 70, 70],
+];
+const CLUTTER_COLORS: [[u8; 3]; 5] = [
+    [220, 50, 40],
+    [50, 180, 70],
+    [230, 200, 40],
+    [240, 130, 30],
+    [40, 190, 200],
+];
+/// Smallest gap between generated objects.
+const GAP_M: f32 = 0.006;
+/// Largest gap between the target and a fixture it should be pushed to.
+const MAX_FIXTURE_GAP_M: f32 = 0.06;
+
+/// Scene under construction: objects with fixed placements and their outlines.
+struct Layout<'a> {
+    config: &'a SimConfig,
+    objects: Vec<ObjectSpec>,
+    footprints: Vec<Footprint>,
+}
+
+impl<'a> Layout<'a> {
+    fn new(config: &'a SimConfig) -> Self {
+        Self {
+            config,
+            objects: Vec::new(),
+            footprints: Vec::new(),
+        }
+    }
+
+    fn try_generate(mut self, generator: SceneGenerator, rng: &mut impl Rng) -> Option<SceneSpec> {
+        let (plate, layout, clutter) = match generator {
+            SceneGenerator::Phase1 => (false, Some(FixtureLayout::One), 1),
+            SceneGenerator::Phase2 => (false, Some(FixtureLayout::Two), 1),
+            SceneGenerator::Phase3 => (false, Some(FixtureLayout::BoxAndDecoy), 1),
+            SceneGenerator::Known => {
+                let layout = FixtureLayout::random(rng);
+                (false, Some(layout), rng.random_range(0..=2))
+            }
+            SceneGenerator::NovelFixture => (false, None, rng.random_range(0..=2)),
+            SceneGenerator::NovelTarget => {
+                let layout = FixtureLayout::random(rng);
+                (true, Some(layout), rng.random_range(0..=2))
+            }
+        };
+        let target = self.place_target(plate, rng)?;
+        match layout {
+            Some(FixtureLayout::One) => {
+                let fixture = random_fixture_shape(rng);
+                self.place_beside(&target, fixture, "fixture", Role::Fixture, true, rng)?;
+            }
+            Some(FixtureLayout::Two) => {
+                for name in ["fixture-1", "fixture-2"] {
+                    let fixture = random_fixture_shape(rng);
+                    self.place_beside(&target, fixture, name, Role::Fixture, true, rng)?;
+                }
+            }
+            Some(FixtureLayout::BoxAndDecoy) => {
+                // Identical boxes; which is placed first (nearer in the search) is random.
+                let fixture = heavy_box(rng);
+                let decoy_first = rng.random_bool(0.5);
+                for decoy in [decoy_first, !decoy_first] {
+                    let (name, role) = if decoy {
+                        ("decoy", Role::Decoy)
+                    } else {
+                        ("fixture", Role::Fixture)
+                    };
+                    self.place_beside(&target, fixture, name, role, !decoy, rng)?;
+                }
+            }
+            None => {
+                let round_wall = FixtureShape {
+                    shape: Shape::Cylinder {
+                        radius: rng.random_range(0.04..0.06),
+                        height: rng.random_range(0.06..0.08),
+                    },
+                    color: ROUND_WALL_COLOR,
+                    is_wall: false,
+                };
+                self.place_beside(&target, round_wall, "fixture", Role::Fixture, true, rng)?;
+            }
+        }
+        for i in 0..clutter {
+            self.place_clutter(&format!("clutter-{}", i + 1), rng)?;
+        }
+        Some(SceneSpec {
+            objects: self.objects,
+        })
+    }
+
+    fn push(&mut self, spec: ObjectSpec, footprint: Footprint) {
+        self.objects.push(spec);
+        self.footprints.push(footprint);
+    }
+
+    fn fits(&self, footprint: &Footprint) -> bool {
+        footprint.inside_square(self.config.workspace.half_size(), 0.0)
+            && self
+                .footprints
+                .iter()
+                .all(|f| !f.overlaps(footprint, GAP_M))
+    }
+
+    fn place_target(&mut self, plate: bool, rng: &mut impl Rng) -> Option<Footprint> {
+        let min_width = self.config.grasp.gripper_opening_m + 0.005;
+        let (shape, color) = if plate {
+            let radius = rng.random_range(min_width / 2.0..min_width / 2.0 + 0.012);
+            (
+                Shape::Disk {
+                    radius,
+                    thickness: 0.012,
+                },
+                PLATE_COLOR,
+            )
+        } else {
+            let size = [
+                rng.random_range(min_width..min_width + 0.02),
+                rng.random_range(min_width..min_width + 0.02),
+                rng.random_range(0.012..0.018),
+            ];
+            (Shape::Box { size }, TARGET_COLOR)
+        };
+        // Leave room on the side the rotations push towards.
+        let cone = PushCone::of(self.config);
+        let (ox, oy) = cone.mean_direction();
+        let offset = 0.045;
+        let x = -ox * offset + rng.random_range(-0.05..0.05);
+        let y = -oy * offset + rng.random_range(-0.05..0.05);
+        let yaw = rng.random_range(0.0..TAU);
+        let footprint = Footprint::of(&shape, x, y, yaw);
+        if !self.fits(&footprint) {
+            return None;
+        }
+        let spec = object("target", Role::Target, shape, x, y, yaw, 0.15, color, false);
+        self.push(spec, footprint);
+        Some(footprint)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn place_beside(
+        &mut self,
+        target: &Footprint,
+        fixture: FixtureShape,
+        name: &str,
+        role: Role,
+        anchored: bool,
+        rng: &mut impl Rng,
+    ) -> Option<()> {
+        const ATTEMPTS: usize = 100;
+        let cone = PushCone::of(self.config);
+        let center = target.center();
+        for _ in 0..ATTEMPTS {
+            let theta = cone.sample(rng);
+            let dir = [theta.cos(), theta.sin()];
+            let yaw = if fixture.is_wall {
+                theta + FRAC_PI_2 + rng.random_range(-0.25..0.25)
+            } else {
+                rng.random_range(0.0..TAU)
+            };
+            let probe = Footprint::of(&fixture.shape, 0.0, 0.0, yaw);
+            let gap = rng.random_range(GAP_M..MAX_FIXTURE_GAP_M);
+            let distance = target.extent_along(dir) + probe.extent_along(dir) + gap;
+            let (x, y) = (center[0] + dir[0] * distance, center[1] + dir[1] * distance);
+            let footprint = Footprint::of(&fixture.shape, x, y, yaw);
+            if self.fits(&footprint) {
+                let mass = if anchored { 5.0 } else { 0.2 };
+                let spec = object(
+                    name,
+                    role,
+                    fixture.shape,
+                    x,
+                    y,
+                    yaw,
+                    mass,
+                    fixture.color,
+                    anchored,
+                );
+                self.push(spec, footprint);
+                return Some(());
+            }
+        }
+        None
+    }
+
+    fn place_clutter(&mut self, name: &str, rng: &mut impl Rng) -> Option<()> {
+        const ATTEMPTS: usize = 100;
+        let shape = if rng.random_bool(0.5) {
+            let side = rng.random_range(0.03..0.045);
+            Shape::Box {
+                size: [side, side, side],
+            }
+        } else {
+            Shape::Cylinder {
+                radius: rng.random_range(0.015..0.025),
+                height: rng.random_range(0.03..0.05),
+            }
+        };
+        let color = CLUTTER_COLORS[rng.random_range(0..CLUTTER_COLORS.len())];
+        let half = self.config.workspace.half_size();
+        for _ in 0..ATTEMPTS {
+            let x = rng.random_range(-half..half);
+            let y = rng.random_range(-half..half);
+            let yaw = rng.random_range(0.0..TAU);
+            let footprint = Footprint::of(&shape, x, y, yaw);
+            if self.fits(&footprint) {
+                let spec = object(name, Role::Clutter, shape, x, y, yaw, 0.05, color, false);
+                self.push(spec, footprint);
+                return Some(());
+            }
+        }
+        None
+    }
+}
+
+/// A fixture's look, shared by identical boxes.
+#[derive(Debug, Clone, Copy)]
+struct FixtureShape {
+    shape: Shape,
+    color: [u8; 3],
+    is_wall: bool,
+}
+
+fn random_fixture_shape(rng: &mut impl Rng) -> FixtureShape {
+    if rng.random_bool(0.5) {
+        FixtureShape {
+            shape: Shape::Box {
+                size: [
+                    rng.random_range(0.18..0.28),
+                    rng.random_range(0.03..0.05),
+                    rng.random_range(0.05..0.08),
+                ],
+            },
+            color: WALL_COLORS[rng.random_range(0..WALL_COLORS.len())],
+            is_wall: true,
+        }
+    } else {
+        heavy_box(rng)
+    }
+}
+
+fn heavy_box(rng: &mut impl Rng) -> FixtureShape {
+    let side = rng.random_range(0.07..0.10);
+    FixtureShape {
+        shape: Shape::Box {
+            size: [
+                side,
+                side * rng.random_range(0.8..1.0),
+                rng.random_range(0.05..0.08),
+            ],
+        },
+        color: BOX_COLOR,
+        is_wall: false,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn object(
+    name: &str,
+    role: Role,
+    shape: Shape,
+    x: f32,
+    y: f32,
+    yaw: f32,
+    mass_kg: f32,
+    color: [u8; 3],
+    anchored: bool,
+) -> ObjectSpec {
+    ObjectSpec {
+        name: name.to_owned(),
+        role,
+        shape,
+        placement: Placement::Fixed {
+            x,
+            y,
+            yaw_deg: yaw.to_degrees(),
+        },
+        mass_kg,
+        friction: 0.5,
+        color,
+        anchored,
+    }
+}
+
+/// The directions (angles in the table plane) that the configured rotations push towards:
+/// `u(φ)` points at angle `φ + 90°`.
+struct PushCone {
+    start: f32,
+    span: f32,
+}
+
+impl PushCone {
+    fn of(config: &SimConfig) -> Self {
+        let (lo, hi) = config.rotations.range_deg();
+        let span = (hi - lo).to_radians();
+        if span >= PI {
+            // Pushes reach every side: fixtures anywhere.
+            Self {
+                start: 0.0,
+                span: TAU,
+            }
+        } else {
+            Self {
+                start: lo.to_radians() + FRAC_PI_2,
+                span,
+            }
+        }
+    }
+
+    fn sample(&self, rng: &mut impl Rng) -> f32 {
+        if self.span > 0.0 {
+            self.start + rng.random_range(0.0..self.span)
+        } else {
+            self.start
+        }
+    }
+
+    /// Unit vector of the cone's middle direction, or zero when it covers every side.
+    fn mean_direction(&self) -> (f32, f32) {
+        if self.span >= TAU {
+            (0.0, 0.0)
+        } else {
+            let mid = self.start + self.span / 2.0;
+            (mid.cos(), mid.sin())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn names_round_trip_and_unknown_names_list_the_choices() {
+        for g in SceneGenerator::ALL {
+            assert_eq!(g.name().parse::<SceneGenerator>().unwrap(), g);
+        }
+        let err = "phase9".parse::<SceneGenerator>().unwrap_err();
+        assert!(
+            err.contains("phase1") && err.contains("novel-target"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn phase3_has_two_identical_boxes_one_anchored() {
+        let config = SimConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..50 {
+            let scene = SceneGenerator::Phase3.generate(&config, &mut rng).unwrap();
+            let fixture = scene
+                .objects
+                .iter()
+                .find(|o| o.role == Role::Fixture)
+                .unwrap();
+            let decoy = scene
+                .objects
+                .iter()
+                .find(|o| o.role == Role::Decoy)
+                .unwrap();
+            assert_eq!(fixture.shape, decoy.shape);
+            assert_eq!(fixture.color, decoy.color);
+            assert!(fixture.anchored && !decoy.anchored);
+        }
+    }
+
+    #[test]
+    fn paper_profile_fixtures_lie_where_pushes_reach() {
+        let config = SimConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..100 {
+            let scene = SceneGenerator::Phase1.generate(&config, &mut rng).unwrap();
+            let pos = |role| {
+                let o = scene.objects.iter().find(|o| o.role == role).unwrap();
+                match o.placement {
+                    Placement::Fixed { x, y, .. } => (x, y),
+                    Placement::Random { .. } => unreachable!("generators place exactly"),
+                }
+            };
+            let (tx, ty) = pos(Role::Target);
+            let (fx, fy) = pos(Role::Fixture);
+            let angle = (fy - ty).atan2(fx - tx).to_degrees();
+            assert!(
+                (89.9..=180.1).contains(&angle),
+                "fixture at {angle}° from the target"
+            );
+        }
+    }
+}

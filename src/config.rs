@@ -1,0 +1,43 @@
+//! The run config file: one TOML document whose tables configure each library.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use fa_ddqn_sim::SimConfig;
+use serde::{Deserialize, Serialize};
+
+/// The whole run config. Every table and key is optional; defaults are the paper's settings
+/// where the paper gives them.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// The simulator (`[sim]`, `[sim.grasp]`, …).
+    pub sim: SimConfig,
+}
+
+impl RunConfig {
+    /// Reads the config at `path`, or the defaults when there is none; validates it.
+    pub fn load(path: Option<&Path>) -> Result<Self> {
+        let config = match path {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read config file `{}`", path.display()))?;
+                toml::from_str(&text)
+                    .with_context(|| format!("invalid config file `{}`", path.display()))?
+            }
+            None => RunConfig::default(),
+        };
+        config.sim.validate().with_context(|| match path {
+            Some(path) => format!("invalid config file `{}`", path.display()),
+            None => "invalid default config".to_owned(),
+        })?;
+        Ok(config)
+    }
+
+    /// Writes the resolved config (every value, defaults included) to `path`.
+    pub fn write_resolved(&self, path: &Path) -> Result<()> {
+        let text = toml::to_string(self).context("cannot serialise the config")?;
+        std::fs::write(path, text)
+            .with_context(|| format!("cannot write resolved config `{}`", path.display()))
+    }
+}

@@ -1,0 +1,49 @@
+//! `fa-ddqn`: the command-line entry point. Parses flags, loads the config, and hands over to
+//! the command modules, which call the libraries.
+
+mod commands;
+mod config;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use tracing_subscriber::EnvFilter;
+
+/// FA-DDQN: Fixture-Aware Double Deep Q-Network for Slide-to-Wall grasping.
+#[derive(Debug, Parser)]
+#[command(name = "fa-ddqn", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Render a scene (before and after optional actions) as PNG images.
+    Render(commands::render::RenderArgs),
+    /// Print the build, libtorch and accelerator information.
+    Info,
+}
+
+/// Flags shared by commands that read a run config.
+#[derive(Debug, Clone, clap::Args)]
+struct ConfigArgs {
+    /// Run config (TOML); missing sections and keys take their defaults.
+    #[arg(long, short = 'c', env = "FA_DDQN_CONFIG")]
+    config: Option<PathBuf>,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Render(args) => commands::render::run(&args),
+        Command::Info => commands::info::run(),
+    }
+}

@@ -1,0 +1,255 @@
+//! The `fa-ddqn` binary end to end: real processes, real files.
+
+#![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn fa_ddqn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fa-ddqn"))
+        .args(args)
+        .output()
+        .expect("run fa-ddqn")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+fn png_size(path: &Path) -> (u32, u32, png::ColorType) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let reader = decoder.read_info().unwrap();
+    let info = reader.info();
+    (info.width, info.height, info.color_type)
+}
+
+#[test]
+fn render_writes_images_before_and_after_an_action() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        "phase3",
+        "--seed",
+        "4",
+        "--out",
+        dir,
+        "--action",
+        "112,112,45",
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    for prefix in ["00-before-", "01-after-"] {
+        for (image, color) in [
+            ("color", png::ColorType::Rgb),
+            ("height", png::ColorType::Grayscale),
+            ("instance", png::ColorType::Rgb),
+        ] {
+            let path = out.path().join(format!("{prefix}{image}.png"));
+            assert_eq!(png_size(&path), (224, 224, color), "{}", path.display());
+        }
+    }
+    let steps: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("steps.json")).unwrap())
+            .unwrap();
+    assert_eq!(steps[0]["step"], 1);
+    // The resolved scene and config are written and read back.
+    let scene = fa_ddqn_sim::SceneSpec::from_file(&out.path().join("scene.toml")).unwrap();
+    assert_eq!(
+        scene
+            .objects
+            .iter()
+            .filter(|o| o.role == fa_ddqn_sim::Role::Decoy)
+            .count(),
+        1
+    );
+    let config = std::fs::read_to_string(out.path().join("config.toml")).unwrap();
+    assert!(config.contains("push_distance_m = 0.07"), "{config}");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("decoy") && stdout.contains("step 1:"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn rendering_a_written_scene_file_reproduces_the_images() {
+    let first = tempfile::tempdir().unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        "known",
+        "--seed",
+        "8",
+        "--out",
+        first.path().to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let second = tempfile::tempdir().unwrap();
+    let scene = first.path().join("scene.toml");
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--out",
+        second.path().to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    for image in ["color", "height", "instance"] {
+        let name = format!("00-before-{image}.png");
+        let a = std::fs::read(first.path().join(&name)).unwrap();
+        let b = std::fs::read(second.path().join(&name)).unwrap();
+        assert!(a == b, "{name} differs");
+    }
+}
+
+#[test]
+fn a_bad_scene_file_fails_with_a_message_naming_file_object_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("bad.toml");
+    std::fs::write(
+        &scene,
+        "[[objects]]\nname = \"parcel\"\nrole = \"target\"\nshape = { kind = \"box\", size = [0.1, 0.1, -0.01] }\nplacement = { kind = \"fixed\", x = 0.0, y = 0.0 }\n",
+    )
+    .unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(
+        err.contains("bad.toml") && err.contains("parcel") && err.contains("shape.size[2]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_unknown_scene_name_lists_the_generators() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        "phase7",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(
+        err.contains("phase1") && err.contains("novel-fixture"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_malformed_action_is_rejected_by_the_parser() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--out",
+        dir.path().to_str().unwrap(),
+        "--action",
+        "1,2",
+    ]);
+    assert!(!output.status.success());
+    assert!(
+        stderr(&output).contains("expected `x,y,phi`"),
+        "{}",
+        stderr(&output)
+    );
+    let output = fa_ddqn(&[
+        "render",
+        "--out",
+        dir.path().to_str().unwrap(),
+        "--action",
+        "500,2,0",
+    ]);
+    assert!(!output.status.success());
+    assert!(
+        stderr(&output).contains("outside the 224×224 heightmap"),
+        "{}",
+        stderr(&output)
+    );
+}
+
+#[test]
+fn a_config_with_an_unknown_key_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("run.toml");
+    std::fs::write(&config, "[sim.grasp]\npush_distanse_m = 0.05\n").unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(
+        err.contains("run.toml") && err.contains("push_distanse_m"),
+        "{err}"
+    );
+}
+
+#[test]
+fn info_loads_libtorch_and_computes() {
+    let output = fa_ddqn(&["info"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("sum([1, 2, 3]) = 6"), "{stdout}");
+}
+
+#[test]
+fn the_shipped_default_config_is_the_built_in_default() {
+    let with = tempfile::tempdir().unwrap();
+    let without = tempfile::tempdir().unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/default.toml");
+    let output = fa_ddqn(&[
+        "render",
+        "--config",
+        config,
+        "--out",
+        with.path().to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let output = fa_ddqn(&["render", "--out", without.path().to_str().unwrap()]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let read = |dir: &Path| std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert_eq!(
+        read(with.path()),
+        read(without.path()),
+        "configs/default.toml drifted from the defaults"
+    );
+}
+
+#[test]
+fn the_shipped_example_scene_behaves_as_its_comment_says() {
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/decoy-beside-wall.toml");
+    let run = |action: &str| {
+        let out = tempfile::tempdir().unwrap();
+        let output = fa_ddqn(&[
+            "render",
+            "--scene",
+            scene,
+            "--out",
+            out.path().to_str().unwrap(),
+            "--action",
+            action,
+        ]);
+        assert!(output.status.success(), "{}", stderr(&output));
+        let steps: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.path().join("steps.json")).unwrap())
+                .unwrap();
+        steps[0]["grasp_success"].as_bool().unwrap()
+    };
+    assert!(
+        run("112,119,0"),
+        "pushing into the anchored box grasps the parcel"
+    );
+    assert!(!run("119,112,90"), "pushing into the decoy does not");
+}
