@@ -10,7 +10,7 @@
 //! - [`config`]: every parameter and threshold ([`SimConfig`]), with defaults.
 //! - [`scene`]: scene specs ([`SceneSpec`]) read from TOML files, placement, footprints.
 //! - [`generators`]: the curriculum and evaluation scene families ([`SceneGenerator`]).
-//! - [`env`]: episodes ([`Env`]): reset, observe, step.
+//! - [`env`](mod@env): episodes ([`Env`]): reset, observe, step.
 //! - [`export`]: PNG images of observations.
 //!
 //! # Example

@@ -1,0 +1,19 @@
+//! The wire contract of fa-ddqn: Rust code generated from the `.proto` files beside this
+//! crate (the one source of the contract), plus the encoded descriptor set for gRPC
+//! reflection.
+//!
+//! This crate holds generated types only. It must not depend on any other fa-ddqn crate:
+//! domain crates convert to and from these types at their edges, with validation.
+
+#![allow(missing_docs, unused_qualifications, clippy::doc_markdown)]
+
+/// The replay service and its messages (`fa_ddqn.replay.v1`).
+pub mod replay {
+    /// Version 1.
+    pub mod v1 {
+        tonic::include_proto!("fa_ddqn.replay.v1");
+    }
+}
+
+/// Encoded `FileDescriptorSet` of every `.proto` file, for `tonic-reflection`.
+pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("fa_ddqn_descriptor");

@@ -1,0 +1,126 @@
+//! Error types of the replay crate, and their gRPC status codes.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use thiserror::Error;
+
+/// A table setting out of range.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("invalid replay config for table `{table}`: `{field}` {message}")]
+pub struct ConfigError {
+    /// The table.
+    pub table: String,
+    /// The offending field, e.g. `rate_limiter.error_buffer`.
+    pub field: &'static str,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl ConfigError {
+    pub(crate) fn new(table: &str, field: &'static str, message: impl Into<String>) -> Self {
+        Self { table: table.to_owned(), field, message: message.into() }
+    }
+}
+
+/// Invalid data in a request, naming the field (a path such as `transition.state.rgb`).
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("`{field}`: {message}")]
+pub struct InvalidField {
+    /// Path of the field in the request.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl InvalidField {
+    pub(crate) fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { field: field.into(), message: message.into() }
+    }
+}
+
+/// Why a table operation failed. Nothing stored before is lost in any of these cases.
+#[derive(Debug, Error)]
+pub enum ReplayError {
+    /// Bad input.
+    #[error("invalid argument: {0}")]
+    Invalid(#[from] InvalidField),
+    /// No table of that name.
+    #[error("field `table`: no table named `{0}`")]
+    UnknownTable(String),
+    /// No item with that key.
+    #[error("table `{table}` has no item with key {key}")]
+    UnknownKey {
+        /// The table.
+        table: String,
+        /// The key.
+        key: u64,
+    },
+    /// The rate limiter did not allow the call within its timeout.
+    #[error("{operation} on table `{table}` was held back by the rate limiter for {waited:?} and timed out")]
+    RateLimited {
+        /// `insert` or `sample`.
+        operation: &'static str,
+        /// The table.
+        table: String,
+        /// How long the call waited.
+        waited: Duration,
+    },
+    /// The item alone is larger than the table's byte budget.
+    #[error("an item of {bytes} bytes does not fit the byte budget of table `{table}` ({max_bytes} bytes)")]
+    TooLarge {
+        /// The table.
+        table: String,
+        /// The item's size.
+        bytes: u64,
+        /// The budget.
+        max_bytes: u64,
+    },
+    /// The table is shutting down.
+    #[error("table `{0}` is shutting down")]
+    Closed(String),
+    /// A checkpoint could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+}
+
+/// A checkpoint problem, naming the file.
+#[derive(Debug, Error)]
+pub enum CheckpointError {
+    /// Reading or writing failed.
+    #[error("checkpoint I/O on `{path}`: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// The file's contents are not what the manifest says (truncated, corrupt, or from
+    /// another format version).
+    #[error("corrupt checkpoint file `{path}`: {message}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// No complete checkpoint exists under the directory.
+    #[error("no complete checkpoint under `{0}`")]
+    NotFound(PathBuf),
+}
+
+impl From<ReplayError> for tonic::Status {
+    fn from(e: ReplayError) -> Self {
+        use tonic::Code;
+        let code = match &e {
+            ReplayError::Invalid(_) => Code::InvalidArgument,
+            ReplayError::UnknownTable(_) => Code::InvalidArgument,
+            ReplayError::UnknownKey { .. } => Code::NotFound,
+            ReplayError::RateLimited { .. } => Code::DeadlineExceeded,
+            ReplayError::TooLarge { .. } => Code::ResourceExhausted,
+            ReplayError::Closed(_) => Code::Unavailable,
+            ReplayError::Checkpoint(_) => Code::Internal,
+        };
+        tonic::Status::new(code, e.to_string())
+    }
+}

@@ -1,0 +1,35 @@
+//! The prioritized replay server of fa-ddqn: tables of transitions with proportional
+//! prioritized sampling, importance weights, FIFO eviction, Reverb-style rate limiting,
+//! atomic checkpoints, and the gRPC service that actors, the learner and people use.
+//!
+//! This crate knows the transition layout of the wire contract (`fa-ddqn-proto`) and nothing
+//! of torch or the simulator: it must not depend on them. The learner uses [`Table`] in
+//! process for the embedded single-machine mode and through gRPC in distributed mode.
+//!
+//! # Layout
+//! - [`sum_tree`]: the sum/min tree behind proportional sampling.
+//! - [`rate_limiter`]: Reverb's samples-per-insert limiter.
+//! - [`transition`]: the compact stored transition, validated at the wire edge.
+//! - [`table`]: one prioritized table ([`Table`]).
+//! - [`store`]: the server's tables and settings ([`ReplayConfig`]).
+//! - [`checkpoint`]: atomic, verified checkpoints.
+//! - [`service`], [`server`]: the gRPC service with health and reflection.
+
+pub mod checkpoint;
+mod error;
+pub mod rate_limiter;
+pub mod server;
+pub mod service;
+pub mod store;
+pub mod sum_tree;
+pub mod table;
+pub mod transition;
+mod wire;
+
+pub use checkpoint::{Checkpointer, CheckpointSummary, RestoreReport};
+pub use error::{CheckpointError, ConfigError, InvalidField, ReplayError};
+pub use rate_limiter::RateLimiterConfig;
+pub use server::{ReplayServerHandle, ServeError};
+pub use store::{ReplayConfig, ReplayStore};
+pub use table::{ItemInfo, ItemOrder, SampledItem, Table, TableConfig, TableInfo, UpdateReport};
+pub use transition::{GridAction, Observation, Transition, TransitionShape};

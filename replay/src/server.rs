@@ -1,0 +1,117 @@
+//! Running the replay server: the `Replay` service with gRPC health and reflection (`v1`
+//! and `v1alpha`), explicit message-size limits, periodic checkpoints, and a graceful
+//! shutdown that flips health to not-serving, releases blocked calls and writes a final
+//! checkpoint.
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+
+use fa_ddqn_proto::replay::v1::replay_server::ReplayServer;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::Server;
+use tracing::{error, info};
+
+use crate::checkpoint::Checkpointer;
+use crate::service::ReplayService;
+use crate::store::{ReplayConfig, ReplayStore};
+
+/// Why the server stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The reflection service could not be built from the descriptor set.
+    #[error("cannot build gRPC reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    /// The transport failed.
+    #[error("gRPC transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// A replay server ready to run: tables, settings and where checkpoints go.
+pub struct ReplayServerHandle {
+    /// The tables.
+    pub store: Arc<ReplayStore>,
+    /// Settings.
+    pub config: ReplayConfig,
+    /// Checkpoints, when a directory was given.
+    pub checkpointer: Option<Checkpointer>,
+}
+
+impl ReplayServerHandle {
+    /// Serves on `listener` until `shutdown` completes.
+    pub async fn serve(
+        self,
+        listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), ServeError> {
+        let Self { store, config, checkpointer } = self;
+        let service = ReplayService::new(
+            Arc::clone(&store),
+            checkpointer.clone(),
+            Duration::from_millis(config.insert_timeout_ms),
+        );
+        let replay = ReplayServer::new(service)
+            .max_decoding_message_size(config.max_message_bytes)
+            .max_encoding_message_size(config.max_message_bytes);
+
+        let (health, health_service) = tonic_health::server::health_reporter();
+        health.set_serving::<ReplayServer<ReplayService>>().await;
+        let reflection = || {
+            tonic_reflection::server::Builder::configure()
+                .register_encoded_file_descriptor_set(fa_ddqn_proto::FILE_DESCRIPTOR_SET)
+                .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        };
+        let reflection_v1 = reflection().build_v1()?;
+        let reflection_v1alpha = reflection().build_v1alpha()?;
+
+        let periodic = checkpointer.clone().filter(|_| config.checkpoint_interval_s > 0).map(|c| {
+            let store = Arc::clone(&store);
+            let every = Duration::from_secs(config.checkpoint_interval_s);
+            tokio::spawn(async move {
+                let mut ticker = tokio::time::interval(every);
+                ticker.tick().await;
+                loop {
+                    ticker.tick().await;
+                    let (c, store) = (c.clone(), Arc::clone(&store));
+                    match tokio::task::spawn_blocking(move || c.write(&store)).await {
+                        Ok(Ok(_)) => {}
+                        Ok(Err(e)) => error!(error = %e, "periodic checkpoint failed; the previous one is kept"),
+                        Err(e) => error!(error = %e, "periodic checkpoint task failed"),
+                    }
+                }
+            })
+        });
+
+        if let Ok(addr) = listener.local_addr() {
+            info!(%addr, tables = store.tables().count(), "replay server listening");
+        }
+        let closing_store = Arc::clone(&store);
+        let closing_health = health.clone();
+        Server::builder()
+            .add_service(health_service)
+            .add_service(reflection_v1)
+            .add_service(reflection_v1alpha)
+            .add_service(replay)
+            .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
+                shutdown.await;
+                info!("replay server shutting down");
+                closing_health.set_not_serving::<ReplayServer<ReplayService>>().await;
+                closing_store.close();
+            })
+            .await?;
+
+        if let Some(task) = periodic {
+            task.abort();
+        }
+        if let Some(c) = checkpointer {
+            let store = Arc::clone(&store);
+            match tokio::task::spawn_blocking(move || c.write(&store)).await {
+                Ok(Ok(summary)) => info!(path = %summary.path.display(), "final checkpoint written"),
+                Ok(Err(e)) => error!(error = %e, "final checkpoint failed; the previous one is kept"),
+                Err(e) => error!(error = %e, "final checkpoint task failed"),
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,211 @@
+//! The gRPC `Replay` service: converts requests at the edge (validation included), runs the
+//! table operations on blocking threads (they may wait for the rate limiter), and maps
+//! errors to status codes.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use fa_ddqn_proto::replay::v1 as pb;
+use pb::replay_server::Replay;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+use tracing::{debug, warn};
+
+use crate::checkpoint::Checkpointer;
+use crate::error::ReplayError;
+use crate::store::ReplayStore;
+use crate::table::ItemOrder;
+use crate::transition::Transition;
+
+/// Acks buffered per insert stream before the server stops reading from it (backpressure).
+const INSERT_ACK_BUFFER: usize = 64;
+
+/// The service over a store of tables.
+#[derive(Clone)]
+pub struct ReplayService {
+    store: Arc<ReplayStore>,
+    checkpointer: Option<Checkpointer>,
+    insert_timeout: Duration,
+}
+
+impl ReplayService {
+    /// Serves `store`; `Checkpoint` requests write under `checkpointer` (FAILED_PRECONDITION
+    /// without one).
+    pub fn new(store: Arc<ReplayStore>, checkpointer: Option<Checkpointer>, insert_timeout: Duration) -> Self {
+        Self { store, checkpointer, insert_timeout }
+    }
+}
+
+/// tonic reports an inbound message over the decoding limit as OUT_OF_RANGE; gRPC's
+/// convention for a message too large is RESOURCE_EXHAUSTED.
+fn oversize_as_resource_exhausted(status: Status) -> Status {
+    if status.code() == tonic::Code::OutOfRange {
+        Status::resource_exhausted(format!("insert request too large: {}", status.message()))
+    } else {
+        status
+    }
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ReplayError> + Send + 'static,
+) -> Result<T, Status> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| Status::internal(format!("replay worker failed: {e}")))?
+        .map_err(Status::from)
+}
+
+#[tonic::async_trait]
+impl Replay for ReplayService {
+    type InsertStream = Pin<Box<dyn Stream<Item = Result<pb::InsertResponse, Status>> + Send>>;
+
+    async fn insert(
+        &self,
+        request: Request<Streaming<pb::InsertRequest>>,
+    ) -> Result<Response<Self::InsertStream>, Status> {
+        let mut inbound = request.into_inner();
+        let (acks, rx) = mpsc::channel(INSERT_ACK_BUFFER);
+        let store = Arc::clone(&self.store);
+        let timeout = self.insert_timeout;
+        tokio::spawn(async move {
+            let mut sequence = 0u64;
+            while let Some(message) = inbound.next().await {
+                let request = match message {
+                    Ok(request) => request,
+                    Err(status) => {
+                        // A message that cannot be decoded (malformed, over the size limit)
+                        // or a peer that went away: what was acked stays stored, and the
+                        // client, if still there, learns why the stream ended.
+                        debug!(%status, inserted = sequence, "insert stream ended");
+                        let _ = acks.send(Err(oversize_as_resource_exhausted(status))).await;
+                        break;
+                    }
+                };
+                let store = Arc::clone(&store);
+                let result = blocking(move || {
+                    let table = store.table(&request.table)?;
+                    let transition =
+                        Transition::from_proto("transition", request.transition, &table.config().shape)?;
+                    table.insert(transition, request.priority, timeout)
+                })
+                .await;
+                let failed = result.is_err();
+                let ack = result.map(|key| pb::InsertResponse { key, sequence });
+                if let Err(status) = &ack {
+                    warn!(sequence, %status, "insert refused");
+                }
+                if acks.send(ack).await.is_err() || failed {
+                    break;
+                }
+                sequence += 1;
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn sample(&self, request: Request<pb::SampleRequest>) -> Result<Response<pb::SampleResponse>, Status> {
+        let request = request.into_inner();
+        let table = Arc::clone(self.store.table(&request.table)?);
+        let timeout = Duration::from_millis(u64::from(request.timeout_ms));
+        let batch = blocking(move || table.sample(request.batch_size as usize, timeout)).await?;
+        let items = batch
+            .into_iter()
+            .map(|item| pb::SampledItem {
+                info: Some(pb::ItemInfo::from(&item.info)),
+                transition: Some(item.transition.to_proto()),
+                probability: item.probability,
+                weight: item.weight,
+            })
+            .collect();
+        Ok(Response::new(pb::SampleResponse { items }))
+    }
+
+    async fn update_priorities(
+        &self,
+        request: Request<pb::UpdatePrioritiesRequest>,
+    ) -> Result<Response<pb::UpdatePrioritiesResponse>, Status> {
+        let request = request.into_inner();
+        let table = self.store.table(&request.table)?;
+        let updates: Vec<(u64, f64)> = request.updates.iter().map(|u| (u.key, u.priority)).collect();
+        let report = table.update_priorities(&updates)?;
+        Ok(Response::new(pb::UpdatePrioritiesResponse {
+            updated: report.updated as u32,
+            unknown_keys: report.unknown_keys,
+        }))
+    }
+
+    async fn info(&self, request: Request<pb::InfoRequest>) -> Result<Response<pb::InfoResponse>, Status> {
+        let request = request.into_inner();
+        let tables = if request.table.is_empty() {
+            self.store.tables().map(|t| pb::TableInfo::from(&t.info())).collect()
+        } else {
+            vec![pb::TableInfo::from(&self.store.table(&request.table)?.info())]
+        };
+        Ok(Response::new(pb::InfoResponse { tables }))
+    }
+
+    async fn list_items(
+        &self,
+        request: Request<pb::ListItemsRequest>,
+    ) -> Result<Response<pb::ListItemsResponse>, Status> {
+        let request = request.into_inner();
+        let table = self.store.table(&request.table)?;
+        let order = match pb::list_items_request::Order::try_from(request.order) {
+            Ok(pb::list_items_request::Order::Insertion) => ItemOrder::Insertion,
+            Ok(pb::list_items_request::Order::Priority) => ItemOrder::Priority,
+            Err(_) => return Err(Status::invalid_argument(format!("field `order`: unknown value {}", request.order))),
+        };
+        let limit = if request.limit == 0 { 100 } else { request.limit as usize };
+        let items = table.list(order, limit).iter().map(pb::ItemInfo::from).collect();
+        Ok(Response::new(pb::ListItemsResponse { items }))
+    }
+
+    async fn priority_histogram(
+        &self,
+        request: Request<pb::PriorityHistogramRequest>,
+    ) -> Result<Response<pb::PriorityHistogramResponse>, Status> {
+        let request = request.into_inner();
+        let bins = match request.bins {
+            0 => 10,
+            b if b > 10_000 => return Err(Status::invalid_argument("field `bins`: at most 10000")),
+            b => b as usize,
+        };
+        let bins = self
+            .store
+            .table(&request.table)?
+            .histogram(bins)
+            .into_iter()
+            .map(|(lower, upper, count)| pb::HistogramBin { lower, upper, count })
+            .collect();
+        Ok(Response::new(pb::PriorityHistogramResponse { bins }))
+    }
+
+    async fn get_item(&self, request: Request<pb::GetItemRequest>) -> Result<Response<pb::GetItemResponse>, Status> {
+        let request = request.into_inner();
+        let (info, transition) = self.store.table(&request.table)?.get(request.key)?;
+        Ok(Response::new(pb::GetItemResponse {
+            info: Some(pb::ItemInfo::from(&info)),
+            transition: Some(transition.to_proto()),
+        }))
+    }
+
+    async fn checkpoint(
+        &self,
+        _request: Request<pb::CheckpointRequest>,
+    ) -> Result<Response<pb::CheckpointResponse>, Status> {
+        let Some(checkpointer) = self.checkpointer.clone() else {
+            return Err(Status::failed_precondition("the server runs without a checkpoint directory"));
+        };
+        let store = Arc::clone(&self.store);
+        let summary = blocking(move || Ok(checkpointer.write(&store)?)).await?;
+        Ok(Response::new(pb::CheckpointResponse { path: summary.path.display().to_string(), items: summary.items }))
+    }
+
+    async fn reset(&self, request: Request<pb::ResetRequest>) -> Result<Response<pb::ResetResponse>, Status> {
+        self.store.table(&request.into_inner().table)?.reset();
+        Ok(Response::new(pb::ResetResponse {}))
+    }
+}

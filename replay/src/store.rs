@@ -1,0 +1,95 @@
+//! The set of tables a replay server holds, with its settings.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ConfigError, ReplayError};
+use crate::table::{Table, TableConfig};
+
+/// Settings of a replay server (the `[replay]` table of a run config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// The tables; the first is the default for requests that name none.
+    pub tables: Vec<TableConfig>,
+    /// Largest gRPC message accepted or sent, bytes; larger ones get RESOURCE_EXHAUSTED.
+    pub max_message_bytes: usize,
+    /// How long one insert waits for the rate limiter before failing, milliseconds.
+    pub insert_timeout_ms: u64,
+    /// Seconds between periodic checkpoints (0: only on request and at shutdown).
+    pub checkpoint_interval_s: u64,
+    /// Complete checkpoints kept; older ones are deleted after a new one is written.
+    pub keep_checkpoints: usize,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            tables: vec![TableConfig::default()],
+            max_message_bytes: 64 << 20,
+            insert_timeout_ms: 10_000,
+            checkpoint_interval_s: 300,
+            keep_checkpoints: 3,
+        }
+    }
+}
+
+impl ReplayConfig {
+    /// Checks the tables and limits.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.tables.is_empty() {
+            return Err(ConfigError::new("-", "tables", "at least one table is needed"));
+        }
+        for (i, table) in self.tables.iter().enumerate() {
+            table.validate()?;
+            if self.tables[..i].iter().any(|t| t.name == table.name) {
+                return Err(ConfigError::new(&table.name, "name", "is used by an earlier table"));
+            }
+        }
+        if self.max_message_bytes < 1024 {
+            return Err(ConfigError::new("-", "max_message_bytes", "must be at least 1024"));
+        }
+        if self.keep_checkpoints == 0 {
+            return Err(ConfigError::new("-", "keep_checkpoints", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// Tables by name.
+pub struct ReplayStore {
+    tables: BTreeMap<String, Arc<Table>>,
+    default: String,
+}
+
+impl ReplayStore {
+    /// Creates empty tables from validated settings.
+    pub fn new(config: &ReplayConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let mut tables = BTreeMap::new();
+        for t in &config.tables {
+            tables.insert(t.name.clone(), Arc::new(Table::new(t.clone())?));
+        }
+        Ok(Self { tables, default: config.tables[0].name.clone() })
+    }
+
+    /// The table called `name`, or the default table for an empty name.
+    pub fn table(&self, name: &str) -> Result<&Arc<Table>, ReplayError> {
+        let name = if name.is_empty() { &self.default } else { name };
+        self.tables.get(name).ok_or_else(|| ReplayError::UnknownTable(name.to_owned()))
+    }
+
+    /// Every table, by name.
+    pub fn tables(&self) -> impl Iterator<Item = &Arc<Table>> {
+        self.tables.values()
+    }
+
+    /// Wakes and fails every blocked call (shutdown).
+    pub fn close(&self) {
+        for t in self.tables.values() {
+            t.close();
+        }
+    }
+}

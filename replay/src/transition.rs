@@ -1,0 +1,324 @@
+//! Transitions in their compact stored form, converted from and to the wire types at this
+//! edge with validation.
+//!
+//! Layout (see `proto/fa_ddqn/replay/v1/replay.proto`): colour as RGB u8, height above the
+//! table as little-endian f16 metres, target similarity S and fixture likelihood F as u8
+//! (value/255), the occupancy mask bit-packed. Payloads are reference-counted `Bytes`: a
+//! received transition is stored without copying, and sampling hands out clones of the
+//! same buffers.
+
+use bytes::Bytes;
+use fa_ddqn_proto::replay::v1 as pb;
+use serde::{Deserialize, Serialize};
+
+use crate::error::InvalidField;
+
+/// What every transition of a table must look like.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransitionShape {
+    /// Heightmap rows.
+    pub height: u32,
+    /// Heightmap columns.
+    pub width: u32,
+    /// Number of rotations an action may index.
+    pub rotations: u32,
+}
+
+impl Default for TransitionShape {
+    fn default() -> Self {
+        Self { height: 224, width: 224, rotations: 19 }
+    }
+}
+
+/// One observation in stored form.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// `height·width·3` bytes of RGB.
+    pub rgb: Bytes,
+    /// `height·width` little-endian f16 heights in metres.
+    pub depth_f16: Bytes,
+    /// `height·width` bytes of S·255.
+    pub similarity: Bytes,
+    /// `height·width` bytes of F·255.
+    pub fixture: Bytes,
+    /// `ceil(height·width / 8)` bytes, pixel `i` in bit `i % 8` of byte `i / 8`.
+    pub occupancy: Bytes,
+}
+
+/// An action on the heightmap grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GridAction {
+    /// Row.
+    pub row: u32,
+    /// Column.
+    pub col: u32,
+    /// Rotation index.
+    pub rotation: u32,
+}
+
+/// One step of experience.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    /// The observation the action was chosen from.
+    pub state: Observation,
+    /// The action.
+    pub action: GridAction,
+    /// Reward (eq. 8), finite.
+    pub reward: f32,
+    /// The observation after the action.
+    pub next_state: Observation,
+    /// Whether `next_state` ended the episode.
+    pub terminal: bool,
+    /// Actor id.
+    pub actor: String,
+    /// The actor's episode counter.
+    pub episode: u64,
+    /// Step within the episode.
+    pub step: u32,
+}
+
+impl Observation {
+    /// Packs full-precision channels into the stored form. Slices are row-major with
+    /// `height·width` pixels (`rgb` three bytes each).
+    pub fn encode(
+        height: u32,
+        width: u32,
+        rgb: &[u8],
+        depth_m: &[f32],
+        similarity: &[f32],
+        fixture: &[f32],
+        occupancy: &[bool],
+    ) -> Result<Self, InvalidField> {
+        let n = height as usize * width as usize;
+        let expect = |field: &str, len: usize, want: usize| {
+            if len == want {
+                Ok(())
+            } else {
+                Err(InvalidField::new(field, format!("has {len} values, expected {want} for {height}x{width}")))
+            }
+        };
+        expect("rgb", rgb.len(), 3 * n)?;
+        expect("depth", depth_m.len(), n)?;
+        expect("similarity", similarity.len(), n)?;
+        expect("fixture", fixture.len(), n)?;
+        expect("occupancy", occupancy.len(), n)?;
+        let depth: Vec<u8> = depth_m.iter().flat_map(|&d| half::f16::from_f32(d).to_le_bytes()).collect();
+        let unit = |v: &[f32]| -> Bytes { v.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8).collect() };
+        let mut packed = vec![0u8; n.div_ceil(8)];
+        for (i, _) in occupancy.iter().enumerate().filter(|(_, occupied)| **occupied) {
+            packed[i / 8] |= 1 << (i % 8);
+        }
+        Ok(Self {
+            height,
+            width,
+            rgb: Bytes::copy_from_slice(rgb),
+            depth_f16: Bytes::from(depth),
+            similarity: unit(similarity),
+            fixture: unit(fixture),
+            occupancy: Bytes::from(packed),
+        })
+    }
+
+    /// Number of pixels.
+    pub fn pixels(&self) -> usize {
+        self.height as usize * self.width as usize
+    }
+
+    /// Heights in metres.
+    pub fn depth_m(&self) -> Vec<f32> {
+        self.depth_f16
+            .chunks_exact(2)
+            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+            .collect()
+    }
+
+    /// Whether pixel `i` is occupied.
+    pub fn occupied(&self, i: usize) -> bool {
+        self.occupancy.get(i / 8).is_some_and(|b| b & (1 << (i % 8)) != 0)
+    }
+
+    /// Bytes held by the payloads.
+    pub fn payload_bytes(&self) -> usize {
+        self.rgb.len() + self.depth_f16.len() + self.similarity.len() + self.fixture.len() + self.occupancy.len()
+    }
+
+    fn from_proto(field: &str, o: Option<pb::Observation>, shape: &TransitionShape) -> Result<Self, InvalidField> {
+        let o = o.ok_or_else(|| InvalidField::new(field, "is missing"))?;
+        if o.height != shape.height || o.width != shape.width {
+            return Err(InvalidField::new(
+                format!("{field}.height/width"),
+                format!("is {}x{}, the table expects {}x{}", o.height, o.width, shape.height, shape.width),
+            ));
+        }
+        let n = o.height as usize * o.width as usize;
+        for (name, len, want) in [
+            ("rgb", o.rgb.len(), 3 * n),
+            ("depth_f16", o.depth_f16.len(), 2 * n),
+            ("similarity", o.similarity.len(), n),
+            ("fixture", o.fixture.len(), n),
+            ("occupancy", o.occupancy.len(), n.div_ceil(8)),
+        ] {
+            if len != want {
+                return Err(InvalidField::new(
+                    format!("{field}.{name}"),
+                    format!("has {len} bytes, expected {want} for {}x{}", o.height, o.width),
+                ));
+            }
+        }
+        if let Some(i) = o
+            .depth_f16
+            .chunks_exact(2)
+            .position(|b| !half::f16::from_le_bytes([b[0], b[1]]).is_finite())
+        {
+            return Err(InvalidField::new(format!("{field}.depth_f16"), format!("pixel {i} is not finite")));
+        }
+        Ok(Self {
+            height: o.height,
+            width: o.width,
+            rgb: o.rgb,
+            depth_f16: o.depth_f16,
+            similarity: o.similarity,
+            fixture: o.fixture,
+            occupancy: o.occupancy,
+        })
+    }
+
+    fn to_proto(&self) -> pb::Observation {
+        pb::Observation {
+            height: self.height,
+            width: self.width,
+            rgb: self.rgb.clone(),
+            depth_f16: self.depth_f16.clone(),
+            similarity: self.similarity.clone(),
+            fixture: self.fixture.clone(),
+            occupancy: self.occupancy.clone(),
+        }
+    }
+}
+
+impl Transition {
+    /// Validates a wire transition against `shape` and takes its buffers without copying.
+    /// Errors name the field, with `field` as the path prefix (e.g. `transition`).
+    pub fn from_proto(field: &str, t: Option<pb::Transition>, shape: &TransitionShape) -> Result<Self, InvalidField> {
+        let t = t.ok_or_else(|| InvalidField::new(field, "is missing"))?;
+        if !t.reward.is_finite() {
+            return Err(InvalidField::new(format!("{field}.reward"), format!("must be finite, got {}", t.reward)));
+        }
+        let a = t.action.ok_or_else(|| InvalidField::new(format!("{field}.action"), "is missing"))?;
+        if a.row >= shape.height || a.col >= shape.width {
+            return Err(InvalidField::new(
+                format!("{field}.action"),
+                format!("pixel ({}, {}) lies outside the {}x{} grid", a.row, a.col, shape.height, shape.width),
+            ));
+        }
+        if a.rotation >= shape.rotations {
+            return Err(InvalidField::new(
+                format!("{field}.action.rotation"),
+                format!("index {} is out of range for {} rotations", a.rotation, shape.rotations),
+            ));
+        }
+        let state = Observation::from_proto(&format!("{field}.state"), t.state, shape)?;
+        let next_state = Observation::from_proto(&format!("{field}.next_state"), t.next_state, shape)?;
+        Ok(Self {
+            state,
+            action: GridAction { row: a.row, col: a.col, rotation: a.rotation },
+            reward: t.reward,
+            next_state,
+            terminal: t.terminal,
+            actor: t.actor,
+            episode: t.episode,
+            step: t.step,
+        })
+    }
+
+    /// The wire form (payloads shared, not copied).
+    pub fn to_proto(&self) -> pb::Transition {
+        pb::Transition {
+            state: Some(self.state.to_proto()),
+            action: Some(pb::Action { row: self.action.row, col: self.action.col, rotation: self.action.rotation }),
+            reward: self.reward,
+            next_state: Some(self.next_state.to_proto()),
+            terminal: self.terminal,
+            actor: self.actor.clone(),
+            episode: self.episode,
+            step: self.step,
+        }
+    }
+
+    /// Bytes this transition occupies in memory (payloads plus bookkeeping).
+    pub fn memory_bytes(&self) -> u64 {
+        (self.state.payload_bytes() + self.next_state.payload_bytes() + self.actor.len() + 64) as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn observation(h: u32, w: u32, seed: u8) -> Observation {
+        let n = (h * w) as usize;
+        let rgb: Vec<u8> = (0..3 * n).map(|i| (i as u8).wrapping_mul(seed)).collect();
+        let depth: Vec<f32> = (0..n).map(|i| (i % 50) as f32 * 0.002).collect();
+        let s: Vec<f32> = (0..n).map(|i| (i % 7) as f32 / 6.0).collect();
+        let f: Vec<f32> = (0..n).map(|i| (i % 5) as f32 / 4.0).collect();
+        let g: Vec<bool> = (0..n).map(|i| i % 3 == 0).collect();
+        Observation::encode(h, w, &rgb, &depth, &s, &f, &g).unwrap()
+    }
+
+    fn transition(h: u32, w: u32) -> pb::Transition {
+        Transition {
+            state: observation(h, w, 3),
+            action: GridAction { row: 1, col: 2, rotation: 3 },
+            reward: 0.25,
+            next_state: observation(h, w, 5),
+            terminal: false,
+            actor: "a0".into(),
+            episode: 9,
+            step: 2,
+        }
+        .to_proto()
+    }
+
+    const SHAPE: TransitionShape = TransitionShape { height: 8, width: 6, rotations: 19 };
+
+    #[test]
+    fn encodes_and_round_trips_through_the_wire_type() {
+        let o = observation(8, 6, 3);
+        assert_eq!(o.occupancy.len(), 6);
+        assert!(o.occupied(0) && !o.occupied(1) && o.occupied(3));
+        assert!((o.depth_m()[10] - 0.02).abs() < 1e-4, "f16 keeps millimetres");
+        let wire = transition(8, 6);
+        let t = Transition::from_proto("transition", Some(wire.clone()), &SHAPE).unwrap();
+        assert_eq!(t.to_proto(), wire);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let check = |mutate: &dyn Fn(&mut pb::Transition), field: &str| {
+            let mut t = transition(8, 6);
+            mutate(&mut t);
+            let err = Transition::from_proto("transition", Some(t), &SHAPE).unwrap_err();
+            assert_eq!(err.field, field, "{err}");
+        };
+        check(&|t| t.reward = f32::NAN, "transition.reward");
+        check(&|t| t.state.as_mut().unwrap().rgb = Bytes::from_static(b"abc"), "transition.state.rgb");
+        check(&|t| t.next_state = None, "transition.next_state");
+        check(&|t| t.action.as_mut().unwrap().rotation = 19, "transition.action.rotation");
+        check(&|t| t.action.as_mut().unwrap().row = 8, "transition.action");
+        check(&|t| t.state.as_mut().unwrap().height = 9, "transition.state.height/width");
+        check(
+            &|t| {
+                let mut d = t.state.as_ref().unwrap().depth_f16.to_vec();
+                d[4..6].copy_from_slice(&half::f16::NAN.to_le_bytes());
+                t.state.as_mut().unwrap().depth_f16 = Bytes::from(d);
+            },
+            "transition.state.depth_f16",
+        );
+        assert_eq!(Transition::from_proto("transition", None, &SHAPE).unwrap_err().field, "transition");
+    }
+}
