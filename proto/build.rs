@@ -10,7 +10,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Large payloads decode as `Bytes` slices of the received buffer: no copies.
     config.bytes(["."]);
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
-    let protos = ["fa_ddqn/replay/v1/replay.proto", "fa_ddqn/replay/v1/checkpoint.proto"];
+    let protos = [
+        "fa_ddqn/replay/v1/replay.proto",
+        "fa_ddqn/replay/v1/checkpoint.proto",
+    ];
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("fa_ddqn_descriptor.bin"))
         .compile_with_config(config, &protos, &["."])?;

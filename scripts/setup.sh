@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Installs what the build needs, idempotently: libtorch (from the PyPI `torch` wheel, pinned to
-# the version tch requires) into a project-local, git-ignored folder, and writes `.deps/env.sh`
-# with the environment tch needs at build and run time.
+# Installs what the build and the tests need, idempotently: libtorch (from the PyPI `torch`
+# wheel, pinned to the version tch requires) into a project-local, git-ignored folder, a
+# Python venv with the gRPC packages of tests/python, and `.deps/env.sh` with the environment
+# tch needs at build and run time.
 #
 # Wheels are cached outside the clone, keyed by version, in
 # ${FA_DDQN_CACHE:-$HOME/.cache/fa-ddqn}; a second run with the cache warm takes about a second.
@@ -49,6 +50,18 @@ if [ ! -f "$stamp" ]; then
   mv "$tmp" "$install_dir"
   trap - EXIT
   touch "$stamp"
+fi
+
+# The Python gRPC client of the tests (tests/python), in a venv keyed by its requirements.
+requirements="$root/tests/python/requirements.txt"
+pyenv="$deps/py"
+req_sum=$(sha256sum "$requirements" | cut -c1-16)
+if [ ! -f "$pyenv/.complete-$req_sum" ]; then
+  log "installing the Python test client's packages into $pyenv"
+  rm -rf "$pyenv"
+  "$python" -m venv "$pyenv"
+  "$pyenv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
+  touch "$pyenv/.complete-$req_sum"
 fi
 
 libtorch="$install_dir/torch"

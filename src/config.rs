@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use fa_ddqn_replay::ReplayConfig;
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
@@ -13,6 +14,8 @@ use serde::{Deserialize, Serialize};
 pub struct RunConfig {
     /// The simulator (`[sim]`, `[sim.grasp]`, …).
     pub sim: SimConfig,
+    /// The replay server (`[replay]`, `[[replay.tables]]`).
+    pub replay: ReplayConfig,
 }
 
 impl RunConfig {
@@ -27,10 +30,12 @@ impl RunConfig {
             }
             None => RunConfig::default(),
         };
-        config.sim.validate().with_context(|| match path {
+        let context = || match path {
             Some(path) => format!("invalid config file `{}`", path.display()),
             None => "invalid default config".to_owned(),
-        })?;
+        };
+        config.sim.validate().with_context(context)?;
+        config.replay.validate().with_context(context)?;
         Ok(config)
     }
 

@@ -4,6 +4,7 @@
 mod commands;
 mod config;
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::Result;
@@ -22,6 +23,9 @@ struct Cli {
 enum Command {
     /// Render a scene (before and after optional actions) as PNG images.
     Render(commands::render::RenderArgs),
+    /// The prioritized replay server: serve it, or inspect a running one.
+    #[command(subcommand)]
+    Replay(commands::replay::ReplayCommand),
     /// Print the build, libtorch and accelerator information.
     Info,
 }
@@ -40,10 +44,12 @@ fn main() -> Result<()> {
             EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     let cli = Cli::parse();
     match cli.command {
         Command::Render(args) => commands::render::run(&args),
+        Command::Replay(command) => commands::replay::run(command),
         Command::Info => commands::info::run(),
     }
 }

@@ -253,3 +253,125 @@ fn the_shipped_example_scene_behaves_as_its_comment_says() {
     );
     assert!(!run("119,112,90"), "pushing into the decoy does not");
 }
+
+/// A `fa-ddqn replay serve` process on an ephemeral port, stopped with SIGTERM.
+struct ReplayProcess {
+    child: std::process::Child,
+    addr: String,
+}
+
+impl ReplayProcess {
+    fn start(args: &[&str]) -> Self {
+        use std::io::BufRead;
+        let mut child = Command::new(env!("CARGO_BIN_EXE_fa-ddqn"))
+            .args(["replay", "serve", "--listen", "127.0.0.1:0"])
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("replay server listening on ")
+            .unwrap_or_else(|| panic!("{line:?}"));
+        Self {
+            addr: addr.to_owned(),
+            child,
+        }
+    }
+
+    /// Sends SIGTERM and returns whether the server exited successfully.
+    fn terminate(mut self) -> bool {
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        self.child.wait().unwrap().success()
+    }
+}
+
+#[test]
+fn replay_serve_and_inspect_round_trip_with_checkpoint_on_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let checkpoints = dir.path().join("checkpoints");
+    let server = ReplayProcess::start(&["--checkpoint-dir", checkpoints.to_str().unwrap()]);
+    let output = fa_ddqn(&["replay", "inspect", &server.addr, "info"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("table transitions") && stdout.contains("rate limiter"),
+        "{stdout}"
+    );
+    let output = fa_ddqn(&["replay", "inspect", &server.addr, "item", "999"]);
+    assert!(!output.status.success());
+    assert!(
+        stderr(&output).contains("no item with key 999"),
+        "{}",
+        stderr(&output)
+    );
+    let output = fa_ddqn(&[
+        "replay",
+        "inspect",
+        &server.addr,
+        "--table",
+        "nope",
+        "top",
+        "3",
+    ]);
+    assert!(
+        stderr(&output).contains("InvalidArgument"),
+        "{}",
+        stderr(&output)
+    );
+    assert!(server.terminate(), "SIGTERM exits 0");
+    assert!(
+        checkpoints.join("replay-config.toml").exists(),
+        "the resolved config is written"
+    );
+    let written: Vec<_> = std::fs::read_dir(&checkpoints)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(
+        written
+            .iter()
+            .any(|n| n.to_string_lossy().starts_with("ckpt-")),
+        "{written:?}"
+    );
+
+    // Restart from the checkpoint directory.
+    let server = ReplayProcess::start(&["--restore", checkpoints.to_str().unwrap()]);
+    let output = fa_ddqn(&["replay", "inspect", &server.addr]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(server.terminate());
+}
+
+#[test]
+fn replay_serve_refuses_a_corrupt_restore_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ckpt-0000000001");
+    std::fs::create_dir_all(&ckpt).unwrap();
+    std::fs::write(ckpt.join("MANIFEST.json"), "{ not json").unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_fa-ddqn"))
+        .args([
+            "replay",
+            "serve",
+            "--listen",
+            "127.0.0.1:0",
+            "--restore",
+            dir.path().to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(
+        err.contains("MANIFEST.json") && err.contains("corrupt"),
+        "{err}"
+    );
+}

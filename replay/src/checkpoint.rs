@@ -68,11 +68,17 @@ pub struct RestoreReport {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
-    move |source| CheckpointError::Io { path: path.to_owned(), source }
+    move |source| CheckpointError::Io {
+        path: path.to_owned(),
+        source,
+    }
 }
 
 fn corrupt(path: &Path, message: impl Into<String>) -> CheckpointError {
-    CheckpointError::Corrupt { path: path.to_owned(), message: message.into() }
+    CheckpointError::Corrupt {
+        path: path.to_owned(),
+        message: message.into(),
+    }
 }
 
 /// Writes and finds checkpoints under one root directory.
@@ -85,7 +91,10 @@ pub struct Checkpointer {
 impl Checkpointer {
     /// Checkpoints under `root` (created when missing), keeping the newest `keep`.
     pub fn new(root: impl Into<PathBuf>, keep: usize) -> Self {
-        Self { root: root.into(), keep: keep.max(1) }
+        Self {
+            root: root.into(),
+            keep: keep.max(1),
+        }
     }
 
     /// The root directory.
@@ -104,23 +113,33 @@ impl Checkpointer {
         for entry in entries {
             let entry = entry.map_err(io(root))?;
             let name = entry.file_name();
-            let Some(seq) = name.to_str().and_then(|n| n.strip_prefix(PREFIX)).and_then(|s| s.parse().ok())
+            let Some(seq) = name
+                .to_str()
+                .and_then(|n| n.strip_prefix(PREFIX))
+                .and_then(|s| s.parse().ok())
             else {
                 continue;
             };
             found.push((seq, entry.path()));
         }
-        found.sort_by(|a, b| b.0.cmp(&a.0));
+        found.sort_by_key(|entry| std::cmp::Reverse(entry.0));
         Ok(found)
     }
 
     /// Snapshots every table (briefly holding each table's lock) and writes the checkpoint.
     pub fn write(&self, store: &ReplayStore) -> Result<CheckpointSummary, CheckpointError> {
-        let snapshots: Vec<(String, TableSnapshot)> =
-            store.tables().map(|t| (t.name().to_owned(), t.snapshot())).collect();
+        let snapshots: Vec<(String, TableSnapshot)> = store
+            .tables()
+            .map(|t| (t.name().to_owned(), t.snapshot()))
+            .collect();
         fs::create_dir_all(&self.root).map_err(io(&self.root))?;
-        let sequence = Self::checkpoints(&self.root)?.first().map_or(1, |(s, _)| s + 1);
-        let tmp = self.root.join(format!(".tmp-{PREFIX}{sequence:010}-{}", std::process::id()));
+        let sequence = Self::checkpoints(&self.root)?
+            .first()
+            .map_or(1, |(s, _)| s + 1);
+        let tmp = self.root.join(format!(
+            ".tmp-{PREFIX}{sequence:010}-{}",
+            std::process::id()
+        ));
         if tmp.exists() {
             fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
         }
@@ -132,7 +151,13 @@ impl Checkpointer {
             let path = tmp.join(&name);
             let (bytes, sha256) = write_table(&path, table, snapshot)?;
             total_items += snapshot.items.len() as u64;
-            files.push(ManifestFile { name, table: table.clone(), items: snapshot.items.len() as u64, bytes, sha256 });
+            files.push(ManifestFile {
+                name,
+                table: table.clone(),
+                items: snapshot.items.len() as u64,
+                bytes,
+                sha256,
+            });
         }
         let manifest = Manifest {
             format_version: FORMAT_VERSION,
@@ -143,7 +168,8 @@ impl Checkpointer {
             files,
         };
         let manifest_path = tmp.join(MANIFEST);
-        let json = serde_json::to_vec_pretty(&manifest).map_err(|e| corrupt(&manifest_path, e.to_string()))?;
+        let json = serde_json::to_vec_pretty(&manifest)
+            .map_err(|e| corrupt(&manifest_path, e.to_string()))?;
         write_synced(&manifest_path, &json)?;
         sync_dir(&tmp)?;
         let final_path = self.root.join(format!("{PREFIX}{sequence:010}"));
@@ -155,7 +181,10 @@ impl Checkpointer {
             }
         }
         info!(path = %final_path.display(), items = total_items, "replay checkpoint written");
-        Ok(CheckpointSummary { path: final_path, items: total_items })
+        Ok(CheckpointSummary {
+            path: final_path,
+            items: total_items,
+        })
     }
 
     /// Restores `store` from `path`: a checkpoint directory itself, or a root whose newest
@@ -163,7 +192,11 @@ impl Checkpointer {
     pub fn restore(store: &ReplayStore, path: &Path) -> Result<RestoreReport, CheckpointError> {
         if path.join(MANIFEST).exists() {
             let items = restore_one(store, path)?;
-            return Ok(RestoreReport { path: path.to_owned(), items, refused: Vec::new() });
+            return Ok(RestoreReport {
+                path: path.to_owned(),
+                items,
+                refused: Vec::new(),
+            });
         }
         let mut refused = Vec::new();
         for (_, candidate) in Self::checkpoints(path)? {
@@ -172,7 +205,11 @@ impl Checkpointer {
                     for e in &refused {
                         warn!(error = %e, "refused a newer checkpoint");
                     }
-                    return Ok(RestoreReport { path: candidate, items, refused });
+                    return Ok(RestoreReport {
+                        path: candidate,
+                        items,
+                        refused,
+                    });
                 }
                 Err(e) => refused.push(e),
             }
@@ -191,7 +228,9 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
 }
 
 fn sync_dir(path: &Path) -> Result<(), CheckpointError> {
-    File::open(path).and_then(|d| d.sync_all()).map_err(io(path))
+    File::open(path)
+        .and_then(|d| d.sync_all())
+        .map_err(io(path))
 }
 
 /// A writer that hashes what it writes.
@@ -214,9 +253,17 @@ impl<W: Write> Write for HashingWriter<W> {
     }
 }
 
-fn write_table(path: &Path, table: &str, snapshot: &TableSnapshot) -> Result<(u64, String), CheckpointError> {
+fn write_table(
+    path: &Path,
+    table: &str,
+    snapshot: &TableSnapshot,
+) -> Result<(u64, String), CheckpointError> {
     let file = File::create(path).map_err(io(path))?;
-    let mut out = HashingWriter { inner: BufWriter::with_capacity(1 << 20, file), hasher: Sha256::new(), bytes: 0 };
+    let mut out = HashingWriter {
+        inner: BufWriter::with_capacity(1 << 20, file),
+        hasher: Sha256::new(),
+        bytes: 0,
+    };
     let header = pb::CheckpointHeader {
         format_version: FORMAT_VERSION,
         table: table.to_owned(),
@@ -230,16 +277,26 @@ fn write_table(path: &Path, table: &str, snapshot: &TableSnapshot) -> Result<(u6
         limiter_deletes: snapshot.limiter.deletes,
     };
     let mut buf = Vec::new();
-    header.encode_length_delimited(&mut buf).map_err(|e| corrupt(path, e.to_string()))?;
+    header
+        .encode_length_delimited(&mut buf)
+        .map_err(|e| corrupt(path, e.to_string()))?;
     out.write_all(&buf).map_err(io(path))?;
     for (info, transition) in &snapshot.items {
         buf.clear();
-        let item = pb::CheckpointItem { info: Some(pb::ItemInfo::from(info)), transition: Some(transition.to_proto()) };
-        item.encode_length_delimited(&mut buf).map_err(|e| corrupt(path, e.to_string()))?;
+        let item = pb::CheckpointItem {
+            info: Some(pb::ItemInfo::from(info)),
+            transition: Some(transition.to_proto()),
+        };
+        item.encode_length_delimited(&mut buf)
+            .map_err(|e| corrupt(path, e.to_string()))?;
         out.write_all(&buf).map_err(io(path))?;
     }
     out.flush().map_err(io(path))?;
-    let HashingWriter { inner, hasher, bytes } = out;
+    let HashingWriter {
+        inner,
+        hasher,
+        bytes,
+    } = out;
     let file = inner.into_inner().map_err(|e| io(path)(e.into_error()))?;
     file.sync_all().map_err(io(path))?;
     Ok((bytes, hex(&hasher.finalize())))
@@ -252,12 +309,15 @@ fn hex(bytes: &[u8]) -> String {
 fn restore_one(store: &ReplayStore, dir: &Path) -> Result<u64, CheckpointError> {
     let manifest_path = dir.join(MANIFEST);
     let text = fs::read(&manifest_path).map_err(io(&manifest_path))?;
-    let manifest: Manifest =
-        serde_json::from_slice(&text).map_err(|e| corrupt(&manifest_path, format!("unreadable manifest: {e}")))?;
+    let manifest: Manifest = serde_json::from_slice(&text)
+        .map_err(|e| corrupt(&manifest_path, format!("unreadable manifest: {e}")))?;
     if manifest.format_version != FORMAT_VERSION {
         return Err(corrupt(
             &manifest_path,
-            format!("format version {} is not {FORMAT_VERSION}", manifest.format_version),
+            format!(
+                "format version {} is not {FORMAT_VERSION}",
+                manifest.format_version
+            ),
         ));
     }
     // Verify and decode everything before touching any table.
@@ -265,7 +325,13 @@ fn restore_one(store: &ReplayStore, dir: &Path) -> Result<u64, CheckpointError> 
     for file in &manifest.files {
         let path = dir.join(&file.name);
         let table = store.table(&file.table).map_err(|_| {
-            corrupt(&path, format!("holds table `{}`, which this server does not configure", file.table))
+            corrupt(
+                &path,
+                format!(
+                    "holds table `{}`, which this server does not configure",
+                    file.table
+                ),
+            )
         })?;
         let data = read_verified(&path, file)?;
         let snapshot = decode_table(&path, &data, &file.table, &table.config().shape)?;
@@ -282,13 +348,28 @@ fn restore_one(store: &ReplayStore, dir: &Path) -> Result<u64, CheckpointError> 
 
 fn read_verified(path: &Path, file: &ManifestFile) -> Result<Vec<u8>, CheckpointError> {
     let mut data = Vec::new();
-    BufReader::new(File::open(path).map_err(io(path))?).read_to_end(&mut data).map_err(io(path))?;
+    BufReader::new(File::open(path).map_err(io(path))?)
+        .read_to_end(&mut data)
+        .map_err(io(path))?;
     if data.len() as u64 != file.bytes {
-        return Err(corrupt(path, format!("is {} bytes, the manifest says {} (truncated?)", data.len(), file.bytes)));
+        return Err(corrupt(
+            path,
+            format!(
+                "is {} bytes, the manifest says {} (truncated?)",
+                data.len(),
+                file.bytes
+            ),
+        ));
     }
     let sum = hex(&Sha256::digest(&data));
     if sum != file.sha256 {
-        return Err(corrupt(path, format!("SHA-256 {sum} does not match the manifest's {}", file.sha256)));
+        return Err(corrupt(
+            path,
+            format!(
+                "SHA-256 {sum} does not match the manifest's {}",
+                file.sha256
+            ),
+        ));
     }
     Ok(data)
 }
@@ -304,19 +385,30 @@ fn decode_table(
     let header = pb::CheckpointHeader::decode_length_delimited(&mut buf)
         .map_err(|e| corrupt(path, format!("bad header: {e}")))?;
     if header.format_version != FORMAT_VERSION || header.table != table {
-        return Err(corrupt(path, format!("header is for table `{}`, version {}", header.table, header.format_version)));
+        return Err(corrupt(
+            path,
+            format!(
+                "header is for table `{}`, version {}",
+                header.table, header.format_version
+            ),
+        ));
     }
     let mut items = Vec::with_capacity(header.item_count as usize);
     for index in 0..header.item_count {
         let item = pb::CheckpointItem::decode_length_delimited(&mut buf)
             .map_err(|e| corrupt(path, format!("bad item {index}: {e}")))?;
-        let info = item.info.ok_or_else(|| corrupt(path, format!("item {index} has no info")))?;
+        let info = item
+            .info
+            .ok_or_else(|| corrupt(path, format!("item {index} has no info")))?;
         let transition = Transition::from_proto("transition", item.transition, shape)
             .map_err(|e| corrupt(path, format!("item {index}: {e}")))?;
         items.push((ItemInfo::from(info), Arc::new(transition)));
     }
     if !buf.is_empty() {
-        return Err(corrupt(path, format!("{} bytes follow the last item", buf.len())));
+        return Err(corrupt(
+            path,
+            format!("{} bytes follow the last item", buf.len()),
+        ));
     }
     Ok(TableSnapshot {
         next_key: header.next_key,
@@ -331,4 +423,3 @@ fn decode_table(
         items,
     })
 }
-

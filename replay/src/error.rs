@@ -19,7 +19,11 @@ pub struct ConfigError {
 
 impl ConfigError {
     pub(crate) fn new(table: &str, field: &'static str, message: impl Into<String>) -> Self {
-        Self { table: table.to_owned(), field, message: message.into() }
+        Self {
+            table: table.to_owned(),
+            field,
+            message: message.into(),
+        }
     }
 }
 
@@ -35,7 +39,10 @@ pub struct InvalidField {
 
 impl InvalidField {
     pub(crate) fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Self { field: field.into(), message: message.into() }
+        Self {
+            field: field.into(),
+            message: message.into(),
+        }
     }
 }
 
@@ -57,7 +64,9 @@ pub enum ReplayError {
         key: u64,
     },
     /// The rate limiter did not allow the call within its timeout.
-    #[error("{operation} on table `{table}` was held back by the rate limiter for {waited:?} and timed out")]
+    #[error(
+        "{operation} on table `{table}` was held back by the rate limiter for {waited:?} and timed out"
+    )]
     RateLimited {
         /// `insert` or `sample`.
         operation: &'static str,
@@ -67,7 +76,9 @@ pub enum ReplayError {
         waited: Duration,
     },
     /// The item alone is larger than the table's byte budget.
-    #[error("an item of {bytes} bytes does not fit the byte budget of table `{table}` ({max_bytes} bytes)")]
+    #[error(
+        "an item of {bytes} bytes does not fit the byte budget of table `{table}` ({max_bytes} bytes)"
+    )]
     TooLarge {
         /// The table.
         table: String,

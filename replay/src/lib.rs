@@ -26,7 +26,7 @@ pub mod table;
 pub mod transition;
 mod wire;
 
-pub use checkpoint::{Checkpointer, CheckpointSummary, RestoreReport};
+pub use checkpoint::{CheckpointSummary, Checkpointer, RestoreReport};
 pub use error::{CheckpointError, ConfigError, InvalidField, ReplayError};
 pub use rate_limiter::RateLimiterConfig;
 pub use server::{ReplayServerHandle, ServeError};

@@ -27,7 +27,11 @@ pub struct RateLimiterConfig {
 
 impl Default for RateLimiterConfig {
     fn default() -> Self {
-        Self { min_size_to_sample: 1, samples_per_insert: None, error_buffer: 0.0 }
+        Self {
+            min_size_to_sample: 1,
+            samples_per_insert: None,
+            error_buffer: 0.0,
+        }
     }
 }
 
@@ -116,7 +120,12 @@ impl RateLimiter {
 
     /// `(samples_per_insert, min_size_to_sample, min_diff, max_diff)`.
     pub fn settings(&self) -> (f64, u64, f64, f64) {
-        (self.samples_per_insert, self.min_size_to_sample, self.min_diff, self.max_diff)
+        (
+            self.samples_per_insert,
+            self.min_size_to_sample,
+            self.min_diff,
+            self.max_diff,
+        )
     }
 
     /// Whether one more insert is allowed now.
@@ -130,8 +139,7 @@ impl RateLimiter {
 
     /// Whether a sample of `n` items is allowed now.
     pub fn can_sample(&self, n: u64) -> bool {
-        self.size() >= self.min_size_to_sample.max(1)
-            && self.diff() - n as f64 >= self.min_diff
+        self.size() >= self.min_size_to_sample.max(1) && self.diff() - n as f64 >= self.min_diff
     }
 }
 
@@ -141,7 +149,10 @@ mod tests {
 
     #[test]
     fn min_size_limiter_only_waits_for_the_first_items() {
-        let mut l = RateLimiter::new(&RateLimiterConfig { min_size_to_sample: 3, ..Default::default() });
+        let mut l = RateLimiter::new(&RateLimiterConfig {
+            min_size_to_sample: 3,
+            ..Default::default()
+        });
         assert!(!l.can_sample(1));
         l.counters.inserts = 3;
         assert!(l.can_sample(1000));
@@ -164,15 +175,25 @@ mod tests {
         assert!(!l.can_sample(9), "sampling past the ratio blocks");
         assert!(l.can_insert());
         l.counters.inserts = 4; // diff = 16
-        assert!(!l.can_insert(), "inserting too far ahead of sampling blocks");
+        assert!(
+            !l.can_insert(),
+            "inserting too far ahead of sampling blocks"
+        );
         l.counters.samples = 4; // diff = 12
         assert!(l.can_insert());
     }
 
     #[test]
     fn an_error_buffer_too_small_to_progress_is_refused() {
-        let config = RateLimiterConfig { min_size_to_sample: 1, samples_per_insert: Some(4.0), error_buffer: 1.0 };
+        let config = RateLimiterConfig {
+            min_size_to_sample: 1,
+            samples_per_insert: Some(4.0),
+            error_buffer: 1.0,
+        };
         let err = config.validate("transitions").unwrap_err();
-        assert!(err.to_string().contains("rate_limiter.error_buffer"), "{err}");
+        assert!(
+            err.to_string().contains("rate_limiter.error_buffer"),
+            "{err}"
+        );
     }
 }

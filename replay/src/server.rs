@@ -45,7 +45,11 @@ impl ReplayServerHandle {
         listener: TcpListener,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServeError> {
-        let Self { store, config, checkpointer } = self;
+        let Self {
+            store,
+            config,
+            checkpointer,
+        } = self;
         let service = ReplayService::new(
             Arc::clone(&store),
             checkpointer.clone(),
@@ -96,7 +100,9 @@ impl ReplayServerHandle {
             .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
                 shutdown.await;
                 info!("replay server shutting down");
-                closing_health.set_not_serving::<ReplayServer<ReplayService>>().await;
+                closing_health
+                    .set_not_serving::<ReplayServer<ReplayService>>()
+                    .await;
                 closing_store.close();
             })
             .await?;
@@ -107,8 +113,12 @@ impl ReplayServerHandle {
         if let Some(c) = checkpointer {
             let store = Arc::clone(&store);
             match tokio::task::spawn_blocking(move || c.write(&store)).await {
-                Ok(Ok(summary)) => info!(path = %summary.path.display(), "final checkpoint written"),
-                Ok(Err(e)) => error!(error = %e, "final checkpoint failed; the previous one is kept"),
+                Ok(Ok(summary)) => {
+                    info!(path = %summary.path.display(), "final checkpoint written")
+                }
+                Ok(Err(e)) => {
+                    error!(error = %e, "final checkpoint failed; the previous one is kept")
+                }
                 Err(e) => error!(error = %e, "final checkpoint task failed"),
             }
         }

@@ -34,8 +34,16 @@ pub struct ReplayService {
 impl ReplayService {
     /// Serves `store`; `Checkpoint` requests write under `checkpointer` (FAILED_PRECONDITION
     /// without one).
-    pub fn new(store: Arc<ReplayStore>, checkpointer: Option<Checkpointer>, insert_timeout: Duration) -> Self {
-        Self { store, checkpointer, insert_timeout }
+    pub fn new(
+        store: Arc<ReplayStore>,
+        checkpointer: Option<Checkpointer>,
+        insert_timeout: Duration,
+    ) -> Self {
+        Self {
+            store,
+            checkpointer,
+            insert_timeout,
+        }
     }
 }
 
@@ -87,8 +95,11 @@ impl Replay for ReplayService {
                 let store = Arc::clone(&store);
                 let result = blocking(move || {
                     let table = store.table(&request.table)?;
-                    let transition =
-                        Transition::from_proto("transition", request.transition, &table.config().shape)?;
+                    let transition = Transition::from_proto(
+                        "transition",
+                        request.transition,
+                        &table.config().shape,
+                    )?;
                     table.insert(transition, request.priority, timeout)
                 })
                 .await;
@@ -106,7 +117,10 @@ impl Replay for ReplayService {
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
-    async fn sample(&self, request: Request<pb::SampleRequest>) -> Result<Response<pb::SampleResponse>, Status> {
+    async fn sample(
+        &self,
+        request: Request<pb::SampleRequest>,
+    ) -> Result<Response<pb::SampleResponse>, Status> {
         let request = request.into_inner();
         let table = Arc::clone(self.store.table(&request.table)?);
         let timeout = Duration::from_millis(u64::from(request.timeout_ms));
@@ -129,7 +143,11 @@ impl Replay for ReplayService {
     ) -> Result<Response<pb::UpdatePrioritiesResponse>, Status> {
         let request = request.into_inner();
         let table = self.store.table(&request.table)?;
-        let updates: Vec<(u64, f64)> = request.updates.iter().map(|u| (u.key, u.priority)).collect();
+        let updates: Vec<(u64, f64)> = request
+            .updates
+            .iter()
+            .map(|u| (u.key, u.priority))
+            .collect();
         let report = table.update_priorities(&updates)?;
         Ok(Response::new(pb::UpdatePrioritiesResponse {
             updated: report.updated as u32,
@@ -137,12 +155,20 @@ impl Replay for ReplayService {
         }))
     }
 
-    async fn info(&self, request: Request<pb::InfoRequest>) -> Result<Response<pb::InfoResponse>, Status> {
+    async fn info(
+        &self,
+        request: Request<pb::InfoRequest>,
+    ) -> Result<Response<pb::InfoResponse>, Status> {
         let request = request.into_inner();
         let tables = if request.table.is_empty() {
-            self.store.tables().map(|t| pb::TableInfo::from(&t.info())).collect()
+            self.store
+                .tables()
+                .map(|t| pb::TableInfo::from(&t.info()))
+                .collect()
         } else {
-            vec![pb::TableInfo::from(&self.store.table(&request.table)?.info())]
+            vec![pb::TableInfo::from(
+                &self.store.table(&request.table)?.info(),
+            )]
         };
         Ok(Response::new(pb::InfoResponse { tables }))
     }
@@ -156,10 +182,23 @@ impl Replay for ReplayService {
         let order = match pb::list_items_request::Order::try_from(request.order) {
             Ok(pb::list_items_request::Order::Insertion) => ItemOrder::Insertion,
             Ok(pb::list_items_request::Order::Priority) => ItemOrder::Priority,
-            Err(_) => return Err(Status::invalid_argument(format!("field `order`: unknown value {}", request.order))),
+            Err(_) => {
+                return Err(Status::invalid_argument(format!(
+                    "field `order`: unknown value {}",
+                    request.order
+                )));
+            }
         };
-        let limit = if request.limit == 0 { 100 } else { request.limit as usize };
-        let items = table.list(order, limit).iter().map(pb::ItemInfo::from).collect();
+        let limit = if request.limit == 0 {
+            100
+        } else {
+            request.limit as usize
+        };
+        let items = table
+            .list(order, limit)
+            .iter()
+            .map(pb::ItemInfo::from)
+            .collect();
         Ok(Response::new(pb::ListItemsResponse { items }))
     }
 
@@ -178,12 +217,19 @@ impl Replay for ReplayService {
             .table(&request.table)?
             .histogram(bins)
             .into_iter()
-            .map(|(lower, upper, count)| pb::HistogramBin { lower, upper, count })
+            .map(|(lower, upper, count)| pb::HistogramBin {
+                lower,
+                upper,
+                count,
+            })
             .collect();
         Ok(Response::new(pb::PriorityHistogramResponse { bins }))
     }
 
-    async fn get_item(&self, request: Request<pb::GetItemRequest>) -> Result<Response<pb::GetItemResponse>, Status> {
+    async fn get_item(
+        &self,
+        request: Request<pb::GetItemRequest>,
+    ) -> Result<Response<pb::GetItemResponse>, Status> {
         let request = request.into_inner();
         let (info, transition) = self.store.table(&request.table)?.get(request.key)?;
         Ok(Response::new(pb::GetItemResponse {
@@ -197,14 +243,22 @@ impl Replay for ReplayService {
         _request: Request<pb::CheckpointRequest>,
     ) -> Result<Response<pb::CheckpointResponse>, Status> {
         let Some(checkpointer) = self.checkpointer.clone() else {
-            return Err(Status::failed_precondition("the server runs without a checkpoint directory"));
+            return Err(Status::failed_precondition(
+                "the server runs without a checkpoint directory",
+            ));
         };
         let store = Arc::clone(&self.store);
         let summary = blocking(move || Ok(checkpointer.write(&store)?)).await?;
-        Ok(Response::new(pb::CheckpointResponse { path: summary.path.display().to_string(), items: summary.items }))
+        Ok(Response::new(pb::CheckpointResponse {
+            path: summary.path.display().to_string(),
+            items: summary.items,
+        }))
     }
 
-    async fn reset(&self, request: Request<pb::ResetRequest>) -> Result<Response<pb::ResetResponse>, Status> {
+    async fn reset(
+        &self,
+        request: Request<pb::ResetRequest>,
+    ) -> Result<Response<pb::ResetResponse>, Status> {
         self.store.table(&request.into_inner().table)?.reset();
         Ok(Response::new(pb::ResetResponse {}))
     }

@@ -40,19 +40,35 @@ impl ReplayConfig {
     /// Checks the tables and limits.
     pub fn validate(&self) -> Result<(), ConfigError> {
         if self.tables.is_empty() {
-            return Err(ConfigError::new("-", "tables", "at least one table is needed"));
+            return Err(ConfigError::new(
+                "-",
+                "tables",
+                "at least one table is needed",
+            ));
         }
         for (i, table) in self.tables.iter().enumerate() {
             table.validate()?;
             if self.tables[..i].iter().any(|t| t.name == table.name) {
-                return Err(ConfigError::new(&table.name, "name", "is used by an earlier table"));
+                return Err(ConfigError::new(
+                    &table.name,
+                    "name",
+                    "is used by an earlier table",
+                ));
             }
         }
         if self.max_message_bytes < 1024 {
-            return Err(ConfigError::new("-", "max_message_bytes", "must be at least 1024"));
+            return Err(ConfigError::new(
+                "-",
+                "max_message_bytes",
+                "must be at least 1024",
+            ));
         }
         if self.keep_checkpoints == 0 {
-            return Err(ConfigError::new("-", "keep_checkpoints", "must be at least 1"));
+            return Err(ConfigError::new(
+                "-",
+                "keep_checkpoints",
+                "must be at least 1",
+            ));
         }
         Ok(())
     }
@@ -72,13 +88,18 @@ impl ReplayStore {
         for t in &config.tables {
             tables.insert(t.name.clone(), Arc::new(Table::new(t.clone())?));
         }
-        Ok(Self { tables, default: config.tables[0].name.clone() })
+        Ok(Self {
+            tables,
+            default: config.tables[0].name.clone(),
+        })
     }
 
     /// The table called `name`, or the default table for an empty name.
     pub fn table(&self, name: &str) -> Result<&Arc<Table>, ReplayError> {
         let name = if name.is_empty() { &self.default } else { name };
-        self.tables.get(name).ok_or_else(|| ReplayError::UnknownTable(name.to_owned()))
+        self.tables
+            .get(name)
+            .ok_or_else(|| ReplayError::UnknownTable(name.to_owned()))
     }
 
     /// Every table, by name.

@@ -35,14 +35,25 @@ impl SumTree {
     /// # Panics
     /// If `index` is out of range or `value` is negative or not finite: callers validate.
     pub fn set(&mut self, index: usize, value: f64) {
-        assert!(index < self.capacity, "slot {index} out of range {}", self.capacity);
-        assert!(value.is_finite() && value >= 0.0, "invalid sum-tree value {value}");
+        assert!(
+            index < self.capacity,
+            "slot {index} out of range {}",
+            self.capacity
+        );
+        assert!(
+            value.is_finite() && value >= 0.0,
+            "invalid sum-tree value {value}"
+        );
         self.write(index, value, value);
     }
 
     /// Empties slot `index`.
     pub fn clear(&mut self, index: usize) {
-        assert!(index < self.capacity, "slot {index} out of range {}", self.capacity);
+        assert!(
+            index < self.capacity,
+            "slot {index} out of range {}",
+            self.capacity
+        );
         self.write(index, 0.0, f64::INFINITY);
     }
 
@@ -82,7 +93,11 @@ impl SumTree {
         if total <= 0.0 {
             return None;
         }
-        let mut mass = if mass.is_finite() { mass.clamp(0.0, total) } else { 0.0 };
+        let mut mass = if mass.is_finite() {
+            mass.clamp(0.0, total)
+        } else {
+            0.0
+        };
         let mut node = 1;
         while node < self.leaves {
             let left = 2 * node;

@@ -73,13 +73,19 @@ impl TableConfig {
             return err("max_bytes", "must be at least 1".into());
         }
         if !(self.alpha.is_finite() && self.alpha >= 0.0) {
-            return err("alpha", format!("must be a non-negative number, got {}", self.alpha));
+            return err(
+                "alpha",
+                format!("must be a non-negative number, got {}", self.alpha),
+            );
         }
         if !(self.beta.is_finite() && (0.0..=1.0).contains(&self.beta)) {
             return err("beta", format!("must be within [0, 1], got {}", self.beta));
         }
         if self.shape.height == 0 || self.shape.width == 0 || self.shape.rotations == 0 {
-            return err("shape", "height, width and rotations must be at least 1".into());
+            return err(
+                "shape",
+                "height, width and rotations must be at least 1".into(),
+            );
         }
         self.rate_limiter.validate(&self.name)
     }
@@ -225,14 +231,19 @@ pub struct Table {
 }
 
 fn now_ms() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
 }
 
 fn check_priority(field: String, priority: f64) -> Result<(), InvalidField> {
     if priority.is_finite() && priority >= 0.0 {
         Ok(())
     } else {
-        Err(InvalidField::new(field, format!("must be finite and >= 0, got {priority}")))
+        Err(InvalidField::new(
+            field,
+            format!("must be finite and >= 0, got {priority}"),
+        ))
     }
 }
 
@@ -241,7 +252,11 @@ impl Table {
     pub fn new(config: TableConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         let state = Self::empty_state(&config);
-        Ok(Self { config, state: Mutex::new(state), changed: Condvar::new() })
+        Ok(Self {
+            config,
+            state: Mutex::new(state),
+            changed: Condvar::new(),
+        })
     }
 
     fn empty_state(config: &TableConfig) -> State {
@@ -276,7 +291,9 @@ impl Table {
     fn lock(&self) -> MutexGuard<'_, State> {
         // A panic while holding the lock cannot leave the state half-updated in a way that
         // matters more than losing the table, so keep serving.
-        self.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+        self.state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// Waits until `ready` holds, at most `timeout`, accounting the wait.
@@ -355,7 +372,9 @@ impl Table {
         while state.items.len() >= self.config.capacity
             || state.bytes + bytes > self.config.max_bytes
         {
-            let Some((&oldest, _)) = state.items.first_key_value() else { break };
+            let Some((&oldest, _)) = state.items.first_key_value() else {
+                break;
+            };
             self.remove_item(&mut state, oldest);
         }
         let key = state.next_key;
@@ -369,8 +388,21 @@ impl Table {
         state.bytes += bytes;
         state.inserts += 1;
         state.limiter.counters.inserts += 1;
-        let info = ItemInfo { key, priority, times_sampled: 0, inserted_at_ms: now_ms(), bytes };
-        state.items.insert(key, Item { info, slot, transition: Arc::new(transition) });
+        let info = ItemInfo {
+            key,
+            priority,
+            times_sampled: 0,
+            inserted_at_ms: now_ms(),
+            bytes,
+        };
+        state.items.insert(
+            key,
+            Item {
+                info,
+                slot,
+                transition: Arc::new(transition),
+            },
+        );
         drop(state);
         self.changed.notify_all();
         Ok(key)
@@ -390,7 +422,11 @@ impl Table {
 
     /// Draws `batch_size` items (with replacement) in proportion to priority^α, waiting up
     /// to `timeout` for the rate limiter.
-    pub fn sample(&self, batch_size: usize, timeout: Duration) -> Result<Vec<SampledItem>, ReplayError> {
+    pub fn sample(
+        &self,
+        batch_size: usize,
+        timeout: Duration,
+    ) -> Result<Vec<SampledItem>, ReplayError> {
         if batch_size == 0 {
             return Err(InvalidField::new("batch_size", "must be at least 1").into());
         }
@@ -413,23 +449,38 @@ impl Table {
                 let u: f64 = state.rng.random();
                 let mass = (k as f64 + u) / batch_size as f64 * total;
                 let slot = state.tree.find(mass).unwrap_or_default();
-                let Some(key) = state.slot_keys[slot] else { break };
+                let Some(key) = state.slot_keys[slot] else {
+                    break;
+                };
                 (key, state.tree.get(slot) / total)
             } else {
                 // Every priority is 0: uniform.
                 let i = state.rng.random_range(0..size);
-                let Some((&key, _)) = state.items.iter().nth(i) else { break };
+                let Some((&key, _)) = state.items.iter().nth(i) else {
+                    break;
+                };
                 (key, 1.0 / size as f64)
             };
-            let min_probability = state.tree.min().filter(|_| total > 0.0).map_or(probability, |m| m / total);
+            let min_probability = state
+                .tree
+                .min()
+                .filter(|_| total > 0.0)
+                .map_or(probability, |m| m / total);
             let weight = if self.config.beta == 0.0 {
                 1.0
             } else {
                 (min_probability / probability).powf(self.config.beta)
             };
-            let Some(item) = state.items.get_mut(&key) else { break };
+            let Some(item) = state.items.get_mut(&key) else {
+                break;
+            };
             item.info.times_sampled += 1;
-            batch.push(SampledItem { info: item.info, transition: Arc::clone(&item.transition), probability, weight });
+            batch.push(SampledItem {
+                info: item.info,
+                transition: Arc::clone(&item.transition),
+                probability,
+                weight,
+            });
             let max = self.config.max_times_sampled;
             if max > 0 && item.info.times_sampled >= max {
                 // Out of the draw for the rest of the batch, removed after it.
@@ -514,7 +565,12 @@ impl Table {
     /// `(lower, upper, count)`.
     pub fn histogram(&self, bins: usize) -> Vec<(f64, f64, u64)> {
         let bins = bins.max(1);
-        let priorities: Vec<f64> = self.lock().items.values().map(|i| i.info.priority).collect();
+        let priorities: Vec<f64> = self
+            .lock()
+            .items
+            .values()
+            .map(|i| i.info.priority)
+            .collect();
         let max = priorities.iter().copied().fold(0.0, f64::max);
         let width = if max > 0.0 { max / bins as f64 } else { 1.0 };
         let mut counts = vec![0u64; bins];
@@ -535,7 +591,10 @@ impl Table {
             .items
             .get(&key)
             .map(|item| (item.info, Arc::clone(&item.transition)))
-            .ok_or_else(|| ReplayError::UnknownKey { table: self.config.name.clone(), key })
+            .ok_or_else(|| ReplayError::UnknownKey {
+                table: self.config.name.clone(),
+                key,
+            })
     }
 
     /// Removes every item and zeroes the counters.
@@ -558,7 +617,11 @@ impl Table {
             samples: state.samples,
             evictions: state.evictions,
             limiter: state.limiter.counters,
-            items: state.items.values().map(|i| (i.info, Arc::clone(&i.transition))).collect(),
+            items: state
+                .items
+                .values()
+                .map(|i| (i.info, Arc::clone(&i.transition)))
+                .collect(),
         }
     }
 
@@ -571,7 +634,9 @@ impl Table {
         state.closed = closed;
         let skip = snapshot.items.len().saturating_sub(self.config.capacity);
         for (info, transition) in snapshot.items.into_iter().skip(skip) {
-            let Some(slot) = state.free_slots.pop() else { break };
+            let Some(slot) = state.free_slots.pop() else {
+                break;
+            };
             state.slot_keys[slot] = Some(info.key);
             let exhausted = self.config.max_times_sampled > 0
                 && info.times_sampled >= self.config.max_times_sampled;
@@ -580,7 +645,14 @@ impl Table {
             }
             state.max_priority = state.max_priority.max(info.priority);
             state.bytes += info.bytes;
-            state.items.insert(info.key, Item { info, slot, transition });
+            state.items.insert(
+                info.key,
+                Item {
+                    info,
+                    slot,
+                    transition,
+                },
+            );
         }
         state.next_key = snapshot.next_key;
         state.inserts = snapshot.inserts;

@@ -27,7 +27,11 @@ pub struct TransitionShape {
 
 impl Default for TransitionShape {
     fn default() -> Self {
-        Self { height: 224, width: 224, rotations: 19 }
+        Self {
+            height: 224,
+            width: 224,
+            rotations: 19,
+        }
     }
 }
 
@@ -99,7 +103,10 @@ impl Observation {
             if len == want {
                 Ok(())
             } else {
-                Err(InvalidField::new(field, format!("has {len} values, expected {want} for {height}x{width}")))
+                Err(InvalidField::new(
+                    field,
+                    format!("has {len} values, expected {want} for {height}x{width}"),
+                ))
             }
         };
         expect("rgb", rgb.len(), 3 * n)?;
@@ -107,10 +114,21 @@ impl Observation {
         expect("similarity", similarity.len(), n)?;
         expect("fixture", fixture.len(), n)?;
         expect("occupancy", occupancy.len(), n)?;
-        let depth: Vec<u8> = depth_m.iter().flat_map(|&d| half::f16::from_f32(d).to_le_bytes()).collect();
-        let unit = |v: &[f32]| -> Bytes { v.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8).collect() };
+        let depth: Vec<u8> = depth_m
+            .iter()
+            .flat_map(|&d| half::f16::from_f32(d).to_le_bytes())
+            .collect();
+        let unit = |v: &[f32]| -> Bytes {
+            v.iter()
+                .map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect()
+        };
         let mut packed = vec![0u8; n.div_ceil(8)];
-        for (i, _) in occupancy.iter().enumerate().filter(|(_, occupied)| **occupied) {
+        for (i, _) in occupancy
+            .iter()
+            .enumerate()
+            .filter(|(_, occupied)| **occupied)
+        {
             packed[i / 8] |= 1 << (i % 8);
         }
         Ok(Self {
@@ -139,20 +157,33 @@ impl Observation {
 
     /// Whether pixel `i` is occupied.
     pub fn occupied(&self, i: usize) -> bool {
-        self.occupancy.get(i / 8).is_some_and(|b| b & (1 << (i % 8)) != 0)
+        self.occupancy
+            .get(i / 8)
+            .is_some_and(|b| b & (1 << (i % 8)) != 0)
     }
 
     /// Bytes held by the payloads.
     pub fn payload_bytes(&self) -> usize {
-        self.rgb.len() + self.depth_f16.len() + self.similarity.len() + self.fixture.len() + self.occupancy.len()
+        self.rgb.len()
+            + self.depth_f16.len()
+            + self.similarity.len()
+            + self.fixture.len()
+            + self.occupancy.len()
     }
 
-    fn from_proto(field: &str, o: Option<pb::Observation>, shape: &TransitionShape) -> Result<Self, InvalidField> {
+    fn from_proto(
+        field: &str,
+        o: Option<pb::Observation>,
+        shape: &TransitionShape,
+    ) -> Result<Self, InvalidField> {
         let o = o.ok_or_else(|| InvalidField::new(field, "is missing"))?;
         if o.height != shape.height || o.width != shape.width {
             return Err(InvalidField::new(
                 format!("{field}.height/width"),
-                format!("is {}x{}, the table expects {}x{}", o.height, o.width, shape.height, shape.width),
+                format!(
+                    "is {}x{}, the table expects {}x{}",
+                    o.height, o.width, shape.height, shape.width
+                ),
             ));
         }
         let n = o.height as usize * o.width as usize;
@@ -166,7 +197,10 @@ impl Observation {
             if len != want {
                 return Err(InvalidField::new(
                     format!("{field}.{name}"),
-                    format!("has {len} bytes, expected {want} for {}x{}", o.height, o.width),
+                    format!(
+                        "has {len} bytes, expected {want} for {}x{}",
+                        o.height, o.width
+                    ),
                 ));
             }
         }
@@ -175,7 +209,10 @@ impl Observation {
             .chunks_exact(2)
             .position(|b| !half::f16::from_le_bytes([b[0], b[1]]).is_finite())
         {
-            return Err(InvalidField::new(format!("{field}.depth_f16"), format!("pixel {i} is not finite")));
+            return Err(InvalidField::new(
+                format!("{field}.depth_f16"),
+                format!("pixel {i} is not finite"),
+            ));
         }
         Ok(Self {
             height: o.height,
@@ -204,29 +241,49 @@ impl Observation {
 impl Transition {
     /// Validates a wire transition against `shape` and takes its buffers without copying.
     /// Errors name the field, with `field` as the path prefix (e.g. `transition`).
-    pub fn from_proto(field: &str, t: Option<pb::Transition>, shape: &TransitionShape) -> Result<Self, InvalidField> {
+    pub fn from_proto(
+        field: &str,
+        t: Option<pb::Transition>,
+        shape: &TransitionShape,
+    ) -> Result<Self, InvalidField> {
         let t = t.ok_or_else(|| InvalidField::new(field, "is missing"))?;
         if !t.reward.is_finite() {
-            return Err(InvalidField::new(format!("{field}.reward"), format!("must be finite, got {}", t.reward)));
+            return Err(InvalidField::new(
+                format!("{field}.reward"),
+                format!("must be finite, got {}", t.reward),
+            ));
         }
-        let a = t.action.ok_or_else(|| InvalidField::new(format!("{field}.action"), "is missing"))?;
+        let a = t
+            .action
+            .ok_or_else(|| InvalidField::new(format!("{field}.action"), "is missing"))?;
         if a.row >= shape.height || a.col >= shape.width {
             return Err(InvalidField::new(
                 format!("{field}.action"),
-                format!("pixel ({}, {}) lies outside the {}x{} grid", a.row, a.col, shape.height, shape.width),
+                format!(
+                    "pixel ({}, {}) lies outside the {}x{} grid",
+                    a.row, a.col, shape.height, shape.width
+                ),
             ));
         }
         if a.rotation >= shape.rotations {
             return Err(InvalidField::new(
                 format!("{field}.action.rotation"),
-                format!("index {} is out of range for {} rotations", a.rotation, shape.rotations),
+                format!(
+                    "index {} is out of range for {} rotations",
+                    a.rotation, shape.rotations
+                ),
             ));
         }
         let state = Observation::from_proto(&format!("{field}.state"), t.state, shape)?;
-        let next_state = Observation::from_proto(&format!("{field}.next_state"), t.next_state, shape)?;
+        let next_state =
+            Observation::from_proto(&format!("{field}.next_state"), t.next_state, shape)?;
         Ok(Self {
             state,
-            action: GridAction { row: a.row, col: a.col, rotation: a.rotation },
+            action: GridAction {
+                row: a.row,
+                col: a.col,
+                rotation: a.rotation,
+            },
             reward: t.reward,
             next_state,
             terminal: t.terminal,
@@ -240,7 +297,11 @@ impl Transition {
     pub fn to_proto(&self) -> pb::Transition {
         pb::Transition {
             state: Some(self.state.to_proto()),
-            action: Some(pb::Action { row: self.action.row, col: self.action.col, rotation: self.action.rotation }),
+            action: Some(pb::Action {
+                row: self.action.row,
+                col: self.action.col,
+                rotation: self.action.rotation,
+            }),
             reward: self.reward,
             next_state: Some(self.next_state.to_proto()),
             terminal: self.terminal,
@@ -252,7 +313,8 @@ impl Transition {
 
     /// Bytes this transition occupies in memory (payloads plus bookkeeping).
     pub fn memory_bytes(&self) -> u64 {
-        (self.state.payload_bytes() + self.next_state.payload_bytes() + self.actor.len() + 64) as u64
+        (self.state.payload_bytes() + self.next_state.payload_bytes() + self.actor.len() + 64)
+            as u64
     }
 }
 
@@ -273,7 +335,11 @@ mod tests {
     fn transition(h: u32, w: u32) -> pb::Transition {
         Transition {
             state: observation(h, w, 3),
-            action: GridAction { row: 1, col: 2, rotation: 3 },
+            action: GridAction {
+                row: 1,
+                col: 2,
+                rotation: 3,
+            },
             reward: 0.25,
             next_state: observation(h, w, 5),
             terminal: false,
@@ -284,14 +350,21 @@ mod tests {
         .to_proto()
     }
 
-    const SHAPE: TransitionShape = TransitionShape { height: 8, width: 6, rotations: 19 };
+    const SHAPE: TransitionShape = TransitionShape {
+        height: 8,
+        width: 6,
+        rotations: 19,
+    };
 
     #[test]
     fn encodes_and_round_trips_through_the_wire_type() {
         let o = observation(8, 6, 3);
         assert_eq!(o.occupancy.len(), 6);
         assert!(o.occupied(0) && !o.occupied(1) && o.occupied(3));
-        assert!((o.depth_m()[10] - 0.02).abs() < 1e-4, "f16 keeps millimetres");
+        assert!(
+            (o.depth_m()[10] - 0.02).abs() < 1e-4,
+            "f16 keeps millimetres"
+        );
         let wire = transition(8, 6);
         let t = Transition::from_proto("transition", Some(wire.clone()), &SHAPE).unwrap();
         assert_eq!(t.to_proto(), wire);
@@ -306,11 +379,20 @@ mod tests {
             assert_eq!(err.field, field, "{err}");
         };
         check(&|t| t.reward = f32::NAN, "transition.reward");
-        check(&|t| t.state.as_mut().unwrap().rgb = Bytes::from_static(b"abc"), "transition.state.rgb");
+        check(
+            &|t| t.state.as_mut().unwrap().rgb = Bytes::from_static(b"abc"),
+            "transition.state.rgb",
+        );
         check(&|t| t.next_state = None, "transition.next_state");
-        check(&|t| t.action.as_mut().unwrap().rotation = 19, "transition.action.rotation");
+        check(
+            &|t| t.action.as_mut().unwrap().rotation = 19,
+            "transition.action.rotation",
+        );
         check(&|t| t.action.as_mut().unwrap().row = 8, "transition.action");
-        check(&|t| t.state.as_mut().unwrap().height = 9, "transition.state.height/width");
+        check(
+            &|t| t.state.as_mut().unwrap().height = 9,
+            "transition.state.height/width",
+        );
         check(
             &|t| {
                 let mut d = t.state.as_ref().unwrap().depth_f16.to_vec();
@@ -319,6 +401,11 @@ mod tests {
             },
             "transition.state.depth_f16",
         );
-        assert_eq!(Transition::from_proto("transition", None, &SHAPE).unwrap_err().field, "transition");
+        assert_eq!(
+            Transition::from_proto("transition", None, &SHAPE)
+                .unwrap_err()
+                .field,
+            "transition"
+        );
     }
 }

@@ -8,7 +8,9 @@ use std::sync::Arc;
 
 use common::{table_config, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::{Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServerHandle, ReplayStore, TableConfig};
+use fa_ddqn_replay::{
+    Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServerHandle, ReplayStore, TableConfig,
+};
 use pb::replay_client::ReplayClient;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
@@ -24,7 +26,11 @@ struct TestServer {
 }
 
 impl TestServer {
-    async fn start(config: ReplayConfig, checkpoints: Option<&std::path::Path>, restore: bool) -> Self {
+    async fn start(
+        config: ReplayConfig,
+        checkpoints: Option<&std::path::Path>,
+        restore: bool,
+    ) -> Self {
         let store = Arc::new(ReplayStore::new(&config).unwrap());
         let checkpointer = checkpoints.map(|dir| Checkpointer::new(dir, config.keep_checkpoints));
         if restore {
@@ -33,7 +39,11 @@ impl TestServer {
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (stop, stopped) = oneshot::channel::<()>();
-        let handle = ReplayServerHandle { store: Arc::clone(&store), config, checkpointer };
+        let handle = ReplayServerHandle {
+            store: Arc::clone(&store),
+            config,
+            checkpointer,
+        };
         let task = tokio::spawn(async move {
             handle
                 .serve(listener, async {
@@ -42,11 +52,18 @@ impl TestServer {
                 .await
                 .unwrap();
         });
-        Self { addr, stop: Some(stop), task }
+        Self {
+            addr,
+            stop: Some(stop),
+            task,
+        }
     }
 
     async fn client(&self) -> ReplayClient<Channel> {
-        ReplayClient::connect(format!("http://{}", self.addr)).await.unwrap().max_decoding_message_size(64 << 20)
+        ReplayClient::connect(format!("http://{}", self.addr))
+            .await
+            .unwrap()
+            .max_decoding_message_size(64 << 20)
     }
 
     async fn stop(mut self) {
@@ -58,15 +75,31 @@ impl TestServer {
 }
 
 fn config(tables: Vec<TableConfig>) -> ReplayConfig {
-    ReplayConfig { tables, checkpoint_interval_s: 0, insert_timeout_ms: 200, ..ReplayConfig::default() }
+    ReplayConfig {
+        tables,
+        checkpoint_interval_s: 0,
+        insert_timeout_ms: 200,
+        ..ReplayConfig::default()
+    }
 }
 
 fn insert_request(id: u32, priority: f64) -> pb::InsertRequest {
-    pb::InsertRequest { table: String::new(), transition: Some(wire_transition(id)), priority }
+    pb::InsertRequest {
+        table: String::new(),
+        transition: Some(wire_transition(id)),
+        priority,
+    }
 }
 
-async fn insert_all(client: &mut ReplayClient<Channel>, requests: Vec<pb::InsertRequest>) -> Vec<Result<pb::InsertResponse, tonic::Status>> {
-    let mut acks = client.insert(tokio_stream::iter(requests)).await.unwrap().into_inner();
+async fn insert_all(
+    client: &mut ReplayClient<Channel>,
+    requests: Vec<pb::InsertRequest>,
+) -> Vec<Result<pb::InsertResponse, tonic::Status>> {
+    let mut acks = client
+        .insert(tokio_stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
     let mut out = Vec::new();
     while let Some(ack) = acks.next().await {
         out.push(ack);
@@ -75,20 +108,41 @@ async fn insert_all(client: &mut ReplayClient<Channel>, requests: Vec<pb::Insert
 }
 
 async fn size(client: &mut ReplayClient<Channel>) -> u64 {
-    client.info(pb::InfoRequest::default()).await.unwrap().into_inner().tables[0].size
+    client
+        .info(pb::InfoRequest::default())
+        .await
+        .unwrap()
+        .into_inner()
+        .tables[0]
+        .size
 }
 
 #[tokio::test]
 async fn insert_sample_update_round_trip() {
     let server = TestServer::start(config(vec![table_config(100)]), None, false).await;
     let mut client = server.client().await;
-    let acks = insert_all(&mut client, (0..10).map(|i| insert_request(i, 1.0 + f64::from(i))).collect()).await;
+    let acks = insert_all(
+        &mut client,
+        (0..10)
+            .map(|i| insert_request(i, 1.0 + f64::from(i)))
+            .collect(),
+    )
+    .await;
     let keys: Vec<u64> = acks.iter().map(|a| a.as_ref().unwrap().key).collect();
-    assert_eq!(acks.iter().map(|a| a.as_ref().unwrap().sequence).collect::<Vec<_>>(), (0..10).collect::<Vec<u64>>());
+    assert_eq!(
+        acks.iter()
+            .map(|a| a.as_ref().unwrap().sequence)
+            .collect::<Vec<_>>(),
+        (0..10).collect::<Vec<u64>>()
+    );
     assert_eq!(keys, (1..=10).collect::<Vec<u64>>());
 
     let batch = client
-        .sample(pb::SampleRequest { table: String::new(), batch_size: 4, timeout_ms: 1000 })
+        .sample(pb::SampleRequest {
+            table: String::new(),
+            batch_size: 4,
+            timeout_ms: 1000,
+        })
         .await
         .unwrap()
         .into_inner();
@@ -96,30 +150,67 @@ async fn insert_sample_update_round_trip() {
     for item in &batch.items {
         let key = item.info.as_ref().unwrap().key;
         let id = (key - 1) as u32;
-        assert_eq!(item.transition.as_ref().unwrap(), &wire_transition(id), "the data comes back intact");
+        assert_eq!(
+            item.transition.as_ref().unwrap(),
+            &wire_transition(id),
+            "the data comes back intact"
+        );
         assert!(item.probability > 0.0 && item.weight > 0.0 && item.weight <= 1.0);
     }
 
-    let updates = vec![pb::PriorityUpdate { key: keys[0], priority: 50.0 }, pb::PriorityUpdate { key: 12345, priority: 1.0 }];
+    let updates = vec![
+        pb::PriorityUpdate {
+            key: keys[0],
+            priority: 50.0,
+        },
+        pb::PriorityUpdate {
+            key: 12345,
+            priority: 1.0,
+        },
+    ];
     let report = client
-        .update_priorities(pb::UpdatePrioritiesRequest { table: String::new(), updates })
+        .update_priorities(pb::UpdatePrioritiesRequest {
+            table: String::new(),
+            updates,
+        })
         .await
         .unwrap()
         .into_inner();
     assert_eq!((report.updated, report.unknown_keys), (1, vec![12345]));
 
     let top = client
-        .list_items(pb::ListItemsRequest { table: String::new(), order: pb::list_items_request::Order::Priority as i32, limit: 1 })
+        .list_items(pb::ListItemsRequest {
+            table: String::new(),
+            order: pb::list_items_request::Order::Priority as i32,
+            limit: 1,
+        })
         .await
         .unwrap()
         .into_inner();
     assert_eq!(top.items[0].key, keys[0]);
-    let info = client.info(pb::InfoRequest::default()).await.unwrap().into_inner();
+    let info = client
+        .info(pb::InfoRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
     let table = &info.tables[0];
     assert_eq!((table.size, table.inserts, table.samples), (10, 10, 4));
-    let item = client.get_item(pb::GetItemRequest { table: String::new(), key: keys[3] }).await.unwrap().into_inner();
+    let item = client
+        .get_item(pb::GetItemRequest {
+            table: String::new(),
+            key: keys[3],
+        })
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(item.transition.unwrap(), wire_transition(3));
-    let missing = client.get_item(pb::GetItemRequest { table: String::new(), key: 999 }).await.unwrap_err();
+    let missing = client
+        .get_item(pb::GetItemRequest {
+            table: String::new(),
+            key: 999,
+        })
+        .await
+        .unwrap_err();
     assert_eq!(missing.code(), Code::NotFound);
     server.stop().await;
 }
@@ -130,7 +221,15 @@ async fn bad_input_gets_precise_codes_and_loses_nothing() {
     cfg.max_message_bytes = 64 << 10;
     let server = TestServer::start(cfg, None, false).await;
     let mut client = server.client().await;
-    assert!(insert_all(&mut client, vec![insert_request(0, 1.0), insert_request(1, 1.0)]).await.iter().all(Result::is_ok));
+    assert!(
+        insert_all(
+            &mut client,
+            vec![insert_request(0, 1.0), insert_request(1, 1.0)]
+        )
+        .await
+        .iter()
+        .all(Result::is_ok)
+    );
 
     let check = |acks: Vec<Result<pb::InsertResponse, tonic::Status>>, code: Code, needle: &str| {
         let status = acks.into_iter().find_map(Result::err).expect("an error");
@@ -139,17 +238,44 @@ async fn bad_input_gets_precise_codes_and_loses_nothing() {
     };
     let mut nan = insert_request(2, 1.0);
     nan.transition.as_mut().unwrap().reward = f32::NAN;
-    check(insert_all(&mut client, vec![insert_request(3, 1.0), nan]).await, Code::InvalidArgument, "transition.reward");
-    check(insert_all(&mut client, vec![insert_request(4, f64::NAN)]).await, Code::InvalidArgument, "priority");
+    check(
+        insert_all(&mut client, vec![insert_request(3, 1.0), nan]).await,
+        Code::InvalidArgument,
+        "transition.reward",
+    );
+    check(
+        insert_all(&mut client, vec![insert_request(4, f64::NAN)]).await,
+        Code::InvalidArgument,
+        "priority",
+    );
     let mut shape = insert_request(5, 1.0);
-    shape.transition.as_mut().unwrap().state.as_mut().unwrap().rgb = bytes::Bytes::from_static(b"xyz");
-    check(insert_all(&mut client, vec![shape]).await, Code::InvalidArgument, "transition.state.rgb");
+    shape
+        .transition
+        .as_mut()
+        .unwrap()
+        .state
+        .as_mut()
+        .unwrap()
+        .rgb = bytes::Bytes::from_static(b"xyz");
+    check(
+        insert_all(&mut client, vec![shape]).await,
+        Code::InvalidArgument,
+        "transition.state.rgb",
+    );
     let mut empty = insert_request(6, 1.0);
     empty.transition = None;
-    check(insert_all(&mut client, vec![empty]).await, Code::InvalidArgument, "transition");
+    check(
+        insert_all(&mut client, vec![empty]).await,
+        Code::InvalidArgument,
+        "transition",
+    );
     let mut unknown = insert_request(7, 1.0);
     unknown.table = "nope".into();
-    check(insert_all(&mut client, vec![unknown]).await, Code::InvalidArgument, "table");
+    check(
+        insert_all(&mut client, vec![unknown]).await,
+        Code::InvalidArgument,
+        "table",
+    );
 
     // Over the 64 KiB message limit.
     let mut big = insert_request(8, 1.0);
@@ -164,13 +290,27 @@ async fn bad_input_gets_precise_codes_and_loses_nothing() {
     let err = client
         .update_priorities(pb::UpdatePrioritiesRequest {
             table: String::new(),
-            updates: vec![pb::PriorityUpdate { key: 1, priority: f64::INFINITY }],
+            updates: vec![pb::PriorityUpdate {
+                key: 1,
+                priority: f64::INFINITY,
+            }],
         })
         .await
         .unwrap_err();
     assert_eq!(err.code(), Code::InvalidArgument);
-    assert!(err.message().contains("updates[0].priority"), "{}", err.message());
-    let err = client.sample(pb::SampleRequest { table: String::new(), batch_size: 0, timeout_ms: 0 }).await.unwrap_err();
+    assert!(
+        err.message().contains("updates[0].priority"),
+        "{}",
+        err.message()
+    );
+    let err = client
+        .sample(pb::SampleRequest {
+            table: String::new(),
+            batch_size: 0,
+            timeout_ms: 0,
+        })
+        .await
+        .unwrap_err();
     assert_eq!(err.code(), Code::InvalidArgument);
 
     // Two good items, plus item 3 acknowledged before the NaN in its stream: nothing lost,
@@ -185,7 +325,11 @@ async fn a_client_that_disappears_mid_stream_keeps_what_was_acknowledged() {
     let server = TestServer::start(config(vec![table_config(100)]), None, false).await;
     let mut client = server.client().await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut acks = client.insert(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let mut acks = client
+        .insert(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
     for i in 0..3 {
         tx.send(insert_request(i, 1.0)).await.unwrap();
         acks.next().await.unwrap().unwrap();
@@ -201,21 +345,52 @@ async fn a_client_that_disappears_mid_stream_keeps_what_was_acknowledged() {
 #[tokio::test]
 async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
     let table = TableConfig {
-        rate_limiter: RateLimiterConfig { min_size_to_sample: 3, samples_per_insert: None, error_buffer: 0.0 },
+        rate_limiter: RateLimiterConfig {
+            min_size_to_sample: 3,
+            samples_per_insert: None,
+            error_buffer: 0.0,
+        },
         ..table_config(100)
     };
     let server = TestServer::start(config(vec![table]), None, false).await;
     let mut client = server.client().await;
-    insert_all(&mut client, vec![insert_request(0, 1.0), insert_request(1, 1.0)]).await;
-    let timed_out = client.sample(pb::SampleRequest { table: String::new(), batch_size: 1, timeout_ms: 50 }).await.unwrap_err();
+    insert_all(
+        &mut client,
+        vec![insert_request(0, 1.0), insert_request(1, 1.0)],
+    )
+    .await;
+    let timed_out = client
+        .sample(pb::SampleRequest {
+            table: String::new(),
+            batch_size: 1,
+            timeout_ms: 50,
+        })
+        .await
+        .unwrap_err();
     assert_eq!(timed_out.code(), Code::DeadlineExceeded);
     let mut sampler = server.client().await;
     let pending = tokio::spawn(async move {
-        sampler.sample(pb::SampleRequest { table: String::new(), batch_size: 2, timeout_ms: 30_000 }).await
+        sampler
+            .sample(pb::SampleRequest {
+                table: String::new(),
+                batch_size: 2,
+                timeout_ms: 30_000,
+            })
+            .await
     });
     loop {
-        let info = client.info(pb::InfoRequest::default()).await.unwrap().into_inner();
-        if info.tables[0].rate_limiter.as_ref().unwrap().blocked_samples == 1 {
+        let info = client
+            .info(pb::InfoRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        if info.tables[0]
+            .rate_limiter
+            .as_ref()
+            .unwrap()
+            .blocked_samples
+            == 1
+        {
             break;
         }
         tokio::task::yield_now().await;
@@ -223,8 +398,12 @@ async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
     insert_all(&mut client, vec![insert_request(2, 1.0)]).await;
     let batch = pending.await.unwrap().unwrap().into_inner();
     assert_eq!(batch.items.len(), 2);
-    let info = client.info(pb::InfoRequest::default()).await.unwrap().into_inner();
-    let limiter = info.tables[0].rate_limiter.clone().unwrap();
+    let info = client
+        .info(pb::InfoRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
+    let limiter = info.tables[0].rate_limiter.unwrap();
     assert_eq!(limiter.sample_timeouts, 1);
     assert!(limiter.sample_wait_seconds > 0.0);
     server.stop().await;
@@ -234,48 +413,114 @@ async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
 async fn checkpoints_round_trip_and_a_corrupt_one_is_refused_for_the_last_good_one() {
     let dir = tempfile::tempdir().unwrap();
     let table = TableConfig {
-        rate_limiter: RateLimiterConfig { min_size_to_sample: 1, samples_per_insert: Some(1.0), error_buffer: 100.0 },
+        rate_limiter: RateLimiterConfig {
+            min_size_to_sample: 1,
+            samples_per_insert: Some(1.0),
+            error_buffer: 100.0,
+        },
         ..table_config(100)
     };
     let server = TestServer::start(config(vec![table.clone()]), Some(dir.path()), false).await;
     let mut client = server.client().await;
-    insert_all(&mut client, (0..6).map(|i| insert_request(i, f64::from(i) + 0.5)).collect()).await;
-    client.sample(pb::SampleRequest { table: String::new(), batch_size: 3, timeout_ms: 0 }).await.unwrap();
-    let first = client.checkpoint(pb::CheckpointRequest {}).await.unwrap().into_inner();
+    insert_all(
+        &mut client,
+        (0..6)
+            .map(|i| insert_request(i, f64::from(i) + 0.5))
+            .collect(),
+    )
+    .await;
+    client
+        .sample(pb::SampleRequest {
+            table: String::new(),
+            batch_size: 3,
+            timeout_ms: 0,
+        })
+        .await
+        .unwrap();
+    let first = client
+        .checkpoint(pb::CheckpointRequest {})
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(first.items, 6);
-    let before = client.info(pb::InfoRequest::default()).await.unwrap().into_inner();
+    let before = client
+        .info(pb::InfoRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
     let listed = client
-        .list_items(pb::ListItemsRequest { table: String::new(), order: 0, limit: 100 })
+        .list_items(pb::ListItemsRequest {
+            table: String::new(),
+            order: 0,
+            limit: 100,
+        })
         .await
         .unwrap()
         .into_inner();
     insert_all(&mut client, vec![insert_request(6, 1.0)]).await;
-    let second = client.checkpoint(pb::CheckpointRequest {}).await.unwrap().into_inner();
+    let second = client
+        .checkpoint(pb::CheckpointRequest {})
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(second.items, 7);
     server.stop().await; // writes a third, final checkpoint
 
     // Damage the newest checkpoint: the restore names the file and uses the previous one.
-    let mut dirs: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut dirs: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     dirs.sort();
     let newest = dirs.last().unwrap().join("transitions.items");
     let len = std::fs::metadata(&newest).unwrap().len();
-    std::fs::OpenOptions::new().write(true).open(&newest).unwrap().set_len(len / 2).unwrap();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&newest)
+        .unwrap()
+        .set_len(len / 2)
+        .unwrap();
     let store = ReplayStore::new(&config(vec![table.clone()])).unwrap();
     let report = Checkpointer::restore(&store, dir.path()).unwrap();
     assert_eq!(report.refused.len(), 1);
-    assert!(report.refused[0].to_string().contains(&newest.display().to_string()), "{}", report.refused[0]);
+    assert!(
+        report.refused[0]
+            .to_string()
+            .contains(&newest.display().to_string()),
+        "{}",
+        report.refused[0]
+    );
     assert_eq!(report.path.display().to_string(), second.path);
     assert_eq!(report.items, 7);
 
     // The first checkpoint restores items, priorities and counters exactly.
-    let server = TestServer::start(config(vec![table]), Some(std::path::Path::new(&first.path)), true).await;
+    let server = TestServer::start(
+        config(vec![table]),
+        Some(std::path::Path::new(&first.path)),
+        true,
+    )
+    .await;
     let mut client = server.client().await;
-    let after = client.info(pb::InfoRequest::default()).await.unwrap().into_inner();
+    let after = client
+        .info(pb::InfoRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
     let (a, b) = (&before.tables[0], &after.tables[0]);
-    assert_eq!((a.size, a.inserts, a.samples, a.evictions), (b.size, b.inserts, b.samples, b.evictions));
-    assert_eq!(a.rate_limiter.as_ref().unwrap().diff, b.rate_limiter.as_ref().unwrap().diff);
+    assert_eq!(
+        (a.size, a.inserts, a.samples, a.evictions),
+        (b.size, b.inserts, b.samples, b.evictions)
+    );
+    assert_eq!(
+        a.rate_limiter.as_ref().unwrap().diff,
+        b.rate_limiter.as_ref().unwrap().diff
+    );
     let relisted = client
-        .list_items(pb::ListItemsRequest { table: String::new(), order: 0, limit: 100 })
+        .list_items(pb::ListItemsRequest {
+            table: String::new(),
+            order: 0,
+            limit: 100,
+        })
         .await
         .unwrap()
         .into_inner();
@@ -285,46 +530,73 @@ async fn checkpoints_round_trip_and_a_corrupt_one_is_refused_for_the_last_good_o
 
 #[tokio::test]
 async fn health_and_reflection_v1_and_v1alpha_answer() {
-    use tonic_health::pb::health_client::HealthClient;
     use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_client::HealthClient;
     let server = TestServer::start(config(vec![table_config(10)]), None, false).await;
-    let channel = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let channel = Channel::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
     let mut health = HealthClient::new(channel.clone());
     let status = health
-        .check(HealthCheckRequest { service: "fa_ddqn.replay.v1.Replay".into() })
+        .check(HealthCheckRequest {
+            service: "fa_ddqn.replay.v1.Replay".into(),
+        })
         .await
         .unwrap()
         .into_inner()
         .status;
-    assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    assert_eq!(
+        status,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
 
     use tonic_reflection::pb::v1 as r1;
     use tonic_reflection::pb::v1alpha as r1a;
     let mut v1 = r1::server_reflection_client::ServerReflectionClient::new(channel.clone());
     let request = r1::ServerReflectionRequest {
         host: String::new(),
-        message_request: Some(r1::server_reflection_request::MessageRequest::ListServices(String::new())),
+        message_request: Some(r1::server_reflection_request::MessageRequest::ListServices(
+            String::new(),
+        )),
     };
-    let mut responses = v1.server_reflection_info(tokio_stream::iter(vec![request])).await.unwrap().into_inner();
+    let mut responses = v1
+        .server_reflection_info(tokio_stream::iter(vec![request]))
+        .await
+        .unwrap()
+        .into_inner();
     let Some(r1::server_reflection_response::MessageResponse::ListServicesResponse(list)) =
         responses.next().await.unwrap().unwrap().message_response
     else {
         panic!("no service list");
     };
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    assert!(names.contains(&"fa_ddqn.replay.v1.Replay".to_owned()), "{names:?}");
+    assert!(
+        names.contains(&"fa_ddqn.replay.v1.Replay".to_owned()),
+        "{names:?}"
+    );
 
     let mut v1alpha = r1a::server_reflection_client::ServerReflectionClient::new(channel);
     let request = r1a::ServerReflectionRequest {
         host: String::new(),
-        message_request: Some(r1a::server_reflection_request::MessageRequest::FileContainingSymbol(
-            "fa_ddqn.replay.v1.Replay".into(),
-        )),
+        message_request: Some(
+            r1a::server_reflection_request::MessageRequest::FileContainingSymbol(
+                "fa_ddqn.replay.v1.Replay".into(),
+            ),
+        ),
     };
-    let mut responses = v1alpha.server_reflection_info(tokio_stream::iter(vec![request])).await.unwrap().into_inner();
+    let mut responses = v1alpha
+        .server_reflection_info(tokio_stream::iter(vec![request]))
+        .await
+        .unwrap()
+        .into_inner();
     let response = responses.next().await.unwrap().unwrap().message_response;
     assert!(
-        matches!(response, Some(r1a::server_reflection_response::MessageResponse::FileDescriptorResponse(_))),
+        matches!(
+            response,
+            Some(r1a::server_reflection_response::MessageResponse::FileDescriptorResponse(_))
+        ),
         "{response:?}"
     );
     server.stop().await;

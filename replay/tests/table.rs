@@ -58,24 +58,41 @@ proptest! {
 #[test]
 fn the_byte_budget_evicts_oldest_first() {
     let one = transition(0).memory_bytes();
-    let config = TableConfig { max_bytes: 3 * one + one / 2, ..table_config(100) };
+    let config = TableConfig {
+        max_bytes: 3 * one + one / 2,
+        ..table_config(100)
+    };
     let (table, keys) = filled(config, &[1.0; 5]);
-    let held: Vec<u64> = table.list(ItemOrder::Insertion, 10).iter().map(|i| i.key).collect();
+    let held: Vec<u64> = table
+        .list(ItemOrder::Insertion, 10)
+        .iter()
+        .map(|i| i.key)
+        .collect();
     assert_eq!(held, keys[2..].to_vec());
     assert!(table.info().bytes <= 3 * one + one / 2);
 }
 
 #[test]
 fn an_item_larger_than_the_budget_is_refused_and_nothing_is_lost() {
-    let config = TableConfig { max_bytes: 100, ..table_config(10) };
+    let config = TableConfig {
+        max_bytes: 100,
+        ..table_config(10)
+    };
     let table = Table::new(config).unwrap();
-    assert!(matches!(table.insert(transition(0), 1.0, NOW), Err(ReplayError::TooLarge { .. })));
+    assert!(matches!(
+        table.insert(transition(0), 1.0, NOW),
+        Err(ReplayError::TooLarge { .. })
+    ));
     assert_eq!(table.info().size, 0);
 }
 
 #[test]
 fn sampling_follows_priority_to_the_alpha_with_importance_weights() {
-    let config = TableConfig { alpha: 1.0, beta: 1.0, ..table_config(10) };
+    let config = TableConfig {
+        alpha: 1.0,
+        beta: 1.0,
+        ..table_config(10)
+    };
     let (table, keys) = filled(config, &[1.0, 2.0, 3.0, 4.0]);
     let mut counts = [0u64; 4];
     let draws = 40_000;
@@ -97,10 +114,17 @@ fn sampling_follows_priority_to_the_alpha_with_importance_weights() {
             (c as f64 - e).powi(2) / e
         })
         .sum();
-    assert!(chi2 < 16.27, "chi-square {chi2} (3 dof, 0.999 quantile 16.27), counts {counts:?}");
+    assert!(
+        chi2 < 16.27,
+        "chi-square {chi2} (3 dof, 0.999 quantile 16.27), counts {counts:?}"
+    );
     let info = table.info();
     assert_eq!(info.samples, draws as u64);
-    let sampled: u64 = table.list(ItemOrder::Insertion, 10).iter().map(|i| u64::from(i.times_sampled)).sum();
+    let sampled: u64 = table
+        .list(ItemOrder::Insertion, 10)
+        .iter()
+        .map(|i| u64::from(i.times_sampled))
+        .sum();
     assert_eq!(sampled, draws as u64);
 }
 
@@ -108,13 +132,21 @@ fn sampling_follows_priority_to_the_alpha_with_importance_weights() {
 fn priority_updates_report_unknown_keys_and_reject_nan_atomically() {
     let (table, keys) = filled(table_config(2), &[1.0, 1.0, 1.0]);
     // keys[0] was evicted.
-    let report = table.update_priorities(&[(keys[1], 5.0), (keys[0], 2.0), (999, 1.0)]).unwrap();
+    let report = table
+        .update_priorities(&[(keys[1], 5.0), (keys[0], 2.0), (999, 1.0)])
+        .unwrap();
     assert_eq!(report.updated, 1);
     assert_eq!(report.unknown_keys, vec![keys[0], 999]);
     let before = table.list(ItemOrder::Insertion, 10);
-    let err = table.update_priorities(&[(keys[2], 3.0), (keys[1], f64::NAN)]).unwrap_err();
+    let err = table
+        .update_priorities(&[(keys[2], 3.0), (keys[1], f64::NAN)])
+        .unwrap_err();
     assert!(err.to_string().contains("updates[1].priority"), "{err}");
-    assert_eq!(table.list(ItemOrder::Insertion, 10), before, "nothing changed");
+    assert_eq!(
+        table.list(ItemOrder::Insertion, 10),
+        before,
+        "nothing changed"
+    );
     assert!(table.insert(transition(9), f64::INFINITY, NOW).is_err());
     assert!(table.insert(transition(9), -1.0, NOW).is_err());
     assert_eq!(table.info().size, 2);
@@ -123,7 +155,11 @@ fn priority_updates_report_unknown_keys_and_reject_nan_atomically() {
 #[test]
 fn top_k_lists_by_priority_and_histogram_counts_everything() {
     let (table, keys) = filled(table_config(10), &[0.5, 9.0, 3.0, 7.0, 1.0]);
-    let top: Vec<u64> = table.list(ItemOrder::Priority, 2).iter().map(|i| i.key).collect();
+    let top: Vec<u64> = table
+        .list(ItemOrder::Priority, 2)
+        .iter()
+        .map(|i| i.key)
+        .collect();
     assert_eq!(top, vec![keys[1], keys[3]]);
     let bins = table.histogram(3);
     // Bins of width 3 over [0, 9]: {0.5, 1}, {3}, {7, 9}.
@@ -133,18 +169,32 @@ fn top_k_lists_by_priority_and_histogram_counts_everything() {
 
 #[test]
 fn items_leave_after_max_times_sampled() {
-    let config = TableConfig { max_times_sampled: 2, ..table_config(10) };
+    let config = TableConfig {
+        max_times_sampled: 2,
+        ..table_config(10)
+    };
     let (table, _) = filled(config, &[1.0, 1.0]);
     let drawn: usize = (0..2).map(|_| table.sample(2, NOW).unwrap().len()).sum();
     assert_eq!(drawn, 4);
-    assert_eq!(table.info().size, 0, "each item was sampled twice and removed");
-    assert!(matches!(table.sample(1, NOW), Err(ReplayError::RateLimited { .. })));
+    assert_eq!(
+        table.info().size,
+        0,
+        "each item was sampled twice and removed"
+    );
+    assert!(matches!(
+        table.sample(1, NOW),
+        Err(ReplayError::RateLimited { .. })
+    ));
 }
 
 #[test]
 fn the_rate_limiter_blocks_sampling_until_an_insert_releases_it() {
     let config = TableConfig {
-        rate_limiter: RateLimiterConfig { min_size_to_sample: 2, samples_per_insert: None, error_buffer: 0.0 },
+        rate_limiter: RateLimiterConfig {
+            min_size_to_sample: 2,
+            samples_per_insert: None,
+            error_buffer: 0.0,
+        },
         ..table_config(10)
     };
     let table = Arc::new(Table::new(config).unwrap());
@@ -168,13 +218,20 @@ fn the_rate_limiter_blocks_sampling_until_an_insert_releases_it() {
     assert_eq!(n, 1);
     let info = table.info();
     assert_eq!(info.waits.blocked_samples, 0);
-    assert!(info.waits.sample_wait > Duration::ZERO, "the wait is visible");
+    assert!(
+        info.waits.sample_wait > Duration::ZERO,
+        "the wait is visible"
+    );
 }
 
 #[test]
 fn a_blocked_call_times_out_visibly_and_insert_is_limited_by_the_ratio() {
     let config = TableConfig {
-        rate_limiter: RateLimiterConfig { min_size_to_sample: 1, samples_per_insert: Some(1.0), error_buffer: 2.0 },
+        rate_limiter: RateLimiterConfig {
+            min_size_to_sample: 1,
+            samples_per_insert: Some(1.0),
+            error_buffer: 2.0,
+        },
         ..table_config(10)
     };
     let table = Table::new(config).unwrap();
@@ -182,8 +239,19 @@ fn a_blocked_call_times_out_visibly_and_insert_is_limited_by_the_ratio() {
     for i in 0..3 {
         table.insert(transition(i), 1.0, NOW).unwrap();
     }
-    let err = table.insert(transition(3), 1.0, Duration::from_millis(20)).unwrap_err();
-    assert!(matches!(err, ReplayError::RateLimited { operation: "insert", .. }), "{err}");
+    let err = table
+        .insert(transition(3), 1.0, Duration::from_millis(20))
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ReplayError::RateLimited {
+                operation: "insert",
+                ..
+            }
+        ),
+        "{err}"
+    );
     let info = table.info();
     assert_eq!(info.waits.insert_timeouts, 1);
     assert!(info.waits.insert_wait >= Duration::from_millis(20));
@@ -203,13 +271,20 @@ fn close_releases_blocked_calls() {
         std::thread::yield_now();
     }
     table.close();
-    assert!(matches!(sampler.join().unwrap(), Err(ReplayError::Closed(_))));
+    assert!(matches!(
+        sampler.join().unwrap(),
+        Err(ReplayError::Closed(_))
+    ));
 }
 
 #[test]
 fn snapshot_and_restore_bring_back_items_priorities_and_counters_exactly() {
     let config = TableConfig {
-        rate_limiter: RateLimiterConfig { min_size_to_sample: 1, samples_per_insert: Some(2.0), error_buffer: 10.0 },
+        rate_limiter: RateLimiterConfig {
+            min_size_to_sample: 1,
+            samples_per_insert: Some(2.0),
+            error_buffer: 10.0,
+        },
         ..table_config(4)
     };
     let (table, keys) = filled(config.clone(), &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
@@ -217,9 +292,15 @@ fn snapshot_and_restore_bring_back_items_priorities_and_counters_exactly() {
     table.sample(3, NOW).unwrap();
     let restored = Table::new(config).unwrap();
     restored.restore(table.snapshot());
-    assert_eq!(restored.list(ItemOrder::Insertion, 10), table.list(ItemOrder::Insertion, 10));
+    assert_eq!(
+        restored.list(ItemOrder::Insertion, 10),
+        table.list(ItemOrder::Insertion, 10)
+    );
     let (a, b) = (table.info(), restored.info());
-    assert_eq!((a.inserts, a.samples, a.evictions, a.limiter), (b.inserts, b.samples, b.evictions, b.limiter));
+    assert_eq!(
+        (a.inserts, a.samples, a.evictions, a.limiter),
+        (b.inserts, b.samples, b.evictions, b.limiter)
+    );
     assert_eq!(a.limiter_diff, b.limiter_diff);
     assert!((a.priority_total - b.priority_total).abs() < 1e-12);
     // Keys continue where they left off.

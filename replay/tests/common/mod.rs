@@ -6,19 +6,33 @@ use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{GridAction, Observation, TableConfig, Transition, TransitionShape};
 
 /// The shape used by the tests: 8×6 pixels, 19 rotations.
-pub const SHAPE: TransitionShape = TransitionShape { height: 8, width: 6, rotations: 19 };
+pub const SHAPE: TransitionShape = TransitionShape {
+    height: 8,
+    width: 6,
+    rotations: 19,
+};
 
 /// A table config of `capacity` items for [`SHAPE`].
 pub fn table_config(capacity: usize) -> TableConfig {
-    TableConfig { capacity, shape: SHAPE, ..TableConfig::default() }
+    TableConfig {
+        capacity,
+        shape: SHAPE,
+        ..TableConfig::default()
+    }
 }
 
 fn observation(seed: u32) -> Observation {
     let n = (SHAPE.height * SHAPE.width) as usize;
     let rgb: Vec<u8> = (0..3 * n).map(|i| (i as u32 * 7 + seed) as u8).collect();
-    let depth: Vec<f32> = (0..n).map(|i| ((i as u32 + seed) % 40) as f32 * 0.002).collect();
-    let s: Vec<f32> = (0..n).map(|i| ((i as u32 + seed) % 5) as f32 / 4.0).collect();
-    let g: Vec<bool> = (0..n).map(|i| (i as u32 + seed) % 2 == 0).collect();
+    let depth: Vec<f32> = (0..n)
+        .map(|i| ((i as u32 + seed) % 40) as f32 * 0.002)
+        .collect();
+    let s: Vec<f32> = (0..n)
+        .map(|i| ((i as u32 + seed) % 5) as f32 / 4.0)
+        .collect();
+    let g: Vec<bool> = (0..n)
+        .map(|i| (i as u32 + seed).is_multiple_of(2))
+        .collect();
     Observation::encode(SHAPE.height, SHAPE.width, &rgb, &depth, &s, &s, &g).unwrap()
 }
 
@@ -26,10 +40,14 @@ fn observation(seed: u32) -> Observation {
 pub fn transition(id: u32) -> Transition {
     Transition {
         state: observation(id),
-        action: GridAction { row: id % SHAPE.height, col: id % SHAPE.width, rotation: id % SHAPE.rotations },
-        reward: if id % 3 == 0 { 1.0 } else { 0.0 },
+        action: GridAction {
+            row: id % SHAPE.height,
+            col: id % SHAPE.width,
+            rotation: id % SHAPE.rotations,
+        },
+        reward: if id.is_multiple_of(3) { 1.0 } else { 0.0 },
         next_state: observation(id + 1),
-        terminal: id % 3 == 0,
+        terminal: id.is_multiple_of(3),
         actor: format!("actor-{}", id % 2),
         episode: u64::from(id / 8),
         step: id % 8,

@@ -1,0 +1,312 @@
+//! `fa-ddqn replay serve` and `fa-ddqn replay inspect`.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use fa_ddqn_proto::replay::v1 as pb;
+use fa_ddqn_replay::{Checkpointer, ReplayServerHandle, ReplayStore};
+use pb::replay_client::ReplayClient;
+use tracing::{info, warn};
+
+use crate::ConfigArgs;
+use crate::config::RunConfig;
+
+/// `fa-ddqn replay …`.
+#[derive(Debug, clap::Subcommand)]
+pub enum ReplayCommand {
+    /// Run the prioritized replay server.
+    Serve(ServeArgs),
+    /// Print a running server's tables, top items, priority histogram or one item.
+    Inspect(InspectArgs),
+}
+
+/// Flags of `fa-ddqn replay serve`.
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Address to listen on (port 0 picks a free port; the bound address is printed).
+    #[arg(long, default_value = "127.0.0.1:50051", env = "FA_DDQN_REPLAY_LISTEN")]
+    listen: SocketAddr,
+    /// Where checkpoints are written (periodically, on request and at shutdown).
+    #[arg(long, env = "FA_DDQN_REPLAY_CHECKPOINT_DIR")]
+    checkpoint_dir: Option<PathBuf>,
+    /// Restore from this checkpoint, or from the newest good one under this directory.
+    #[arg(long)]
+    restore: Option<PathBuf>,
+    /// Seconds between periodic checkpoints (overrides the config; 0: off).
+    #[arg(long)]
+    checkpoint_interval_s: Option<u64>,
+    /// Largest gRPC message in bytes (overrides the config).
+    #[arg(long)]
+    max_message_bytes: Option<usize>,
+}
+
+/// Flags of `fa-ddqn replay inspect`.
+#[derive(Debug, clap::Args)]
+pub struct InspectArgs {
+    /// The server, e.g. `127.0.0.1:50051` or `http://replay:50051`.
+    addr: String,
+    /// The table (default: the server's first table).
+    #[arg(long, default_value = "")]
+    table: String,
+    #[command(subcommand)]
+    what: Option<InspectWhat>,
+}
+
+/// What to inspect.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum InspectWhat {
+    /// Sizes, counters and rate-limiter state of every table (the default).
+    Info,
+    /// The K items of highest priority.
+    Top {
+        /// How many.
+        #[arg(default_value_t = 10)]
+        k: u32,
+    },
+    /// The oldest items, in insertion order.
+    Oldest {
+        /// How many.
+        #[arg(default_value_t = 10)]
+        k: u32,
+    },
+    /// A histogram of priorities.
+    Histogram {
+        /// Number of bins.
+        #[arg(default_value_t = 10)]
+        bins: u32,
+    },
+    /// One item: bookkeeping and transition summary.
+    Item {
+        /// The item's key.
+        key: u64,
+    },
+}
+
+/// Runs `fa-ddqn replay …`.
+pub fn run(command: ReplayCommand) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    match command {
+        ReplayCommand::Serve(args) => runtime.block_on(serve(args)),
+        ReplayCommand::Inspect(args) => runtime.block_on(inspect(args)),
+    }
+}
+
+async fn serve(args: ServeArgs) -> Result<()> {
+    let mut config = RunConfig::load(args.config.config.as_deref())?;
+    if let Some(s) = args.checkpoint_interval_s {
+        config.replay.checkpoint_interval_s = s;
+    }
+    if let Some(b) = args.max_message_bytes {
+        config.replay.max_message_bytes = b;
+    }
+    config
+        .replay
+        .validate()
+        .context("invalid replay settings")?;
+    let store = Arc::new(ReplayStore::new(&config.replay)?);
+    if let Some(path) = &args.restore {
+        let report = Checkpointer::restore(&store, path)
+            .with_context(|| format!("cannot restore from `{}`", path.display()))?;
+        for refused in &report.refused {
+            warn!(error = %refused, "refused a checkpoint");
+        }
+        info!(path = %report.path.display(), items = report.items, "restored");
+    }
+    let checkpointer = args
+        .checkpoint_dir
+        .as_ref()
+        .map(|dir| Checkpointer::new(dir, config.replay.keep_checkpoints));
+    if let Some(dir) = &args.checkpoint_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create `{}`", dir.display()))?;
+        config.write_resolved(&dir.join("replay-config.toml"))?;
+    }
+    let listener = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", args.listen))?;
+    let addr = listener.local_addr().context("no local address")?;
+    // One machine-readable line for scripts and tests that start the server on port 0.
+    println!("replay server listening on {addr}");
+    let handle = ReplayServerHandle {
+        store,
+        config: config.replay,
+        checkpointer,
+    };
+    handle.serve(listener, shutdown_signal()).await?;
+    Ok(())
+}
+
+/// Completes on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    let interrupt = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(term) => term,
+                Err(e) => {
+                    warn!(error = %e, "cannot listen for SIGTERM; only Ctrl-C stops the server");
+                    let _ = interrupt.await;
+                    return;
+                }
+            };
+        tokio::select! {
+            _ = interrupt => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = interrupt.await;
+}
+
+/// A server's refusal as a readable error: the status code and the server's message.
+fn refused(status: tonic::Status) -> anyhow::Error {
+    anyhow::anyhow!(
+        "the replay server answered {:?}: {}",
+        status.code(),
+        status.message()
+    )
+}
+
+async fn inspect(args: InspectArgs) -> Result<()> {
+    let url = if args.addr.contains("://") {
+        args.addr.clone()
+    } else {
+        format!("http://{}", args.addr)
+    };
+    let mut client = ReplayClient::connect(url.clone())
+        .await
+        .with_context(|| format!("cannot connect to the replay server at {url}"))?
+        .max_decoding_message_size(256 << 20);
+    let table = args.table.clone();
+    match args.what.unwrap_or(InspectWhat::Info) {
+        InspectWhat::Info => {
+            let info = client
+                .info(pb::InfoRequest { table })
+                .await
+                .map_err(refused)?
+                .into_inner();
+            print_info(&info);
+        }
+        InspectWhat::Top { k } => {
+            let order = pb::list_items_request::Order::Priority as i32;
+            let items = client
+                .list_items(pb::ListItemsRequest {
+                    table,
+                    order,
+                    limit: k,
+                })
+                .await
+                .map_err(refused)?
+                .into_inner();
+            print_items(&items.items);
+        }
+        InspectWhat::Oldest { k } => {
+            let order = pb::list_items_request::Order::Insertion as i32;
+            let items = client
+                .list_items(pb::ListItemsRequest {
+                    table,
+                    order,
+                    limit: k,
+                })
+                .await
+                .map_err(refused)?
+                .into_inner();
+            print_items(&items.items);
+        }
+        InspectWhat::Histogram { bins } => {
+            let h = client
+                .priority_histogram(pb::PriorityHistogramRequest { table, bins })
+                .await
+                .map_err(refused)?
+                .into_inner();
+            let widest = h.bins.iter().map(|b| b.count).max().unwrap_or(0).max(1);
+            println!("{:>12} {:>12} {:>8}", "from", "to", "items");
+            for b in &h.bins {
+                let bar = "#".repeat((b.count * 40).div_ceil(widest) as usize);
+                println!("{:>12.4} {:>12.4} {:>8}  {bar}", b.lower, b.upper, b.count);
+            }
+        }
+        InspectWhat::Item { key } => {
+            let item = client
+                .get_item(pb::GetItemRequest { table, key })
+                .await
+                .map_err(refused)?
+                .into_inner();
+            if let Some(info) = &item.info {
+                print_items(std::slice::from_ref(info));
+            }
+            let Some(t) = item.transition else {
+                bail!("the server sent no transition")
+            };
+            let a = t.action.unwrap_or_default();
+            let shape = t.state.as_ref().map_or((0, 0), |s| (s.height, s.width));
+            println!(
+                "actor {:?} episode {} step {}: action (row {}, col {}, rotation {}), reward {}, terminal {}, {}x{} observations",
+                t.actor,
+                t.episode,
+                t.step,
+                a.row,
+                a.col,
+                a.rotation,
+                t.reward,
+                t.terminal,
+                shape.0,
+                shape.1
+            );
+        }
+    }
+    Ok(())
+}
+
+fn print_info(info: &pb::InfoResponse) {
+    for t in &info.tables {
+        println!("table {}", t.name);
+        println!(
+            "  size            {} / {} items, {} / {} bytes",
+            t.size, t.capacity, t.bytes, t.max_bytes
+        );
+        println!("  inserts         {}", t.inserts);
+        println!("  samples         {}", t.samples);
+        println!("  evictions       {}", t.evictions);
+        println!(
+            "  priorities      total^alpha {:.6}, max {:.6}, alpha {}, beta {}",
+            t.priority_total, t.max_priority, t.alpha, t.beta
+        );
+        if let Some(r) = &t.rate_limiter {
+            println!(
+                "  rate limiter    samples/insert {}, min size {}, diff {:.1} in [{}, {}]",
+                r.samples_per_insert, r.min_size_to_sample, r.diff, r.min_diff, r.max_diff
+            );
+            println!(
+                "  blocked now     {} inserts, {} samples; waited {:.3} s inserting, {:.3} s sampling; timeouts {} / {}",
+                r.blocked_inserts,
+                r.blocked_samples,
+                r.insert_wait_seconds,
+                r.sample_wait_seconds,
+                r.insert_timeouts,
+                r.sample_timeouts
+            );
+        }
+    }
+}
+
+fn print_items(items: &[pb::ItemInfo]) {
+    println!(
+        "{:>10} {:>14} {:>8} {:>16} {:>10}",
+        "key", "priority", "sampled", "inserted (ms)", "bytes"
+    );
+    for i in items {
+        println!(
+            "{:>10} {:>14.6} {:>8} {:>16} {:>10}",
+            i.key, i.priority, i.times_sampled, i.inserted_at_ms, i.bytes
+        );
+    }
+}
