@@ -14,12 +14,14 @@
 //! - [`store`]: the server's tables and settings ([`ReplayConfig`]).
 //! - [`checkpoint`]: atomic, verified checkpoints.
 //! - [`service`], [`server`]: the gRPC service with health and reflection.
+//! - [`shm`]: same-host ingest over iceoryx2 shared memory.
 
 pub mod checkpoint;
 mod error;
 pub mod rate_limiter;
 pub mod server;
 pub mod service;
+pub mod shm;
 pub mod store;
 pub mod sum_tree;
 pub mod table;

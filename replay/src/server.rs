@@ -15,6 +15,7 @@ use tracing::{error, info};
 
 use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
+use crate::shm::ShmIngest;
 use crate::store::{ReplayConfig, ReplayStore};
 
 /// Why the server stopped.
@@ -23,6 +24,9 @@ pub enum ServeError {
     /// The reflection service could not be built from the descriptor set.
     #[error("cannot build gRPC reflection: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
+    /// Shared-memory ingest could not start.
+    #[error("shared-memory ingest: {0}")]
+    Shm(#[from] crate::shm::ShmError),
     /// The transport failed.
     #[error("gRPC transport: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -87,6 +91,16 @@ impl ReplayServerHandle {
             })
         });
 
+        let ingests = if config.shm_ingest {
+            let timeout = Duration::from_millis(config.insert_timeout_ms);
+            store
+                .tables()
+                .map(|t| ShmIngest::start(Arc::clone(t), timeout))
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            Vec::new()
+        };
+
         if let Ok(addr) = listener.local_addr() {
             info!(%addr, tables = store.tables().count(), "replay server listening");
         }
@@ -109,6 +123,11 @@ impl ReplayServerHandle {
 
         if let Some(task) = periodic {
             task.abort();
+        }
+        for ingest in ingests {
+            if let Err(e) = tokio::task::spawn_blocking(move || ingest.stop()).await {
+                error!(error = %e, "shared-memory ingest did not stop cleanly");
+            }
         }
         if let Some(c) = checkpointer {
             let store = Arc::clone(&store);

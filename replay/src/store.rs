@@ -22,6 +22,9 @@ pub struct ReplayConfig {
     pub checkpoint_interval_s: u64,
     /// Complete checkpoints kept; older ones are deleted after a new one is written.
     pub keep_checkpoints: usize,
+    /// Also receive transitions from same-host actors over iceoryx2 shared memory (one
+    /// service per table, `fa-ddqn/replay/<table>`).
+    pub shm_ingest: bool,
 }
 
 impl Default for ReplayConfig {
@@ -32,6 +35,7 @@ impl Default for ReplayConfig {
             insert_timeout_ms: 10_000,
             checkpoint_interval_s: 300,
             keep_checkpoints: 3,
+            shm_ingest: false,
         }
     }
 }

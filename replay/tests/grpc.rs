@@ -601,3 +601,44 @@ async fn health_and_reflection_v1_and_v1alpha_answer() {
     );
     server.stop().await;
 }
+
+#[tokio::test]
+async fn a_server_with_shm_ingest_receives_same_host_transitions() {
+    let table = TableConfig {
+        name: format!("shm-server-{}", std::process::id()),
+        ..table_config(100)
+    };
+    let name = table.name.clone();
+    let mut cfg = config(vec![table]);
+    cfg.shm_ingest = true;
+    let server = TestServer::start(cfg, None, false).await;
+    let mut client = server.client().await;
+    let (done, wait_done) = std::sync::mpsc::channel::<()>();
+    let publisher = std::thread::spawn(move || {
+        let publisher =
+            fa_ddqn_replay::shm::ShmPublisher::new(&name, 8, 6, std::time::Duration::from_secs(10))
+                .unwrap();
+        for i in 0..5 {
+            publisher
+                .publish(&common::transition(i), 2.0, "shm")
+                .unwrap();
+        }
+        // The samples live in the publisher's memory until received.
+        wait_done.recv().unwrap();
+    });
+    while size(&mut client).await < 5 {
+        tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+    }
+    let item = client
+        .get_item(pb::GetItemRequest {
+            table: String::new(),
+            key: 3,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(item.transition.unwrap().step, common::transition(2).step);
+    done.send(()).unwrap();
+    publisher.join().unwrap();
+    server.stop().await;
+}

@@ -42,6 +42,9 @@ pub struct ServeArgs {
     /// Largest gRPC message in bytes (overrides the config).
     #[arg(long)]
     max_message_bytes: Option<usize>,
+    /// Also receive transitions from same-host actors over iceoryx2 shared memory.
+    #[arg(long, env = "FA_DDQN_REPLAY_SHM")]
+    shm: bool,
 }
 
 /// Flags of `fa-ddqn replay inspect`.
@@ -106,6 +109,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
     if let Some(b) = args.max_message_bytes {
         config.replay.max_message_bytes = b;
     }
+    config.replay.shm_ingest |= args.shm;
     config
         .replay
         .validate()
