@@ -36,7 +36,32 @@ impl RunConfig {
         };
         config.sim.validate().with_context(context)?;
         config.replay.validate().with_context(context)?;
+        config.check_consistency().with_context(context)?;
         Ok(config)
+    }
+
+    /// Checks that the sections agree: replay tables hold transitions of the simulator's
+    /// heightmap size and rotation count.
+    fn check_consistency(&self) -> Result<()> {
+        let side = self.sim.workspace.resolution_px as u32;
+        let rotations = self.sim.rotations.count() as u32;
+        for table in &self.replay.tables {
+            let shape = table.shape;
+            anyhow::ensure!(
+                shape.height == side && shape.width == side,
+                "replay table `{}`: `shape` is {}x{} but `sim.workspace.resolution_px` is {side}",
+                table.name,
+                shape.height,
+                shape.width
+            );
+            anyhow::ensure!(
+                shape.rotations == rotations,
+                "replay table `{}`: `shape.rotations` is {} but `sim.rotations` has {rotations}",
+                table.name,
+                shape.rotations
+            );
+        }
+        Ok(())
     }
 
     /// Writes the resolved config (every value, defaults included) to `path`.

@@ -375,3 +375,48 @@ fn replay_serve_refuses_a_corrupt_restore_naming_the_file() {
         "{err}"
     );
 }
+
+#[test]
+fn replay_bench_prints_every_path_side_by_side() {
+    let output = fa_ddqn(&[
+        "replay",
+        "bench",
+        "--transitions",
+        "20",
+        "--tree-ops",
+        "1000",
+        "--side",
+        "32",
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    for row in [
+        "sum tree",
+        "gRPC insert",
+        "gRPC sample",
+        "iceoryx2 insert",
+        "memcpy",
+    ] {
+        assert!(stdout.contains(row), "{row} missing from\n{stdout}");
+    }
+}
+
+#[test]
+fn a_replay_shape_that_disagrees_with_the_simulator_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("run.toml");
+    std::fs::write(&config, "[sim.rotations]\nprofile = \"full\"\n").unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!output.status.success());
+    assert!(
+        stderr(&output).contains("shape.rotations"),
+        "{}",
+        stderr(&output)
+    );
+}

@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use fa_ddqn_proto::replay::v1::replay_server::ReplayServer;
 use tokio::net::TcpListener;
+use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::Server;
 use tracing::{error, info};
@@ -17,6 +18,10 @@ use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
 use crate::shm::ShmIngest;
 use crate::store::{ReplayConfig, ReplayStore};
+
+/// HTTP/2 flow-control windows sized for transitions of about 0.7 MB.
+const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
+const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
 
 /// Why the server stopped.
 #[derive(Debug, thiserror::Error)]
@@ -27,6 +32,9 @@ pub enum ServeError {
     /// Shared-memory ingest could not start.
     #[error("shared-memory ingest: {0}")]
     Shm(#[from] crate::shm::ShmError),
+    /// A benchmark could not run.
+    #[error("benchmark: {0}")]
+    Bench(String),
     /// The transport failed.
     #[error("gRPC transport: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -106,12 +114,23 @@ impl ReplayServerHandle {
         }
         let closing_store = Arc::clone(&store);
         let closing_health = health.clone();
+        // Large messages need small HTTP/2 control frames answered at once: Nagle's
+        // algorithm with delayed ACKs stalls them for tens of milliseconds.
+        let incoming = TcpListenerStream::new(listener).map(|stream| {
+            stream.inspect(|s| {
+                if let Err(e) = s.set_nodelay(true) {
+                    tracing::warn!(error = %e, "cannot set TCP_NODELAY");
+                }
+            })
+        });
         Server::builder()
+            .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+            .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
             .add_service(health_service)
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)
             .add_service(replay)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
+            .serve_with_incoming_shutdown(incoming, async move {
                 shutdown.await;
                 info!("replay server shutting down");
                 closing_health

@@ -30,7 +30,7 @@ const SUBSCRIBER_BUFFER: usize = 16;
 /// Pause before sending a sample again that no receiver took.
 const RESEND_WAIT: Duration = Duration::from_micros(200);
 /// How often the ingest thread checks for shutdown while idle.
-const IDLE_WAIT: Duration = Duration::from_millis(2);
+const IDLE_WAIT: Duration = Duration::from_micros(50);
 
 /// The fixed-size header of one shared-memory transition.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]

@@ -204,11 +204,10 @@ impl Observation {
                 ));
             }
         }
-        if let Some(i) = o
-            .depth_f16
-            .chunks_exact(2)
-            .position(|b| !half::f16::from_le_bytes([b[0], b[1]]).is_finite())
-        {
+        // An f16 is NaN or infinite exactly when its five exponent bits are all set; testing
+        // the bits directly keeps this scan vectorisable.
+        let non_finite = |b: &[u8]| u16::from_le_bytes([b[0], b[1]]) & 0x7C00 == 0x7C00;
+        if let Some(i) = o.depth_f16.chunks_exact(2).position(non_finite) {
             return Err(InvalidField::new(
                 format!("{field}.depth_f16"),
                 format!("pixel {i} is not finite"),

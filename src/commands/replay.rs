@@ -20,6 +20,22 @@ pub enum ReplayCommand {
     Serve(ServeArgs),
     /// Print a running server's tables, top items, priority histogram or one item.
     Inspect(InspectArgs),
+    /// Measure sum-tree, gRPC, iceoryx2 and memcpy throughput side by side (use --release).
+    Bench(BenchArgs),
+}
+
+/// Flags of `fa-ddqn replay bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Transitions per insert measurement.
+    #[arg(long, default_value_t = 400)]
+    transitions: usize,
+    /// Heightmap side of the transitions.
+    #[arg(long, default_value_t = 224)]
+    side: u32,
+    /// Sum-tree sample+update operations.
+    #[arg(long, default_value_t = 2_000_000)]
+    tree_ops: usize,
 }
 
 /// Flags of `fa-ddqn replay serve`.
@@ -98,6 +114,17 @@ pub fn run(command: ReplayCommand) -> Result<()> {
     match command {
         ReplayCommand::Serve(args) => runtime.block_on(serve(args)),
         ReplayCommand::Inspect(args) => runtime.block_on(inspect(args)),
+        ReplayCommand::Bench(args) => {
+            let settings = fa_ddqn_replay::bench::BenchSettings {
+                transitions: args.transitions,
+                tree_ops: args.tree_ops,
+                side: args.side,
+                ..Default::default()
+            };
+            let report = runtime.block_on(fa_ddqn_replay::bench::run(&settings))?;
+            print!("{report}");
+            Ok(())
+        }
     }
 }
 

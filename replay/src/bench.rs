@@ -1,0 +1,350 @@
+//! Throughput figures of the replay paths, measured side by side in one run: sum-tree
+//! sample+update, gRPC insert and sample on loopback, iceoryx2 insert, and a plain memcpy of
+//! the same bytes as the limit (`fa-ddqn replay bench`).
+
+use std::fmt;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use fa_ddqn_proto::replay::v1 as pb;
+use pb::replay_client::ReplayClient;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio_stream::StreamExt;
+
+use crate::shm::{ShmIngest, ShmPublisher};
+use crate::store::{ReplayConfig, ReplayStore};
+use crate::sum_tree::SumTree;
+use crate::table::{Table, TableConfig};
+use crate::transition::{GridAction, Observation, Transition, TransitionShape};
+use crate::{ReplayServerHandle, ServeError};
+
+/// What to measure with.
+#[derive(Debug, Clone)]
+pub struct BenchSettings {
+    /// Transitions per insert measurement.
+    pub transitions: usize,
+    /// Sum-tree operations.
+    pub tree_ops: usize,
+    /// Heightmap side.
+    pub side: u32,
+    /// Items per sample batch.
+    pub batch: u32,
+}
+
+impl Default for BenchSettings {
+    fn default() -> Self {
+        Self {
+            transitions: 400,
+            tree_ops: 2_000_000,
+            side: 224,
+            batch: 8,
+        }
+    }
+}
+
+/// One measured figure.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    /// What was measured.
+    pub name: &'static str,
+    /// Operations per second.
+    pub ops_per_s: f64,
+    /// Megabytes (10^6 bytes) per second, where bytes move.
+    pub mb_per_s: Option<f64>,
+}
+
+/// All figures of one run.
+#[derive(Debug, Clone)]
+pub struct BenchReport {
+    /// Bytes of one transition's payloads.
+    pub transition_bytes: usize,
+    /// The figures, memcpy last.
+    pub figures: Vec<Figure>,
+}
+
+impl fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let memcpy = self
+            .figures
+            .iter()
+            .find(|x| x.name == MEMCPY)
+            .and_then(|x| x.mb_per_s);
+        writeln!(f, "transition payload: {} bytes", self.transition_bytes)?;
+        writeln!(
+            f,
+            "{:<34} {:>14} {:>12} {:>10}",
+            "path", "ops/s", "MB/s", "vs memcpy"
+        )?;
+        for x in &self.figures {
+            let mb = x
+                .mb_per_s
+                .map_or_else(|| "-".to_owned(), |m| format!("{m:.0}"));
+            let ratio = match (x.mb_per_s, memcpy) {
+                (Some(m), Some(c)) if x.name != MEMCPY => format!("{:.1} %", 100.0 * m / c),
+                _ => "-".to_owned(),
+            };
+            writeln!(
+                f,
+                "{:<34} {:>14.0} {:>12} {:>10}",
+                x.name, x.ops_per_s, mb, ratio
+            )?;
+        }
+        Ok(())
+    }
+}
+
+const MEMCPY: &str = "memcpy into fresh buffers";
+
+fn transition(side: u32, seed: u32) -> Transition {
+    let n = (side * side) as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(u64::from(seed));
+    let rgb: Vec<u8> = (0..3 * n).map(|_| rng.random()).collect();
+    let depth: Vec<f32> = (0..n).map(|_| rng.random::<f32>() * 0.1).collect();
+    let s: Vec<f32> = (0..n).map(|_| rng.random()).collect();
+    let g: Vec<bool> = (0..n).map(|_| rng.random()).collect();
+    let observation = Observation::encode(side, side, &rgb, &depth, &s, &s, &g)
+        .unwrap_or_else(|_| unreachable!());
+    Transition {
+        state: observation.clone(),
+        action: GridAction {
+            row: 1,
+            col: 2,
+            rotation: 3,
+        },
+        reward: 0.25,
+        next_state: observation,
+        terminal: false,
+        actor: "bench".into(),
+        episode: 0,
+        step: u32::from(seed as u8),
+    }
+}
+
+fn payload_bytes(t: &Transition) -> usize {
+    t.state.payload_bytes() + t.next_state.payload_bytes()
+}
+
+fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
+    TableConfig {
+        name: name.to_owned(),
+        capacity: 256,
+        shape: TransitionShape {
+            height: settings.side,
+            width: settings.side,
+            rotations: 19,
+        },
+        ..TableConfig::default()
+    }
+}
+
+fn figure(
+    name: &'static str,
+    ops: usize,
+    bytes_per_op: Option<usize>,
+    elapsed: Duration,
+) -> Figure {
+    let secs = elapsed.as_secs_f64().max(1e-9);
+    Figure {
+        name,
+        ops_per_s: ops as f64 / secs,
+        mb_per_s: bytes_per_op.map(|b| (b * ops) as f64 / secs / 1e6),
+    }
+}
+
+fn bench_sum_tree(ops: usize) -> Figure {
+    let capacity = 100_000;
+    let mut tree = SumTree::new(capacity);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for i in 0..capacity {
+        tree.set(i, rng.random::<f64>() + 0.01);
+    }
+    let started = Instant::now();
+    for _ in 0..ops {
+        let mass = rng.random::<f64>() * tree.total();
+        let i = tree.find(mass).unwrap_or_default();
+        tree.set(i, rng.random::<f64>() + 0.01);
+    }
+    figure("sum tree sample + update", ops, None, started.elapsed())
+}
+
+/// Copies the payloads into fresh buffers, as a copying receive path must: the bound for
+/// any transport that hands the table its own copy of the bytes.
+fn bench_memcpy(t: &Transition, count: usize) -> Figure {
+    let sections = [&t.state, &t.next_state]
+        .into_iter()
+        .flat_map(|o| {
+            [
+                &o.rgb,
+                &o.depth_f16,
+                &o.similarity,
+                &o.fixture,
+                &o.occupancy,
+            ]
+        })
+        .collect::<Vec<_>>();
+    let started = Instant::now();
+    for _ in 0..count {
+        let copies: Vec<bytes::Bytes> = sections
+            .iter()
+            .map(|s| bytes::Bytes::copy_from_slice(s))
+            .collect();
+        std::hint::black_box(copies);
+    }
+    figure(MEMCPY, count, Some(payload_bytes(t)), started.elapsed())
+}
+
+async fn bench_grpc(
+    settings: &BenchSettings,
+    t: &Transition,
+) -> Result<(Figure, Figure), ServeError> {
+    let config = ReplayConfig {
+        tables: vec![table_config("bench-grpc", settings)],
+        checkpoint_interval_s: 0,
+        max_message_bytes: 256 << 20,
+        ..ReplayConfig::default()
+    };
+    let store = Arc::new(ReplayStore::new(&config).map_err(|e| ServeError::Bench(e.to_string()))?);
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .map_err(|e| ServeError::Bench(e.to_string()))?;
+    let addr = listener
+        .local_addr()
+        .map_err(|e| ServeError::Bench(e.to_string()))?;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let handle = ReplayServerHandle {
+        store,
+        config,
+        checkpointer: None,
+    };
+    let server = tokio::spawn(handle.serve(listener, async {
+        let _ = stopped.await;
+    }));
+    let bench = async {
+        let mut client = ReplayClient::connect(format!("http://{addr}"))
+            .await?
+            .max_decoding_message_size(256 << 20)
+            .max_encoding_message_size(256 << 20);
+        let wire = t.to_proto();
+        let requests: Vec<pb::InsertRequest> = (0..settings.transitions)
+            .map(|_| pb::InsertRequest {
+                table: String::new(),
+                transition: Some(wire.clone()),
+                priority: 1.0,
+            })
+            .collect();
+        let started = Instant::now();
+        let mut acks = client
+            .insert(tokio_stream::iter(requests))
+            .await
+            .map_err(status)?
+            .into_inner();
+        let mut acked = 0;
+        while let Some(ack) = acks.next().await {
+            ack.map_err(status)?;
+            acked += 1;
+        }
+        let insert = figure(
+            "gRPC insert (stream, loopback)",
+            acked,
+            Some(payload_bytes(t)),
+            started.elapsed(),
+        );
+        let batches = (settings.transitions / settings.batch as usize).max(1);
+        let started = Instant::now();
+        let mut sampled = 0;
+        for _ in 0..batches {
+            let request = pb::SampleRequest {
+                table: String::new(),
+                batch_size: settings.batch,
+                timeout_ms: 1000,
+            };
+            sampled += client
+                .sample(request)
+                .await
+                .map_err(status)?
+                .into_inner()
+                .items
+                .len();
+        }
+        let sample = figure(
+            "gRPC sample (batches, loopback)",
+            sampled,
+            Some(payload_bytes(t)),
+            started.elapsed(),
+        );
+        Ok::<_, ServeError>((insert, sample))
+    };
+    let result = bench.await;
+    let _ = stop.send(());
+    server
+        .await
+        .map_err(|e| ServeError::Bench(e.to_string()))??;
+    result
+}
+
+fn status(s: tonic::Status) -> ServeError {
+    ServeError::Bench(s.to_string())
+}
+
+fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeError> {
+    let name = format!("bench-shm-{}", std::process::id());
+    let table = Arc::new(
+        Table::new(table_config(&name, settings)).map_err(|e| ServeError::Bench(e.to_string()))?,
+    );
+    let ingest = ShmIngest::start(Arc::clone(&table), Duration::from_secs(10))?;
+    let count = settings.transitions;
+    let bytes = payload_bytes(t);
+    let (side, t) = (settings.side, t.clone());
+    let started = Instant::now();
+    let (done, wait_done) = std::sync::mpsc::channel::<()>();
+    let publisher = std::thread::spawn(move || -> Result<(), crate::shm::ShmError> {
+        let publisher = ShmPublisher::new(&name, side, side, Duration::from_secs(10))?;
+        for _ in 0..count {
+            publisher.publish(&t, 1.0, "bench")?;
+        }
+        let _ = wait_done.recv();
+        Ok(())
+    });
+    // The publisher only finishes early on an error; otherwise it waits for `done`.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while table.info().inserts < count as u64
+        && Instant::now() < deadline
+        && !publisher.is_finished()
+    {
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    let elapsed = started.elapsed();
+    let _ = done.send(());
+    match publisher.join() {
+        Ok(result) => result?,
+        Err(_) => return Err(ServeError::Bench("the publisher thread panicked".into())),
+    }
+    ingest.stop()?;
+    let inserted = table.info().inserts as usize;
+    Ok(figure(
+        "iceoryx2 insert (same host)",
+        inserted,
+        Some(bytes),
+        elapsed,
+    ))
+}
+
+/// Runs every measurement once, in this order: sum tree, gRPC insert and sample, iceoryx2
+/// insert, memcpy.
+pub async fn run(settings: &BenchSettings) -> Result<BenchReport, ServeError> {
+    let t = transition(settings.side, 0);
+    let tree = bench_sum_tree(settings.tree_ops);
+    let (grpc_insert, grpc_sample) = bench_grpc(settings, &t).await?;
+    let shm = {
+        let (settings, t) = (settings.clone(), t.clone());
+        tokio::task::spawn_blocking(move || bench_shm(&settings, &t))
+            .await
+            .map_err(|e| ServeError::Bench(e.to_string()))??
+    };
+    let memcpy = bench_memcpy(&t, settings.transitions.max(1000));
+    Ok(BenchReport {
+        transition_bytes: payload_bytes(&t),
+        figures: vec![tree, grpc_insert, grpc_sample, shm, memcpy],
+    })
+}
