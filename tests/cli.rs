@@ -420,3 +420,29 @@ fn a_replay_shape_that_disagrees_with_the_simulator_is_refused() {
         stderr(&output)
     );
 }
+
+#[test]
+fn a_scene_file_whose_objects_cannot_be_placed_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("crowded.toml");
+    std::fs::write(
+        &scene,
+        "[[objects]]\nname = \"parcel\"\nrole = \"target\"\nshape = { kind = \"box\", size = [0.1, 0.1, 0.01] }\nplacement = { kind = \"fixed\", x = 0.0, y = 0.0 }\n\n[[objects]]\nname = \"wall\"\nrole = \"fixture\"\nanchored = true\nshape = { kind = \"box\", size = [0.3, 0.04, 0.06] }\nplacement = { kind = \"random\", x = [0.3, 0.4], y = [0.0, 0.1] }\n",
+    )
+    .unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(
+        err.contains("crowded.toml")
+            && err.contains("object `wall`")
+            && err.contains("field `placement`"),
+        "{err}"
+    );
+}

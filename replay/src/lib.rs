@@ -15,7 +15,7 @@
 //! - [`checkpoint`]: atomic, verified checkpoints.
 //! - [`service`], [`server`]: the gRPC service with health and reflection.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
-//! - [`bench`]: throughput figures of these paths, side by side.
+//! - [`bench`](mod@bench): throughput figures of these paths, side by side.
 
 pub mod bench;
 pub mod checkpoint;

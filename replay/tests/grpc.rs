@@ -212,6 +212,20 @@ async fn insert_sample_update_round_trip() {
         .await
         .unwrap_err();
     assert_eq!(missing.code(), Code::NotFound);
+
+    client
+        .reset(pb::ResetRequest {
+            table: String::new(),
+        })
+        .await
+        .unwrap();
+    let info = client
+        .info(pb::InfoRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
+    let table = &info.tables[0];
+    assert_eq!((table.size, table.inserts, table.bytes), (0, 0, 0));
     server.stop().await;
 }
 

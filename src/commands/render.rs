@@ -82,7 +82,8 @@ pub fn run(args: &RenderArgs) -> Result<()> {
                 );
             }
             let scene = SceneSpec::from_file(path)?;
-            Env::new(sim, &scene, args.seed)?
+            Env::new(sim, &scene, args.seed)
+                .with_context(|| format!("cannot set up scene file `{}`", path.display()))?
         }
     };
     std::fs::create_dir_all(&args.out)

@@ -226,27 +226,18 @@ async fn inspect(args: InspectArgs) -> Result<()> {
                 .into_inner();
             print_info(&info);
         }
-        InspectWhat::Top { k } => {
-            let order = pb::list_items_request::Order::Priority as i32;
+        what @ (InspectWhat::Top { k } | InspectWhat::Oldest { k }) => {
+            let order = match what {
+                InspectWhat::Top { .. } => pb::list_items_request::Order::Priority,
+                _ => pb::list_items_request::Order::Insertion,
+            };
+            let request = pb::ListItemsRequest {
+                table,
+                order: order as i32,
+                limit: k,
+            };
             let items = client
-                .list_items(pb::ListItemsRequest {
-                    table,
-                    order,
-                    limit: k,
-                })
-                .await
-                .map_err(refused)?
-                .into_inner();
-            print_items(&items.items);
-        }
-        InspectWhat::Oldest { k } => {
-            let order = pb::list_items_request::Order::Insertion as i32;
-            let items = client
-                .list_items(pb::ListItemsRequest {
-                    table,
-                    order,
-                    limit: k,
-                })
+                .list_items(request)
                 .await
                 .map_err(refused)?
                 .into_inner();
