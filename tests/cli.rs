@@ -270,10 +270,16 @@ impl ReplayProcess {
             .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap();
+        // The "listening" line comes last, after any other listener's line.
+        let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
         let mut line = String::new();
-        std::io::BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
+        while !line.starts_with("replay server listening on ") {
+            line.clear();
+            assert!(
+                stdout.read_line(&mut line).unwrap() > 0,
+                "the server exited"
+            );
+        }
         let addr = line
             .trim()
             .strip_prefix("replay server listening on ")
@@ -445,4 +451,32 @@ fn a_scene_file_whose_objects_cannot_be_placed_names_the_file() {
             && err.contains("field `placement`"),
         "{err}"
     );
+}
+
+#[test]
+fn replay_serve_exports_prometheus_metrics() {
+    use std::io::{Read, Write};
+    // Pick a free port for the metrics listener.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let metrics_addr = format!("127.0.0.1:{port}");
+    let server = ReplayProcess::start(&["--metrics-listen", &metrics_addr]);
+    let mut stream = std::net::TcpStream::connect(&metrics_addr).unwrap();
+    stream
+        .write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+        .unwrap();
+    let mut response = String::new();
+    stream.read_to_string(&mut response).unwrap();
+    assert!(response.starts_with("HTTP/1.1 200 OK"), "{response}");
+    for line in [
+        "fa_ddqn_replay_items{table=\"transitions\"} 0",
+        "fa_ddqn_replay_inserts_total{table=\"transitions\"} 0",
+        "fa_ddqn_replay_rate_limiter_wait_seconds_total{table=\"transitions\",operation=\"sample\"} 0",
+    ] {
+        assert!(response.contains(line), "{line} missing from\n{response}");
+    }
+    assert!(server.terminate());
 }

@@ -15,11 +15,13 @@
 //! - [`checkpoint`]: atomic, verified checkpoints.
 //! - [`service`], [`server`]: the gRPC service with health and reflection.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
+//! - [`metrics`]: Prometheus metrics of the tables.
 //! - [`bench`](mod@bench): throughput figures of these paths, side by side.
 
 pub mod bench;
 pub mod checkpoint;
 mod error;
+pub mod metrics;
 pub mod rate_limiter;
 pub mod server;
 pub mod service;

@@ -1,5 +1,6 @@
 //! `fa-ddqn replay serve` and `fa-ddqn replay inspect`.
 
+use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -61,6 +62,9 @@ pub struct ServeArgs {
     /// Also receive transitions from same-host actors over iceoryx2 shared memory.
     #[arg(long, env = "FA_DDQN_REPLAY_SHM")]
     shm: bool,
+    /// Serve Prometheus metrics at `http://ADDR/metrics`.
+    #[arg(long, env = "FA_DDQN_REPLAY_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
 }
 
 /// Flags of `fa-ddqn replay inspect`.
@@ -159,42 +163,59 @@ async fn serve(args: ServeArgs) -> Result<()> {
             .with_context(|| format!("cannot create `{}`", dir.display()))?;
         config.write_resolved(&dir.join("replay-config.toml"))?;
     }
+    let (stop_metrics, metrics_stopped) = tokio::sync::oneshot::channel::<()>();
+    let metrics = match args.metrics_listen {
+        Some(addr) => {
+            let listener = tokio::net::TcpListener::bind(addr)
+                .await
+                .with_context(|| format!("cannot listen for metrics on {addr}"))?;
+            let addr = listener.local_addr().context("no local address")?;
+            println!("replay metrics on http://{addr}/metrics");
+            let store = Arc::clone(&store);
+            Some(tokio::spawn(fa_ddqn_replay::metrics::serve(
+                listener,
+                store,
+                async {
+                    let _ = metrics_stopped.await;
+                },
+            )))
+        }
+        None => None,
+    };
     let listener = tokio::net::TcpListener::bind(args.listen)
         .await
         .with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr().context("no local address")?;
-    // One machine-readable line for scripts and tests that start the server on port 0.
+    let shutdown = shutdown_signal()?;
+    // One machine-readable line, printed last, for scripts and tests that start the server
+    // on port 0: once it appears, every listener is bound and signals are handled.
     println!("replay server listening on {addr}");
     let handle = ReplayServerHandle {
         store,
         config: config.replay,
         checkpointer,
     };
-    handle.serve(listener, shutdown_signal()).await?;
+    let served = handle.serve(listener, shutdown).await;
+    let _ = stop_metrics.send(());
+    if let Some(task) = metrics {
+        let _ = task.await;
+    }
+    served?;
     Ok(())
 }
 
-/// Completes on SIGINT or SIGTERM.
-async fn shutdown_signal() {
-    let interrupt = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        let mut term =
-            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                Ok(term) => term,
-                Err(e) => {
-                    warn!(error = %e, "cannot listen for SIGTERM; only Ctrl-C stops the server");
-                    let _ = interrupt.await;
-                    return;
-                }
-            };
+/// Registers for SIGINT and SIGTERM now (so that a signal arriving while the server starts
+/// is not lost) and returns a future that completes on either.
+fn shutdown_signal() -> Result<impl Future<Output = ()>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut interrupt = signal(SignalKind::interrupt()).context("cannot listen for SIGINT")?;
+    let mut terminate = signal(SignalKind::terminate()).context("cannot listen for SIGTERM")?;
+    Ok(async move {
         tokio::select! {
-            _ = interrupt => {}
-            _ = term.recv() => {}
+            _ = interrupt.recv() => {}
+            _ = terminate.recv() => {}
         }
-    }
-    #[cfg(not(unix))]
-    let _ = interrupt.await;
+    })
 }
 
 /// A server's refusal as a readable error: the status code and the server's message.
