@@ -334,7 +334,7 @@ fn restore_one(store: &ReplayStore, dir: &Path) -> Result<u64, CheckpointError> 
             )
         })?;
         let data = read_verified(&path, file)?;
-        let snapshot = decode_table(&path, &data, &file.table, &table.config().shape)?;
+        let snapshot = decode_table(&path, data, &file.table, &table.config().shape)?;
         decoded.push((Arc::clone(table), snapshot));
     }
     let mut items = 0;
@@ -346,7 +346,9 @@ fn restore_one(store: &ReplayStore, dir: &Path) -> Result<u64, CheckpointError> 
     Ok(items)
 }
 
-fn read_verified(path: &Path, file: &ManifestFile) -> Result<Vec<u8>, CheckpointError> {
+/// The file's bytes once its size and checksum match the manifest. Restored items keep
+/// slices of this one buffer rather than copies.
+fn read_verified(path: &Path, file: &ManifestFile) -> Result<bytes::Bytes, CheckpointError> {
     let mut data = Vec::new();
     BufReader::new(File::open(path).map_err(io(path))?)
         .read_to_end(&mut data)
@@ -371,17 +373,15 @@ fn read_verified(path: &Path, file: &ManifestFile) -> Result<Vec<u8>, Checkpoint
             ),
         ));
     }
-    Ok(data)
+    Ok(bytes::Bytes::from(data))
 }
 
 fn decode_table(
     path: &Path,
-    data: &[u8],
+    mut buf: bytes::Bytes,
     table: &str,
     shape: &crate::transition::TransitionShape,
 ) -> Result<TableSnapshot, CheckpointError> {
-    let data = bytes::Bytes::copy_from_slice(data);
-    let mut buf = data.clone();
     let header = pb::CheckpointHeader::decode_length_delimited(&mut buf)
         .map_err(|e| corrupt(path, format!("bad header: {e}")))?;
     if header.format_version != FORMAT_VERSION || header.table != table {
