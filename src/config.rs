@@ -3,9 +3,17 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use fa_ddqn_actor::RewardConfig;
+use fa_ddqn_learner::LearnerConfig;
+use fa_ddqn_models::QNetConfig;
+use fa_ddqn_perception::PerceptionConfig;
 use fa_ddqn_replay::ReplayConfig;
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
+
+use crate::evaluation::EvalConfig;
+use crate::siamese::SiameseSection;
+use crate::train::TrainConfig;
 
 /// The whole run config. Every table and key is optional; defaults are the paper's settings
 /// where the paper gives them.
@@ -16,6 +24,20 @@ pub struct RunConfig {
     pub sim: SimConfig,
     /// The replay server (`[replay]`, `[[replay.tables]]`).
     pub replay: ReplayConfig,
+    /// Segmentation, Algorithm 1 and object crops (`[perception]`).
+    pub perception: PerceptionConfig,
+    /// The Siamese target-similarity net and its training (`[siamese]`, `[siamese.net]`).
+    pub siamese: SiameseSection,
+    /// The Q-network (`[model]`).
+    pub model: QNetConfig,
+    /// The Double-DQN learner (`[learner]`, `[learner.optimiser]`, `[learner.target_update]`).
+    pub learner: LearnerConfig,
+    /// The reward of eq. 8 (`[reward]`).
+    pub reward: RewardConfig,
+    /// The training loop (`[train]`).
+    pub train: TrainConfig,
+    /// The Table I evaluation protocol (`[eval]`).
+    pub eval: EvalConfig,
 }
 
 impl RunConfig {
@@ -36,6 +58,11 @@ impl RunConfig {
         };
         config.sim.validate().with_context(context)?;
         config.replay.validate().with_context(context)?;
+        config.perception.validate().with_context(context)?;
+        config.siamese.net.validate().with_context(context)?;
+        config.learner.validate().with_context(context)?;
+        config.train.validate().with_context(context)?;
+        config.eval.validate().with_context(context)?;
         config.check_consistency().with_context(context)?;
         Ok(config)
     }
@@ -61,6 +88,12 @@ impl RunConfig {
                 shape.rotations
             );
         }
+        let side = self.sim.workspace.resolution_px;
+        anyhow::ensure!(
+            side.is_multiple_of(self.model.qmap_downsample.max(1)),
+            "`model.qmap_downsample` ({}) must divide `sim.workspace.resolution_px` ({side})",
+            self.model.qmap_downsample
+        );
         Ok(())
     }
 

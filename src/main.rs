@@ -2,7 +2,6 @@
 //! the command modules, which call the libraries.
 
 mod commands;
-mod config;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -21,6 +20,14 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train a system (the main job): actor, replay and learner in one process.
+    Train(commands::train::TrainArgs),
+    /// Evaluate systems with the protocol of Table I (or on scene files).
+    Eval(commands::eval::EvalArgs),
+    /// Train the Siamese target-similarity net and write its similarity matrix.
+    TrainSiamese(commands::siamese::TrainSiameseArgs),
+    /// Segmentation quality (mean IoU) against the simulator's ground truth.
+    PerceptionReport(commands::perception::PerceptionReportArgs),
     /// Render a scene (before and after optional actions) as PNG images.
     Render(commands::render::RenderArgs),
     /// The prioritized replay server: serve it, or inspect a running one.
@@ -48,6 +55,10 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Train(args) => commands::train::run(&args),
+        Command::Eval(args) => commands::eval::run(&args),
+        Command::TrainSiamese(args) => commands::siamese::run(&args),
+        Command::PerceptionReport(args) => commands::perception::run(&args),
         Command::Render(args) => commands::render::run(&args),
         Command::Replay(command) => commands::replay::run(command),
         Command::Info => commands::info::run(),

@@ -9,7 +9,7 @@ use fa_ddqn_sim::export::write_observation_pngs;
 use fa_ddqn_sim::{Action, Env, SceneGenerator, SceneSpec, StepOutcome};
 
 use crate::ConfigArgs;
-use crate::config::RunConfig;
+use fa_ddqn::config::RunConfig;
 
 /// Flags of `fa-ddqn render`.
 #[derive(Debug, clap::Args)]

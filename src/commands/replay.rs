@@ -12,7 +12,7 @@ use pb::replay_client::ReplayClient;
 use tracing::{info, warn};
 
 use crate::ConfigArgs;
-use crate::config::RunConfig;
+use fa_ddqn::config::RunConfig;
 
 /// `fa-ddqn replay …`.
 #[derive(Debug, clap::Subcommand)]

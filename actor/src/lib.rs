@@ -1,0 +1,19 @@
+//! The actor side of FA-DDQN: runs simulator episodes through perception (segmentation,
+//! Λ_F, the Siamese S channel), chooses Shovel-and-Grasp actions ε-greedily from the
+//! Q-network (or at random, for the baseline), computes the reward of eq. 8 and produces
+//! replay transitions; and the Table I evaluation protocol.
+//!
+//! This crate owns acting. It must not depend on gRPC, shared memory or the learner:
+//! transports and the training loop sit above it and move its [`StepRecord`]s.
+
+pub mod error;
+pub mod eval;
+pub mod perceiver;
+pub mod policy;
+pub mod rollout;
+pub mod siamese_data;
+
+pub use error::ActorError;
+pub use perceiver::{Perceived, Perceiver};
+pub use policy::{Choice, Policy};
+pub use rollout::{RewardConfig, Rollout, SceneSource, StepRecord};

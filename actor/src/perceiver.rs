@@ -1,0 +1,129 @@
+//! The perception step of one actor: segmentation, Λ_F tracking and the Siamese S channel,
+//! packed into the stored observation that the policy and the replay see.
+
+use fa_ddqn_models::TargetSimilarity;
+use fa_ddqn_perception::{
+    FixtureTracker, FixtureUpdate, ObjectMask, PerceptionConfig, Segmenter, object_crop,
+    paint_channels, segmenter,
+};
+use fa_ddqn_replay::transition::Observation as StoredObservation;
+use fa_ddqn_sim::{Action, Observation, SimConfig};
+
+use crate::error::ActorError;
+
+/// What perception made of one observation.
+#[derive(Debug, Clone)]
+pub struct Perceived {
+    /// The network's view: RGB, height, S, F and 𝒢 in stored (quantised) form.
+    pub stored: StoredObservation,
+    /// The segmented objects.
+    pub objects: Vec<ObjectMask>,
+    /// Each object's target similarity (eq. 6).
+    pub similarities: Vec<f32>,
+    /// Each object's fixture likelihood (Algorithm 1).
+    pub likelihoods: Vec<f32>,
+}
+
+impl Perceived {
+    /// Index of the object most similar to the target reference (argmax S), if any.
+    pub fn target_object(&self) -> Option<usize> {
+        self.similarities
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| i)
+    }
+}
+
+/// Segmenter, fixture tracker and target similarity for one episode at a time.
+pub struct Perceiver {
+    config: PerceptionConfig,
+    resolution: usize,
+    segmenter: Box<dyn Segmenter>,
+    tracker: FixtureTracker,
+    similarity: TargetSimilarity,
+}
+
+impl std::fmt::Debug for Perceiver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Perceiver")
+            .field("config", &self.config)
+            .field("resolution", &self.resolution)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Perceiver {
+    /// A perceiver for observations of `sim` using the trained `similarity` net.
+    pub fn new(
+        config: &PerceptionConfig,
+        sim: &SimConfig,
+        similarity: TargetSimilarity,
+    ) -> Result<Self, ActorError> {
+        config.validate()?;
+        Ok(Self {
+            config: config.clone(),
+            resolution: sim.workspace.resolution_px,
+            segmenter: segmenter(config, &sim.workspace),
+            tracker: FixtureTracker::from_sim(config, sim),
+            similarity,
+        })
+    }
+
+    /// The similarity model (to swap the reference image).
+    pub fn similarity_mut(&mut self) -> &mut TargetSimilarity {
+        &mut self.similarity
+    }
+
+    /// Starts an episode from its first observation: every object at likelihood 0.5.
+    pub fn reset(&mut self, obs: &Observation) -> Result<Perceived, ActorError> {
+        let objects = self.segmenter.segment(obs)?;
+        self.tracker.reset(objects);
+        self.perceive(obs)
+    }
+
+    /// After `action`: matches objects, applies Algorithm 1 and repaints the channels.
+    pub fn after_action(
+        &mut self,
+        action: &Action,
+        obs: &Observation,
+    ) -> Result<(Perceived, FixtureUpdate), ActorError> {
+        let objects = self.segmenter.segment(obs)?;
+        let update = self.tracker.update(action, objects);
+        Ok((self.perceive(obs)?, update))
+    }
+
+    /// Re-reads an observation without new evidence (after a refused action): the tracked
+    /// objects and likelihoods stay as they were.
+    pub fn refresh(&self, obs: &Observation) -> Result<Perceived, ActorError> {
+        self.perceive(obs)
+    }
+
+    fn perceive(&self, obs: &Observation) -> Result<Perceived, ActorError> {
+        let objects = self.tracker.objects().to_vec();
+        let crops: Vec<Vec<f32>> = objects
+            .iter()
+            .map(|m| object_crop(obs, m, &self.config))
+            .collect();
+        let similarities = self.similarity.similarities(&crops)?;
+        let likelihoods = self.tracker.likelihoods().to_vec();
+        let channels = paint_channels(self.resolution, &objects, &similarities, &likelihoods)?;
+        let side = self.resolution as u32;
+        let stored = StoredObservation::encode(
+            side,
+            side,
+            &obs.rgb,
+            &obs.height,
+            &channels.similarity,
+            &channels.fixture,
+            &channels.occupancy,
+        )
+        .map_err(|e| ActorError::Encode(e.to_string()))?;
+        Ok(Perceived {
+            stored,
+            objects,
+            similarities,
+            likelihoods,
+        })
+    }
+}

@@ -1,0 +1,194 @@
+//! Action selection: ε-greedy over masked Q-maps (eq. 7) or the Random baseline.
+
+use fa_ddqn_models::input::{ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor};
+use fa_ddqn_models::qnet::argmax_valid;
+use fa_ddqn_models::{ModelError, QNetwork};
+use fa_ddqn_replay::transition::GridAction;
+use rand::Rng;
+use tch::{Device, Kind, Tensor};
+
+use crate::error::ActorError;
+use crate::perceiver::Perceived;
+
+/// One chosen action.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Choice {
+    /// The action on the heightmap grid.
+    pub action: GridAction,
+    /// Whether it was drawn at random (exploration or the Random baseline).
+    pub explored: bool,
+    /// The Q-value of the chosen action, when a network chose it.
+    pub q: Option<f32>,
+}
+
+/// How a policy picks actions.
+#[derive(Debug)]
+enum Chooser {
+    /// Greedy over a Q-network's masked Q-maps, ε-greedy with exploration.
+    Network(Box<QNetwork>),
+    /// A random valid pixel and a random rotation, always.
+    Random { rotations: usize },
+}
+
+/// A policy: a chooser, the channels it reads and the pixels it may act on.
+#[derive(Debug)]
+pub struct Policy {
+    chooser: Chooser,
+    channels: InputChannels,
+    mask: ActionMask,
+}
+
+impl Policy {
+    /// ε-greedy over `net`'s Q-maps, restricted to `mask`.
+    pub fn q_network(net: QNetwork, channels: InputChannels, mask: ActionMask) -> Self {
+        Self {
+            chooser: Chooser::Network(Box::new(net)),
+            channels,
+            mask,
+        }
+    }
+
+    /// The Random baseline of Table I: a random pixel of the target mask (the object of
+    /// highest similarity) and a uniformly random rotation.
+    pub fn random(rotations: usize) -> Self {
+        Self {
+            chooser: Chooser::Random { rotations },
+            channels: InputChannels::Full,
+            mask: ActionMask::TargetObject,
+        }
+    }
+
+    /// The network, if this policy has one (to load newer weights).
+    pub fn network_mut(&mut self) -> Option<&mut QNetwork> {
+        match &mut self.chooser {
+            Chooser::Network(net) => Some(net),
+            Chooser::Random { .. } => None,
+        }
+    }
+
+    /// The network, if this policy has one.
+    pub fn network(&self) -> Option<&QNetwork> {
+        match &self.chooser {
+            Chooser::Network(net) => Some(net),
+            Chooser::Random { .. } => None,
+        }
+    }
+
+    /// Q-maps `[R, A, A]` of `perceived` (networks only).
+    pub fn q_maps(&self, perceived: &Perceived) -> Result<Option<Tensor>, ModelError> {
+        let Some(net) = self.network() else {
+            return Ok(None);
+        };
+        let state = state_tensor(&perceived.stored, self.channels, net.device()).unsqueeze(0);
+        let maps = tch::no_grad(|| net.forward_all(&state))?;
+        Ok(Some(maps.squeeze_dim(0).to_device(Device::Cpu)))
+    }
+
+    /// Chooses an action for `perceived`: with probability `epsilon` (always for Random) a
+    /// random valid pixel and rotation, otherwise the argmax of the Q-maps over valid cells
+    /// and all rotations.
+    pub fn choose(
+        &self,
+        perceived: &Perceived,
+        epsilon: f64,
+        rng: &mut impl Rng,
+    ) -> Result<Choice, ActorError> {
+        let side = perceived.stored.width as usize;
+        let valid = action_mask(&perceived.stored, self.mask);
+        let valid_pixels: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
+        let (net, rotations) = match &self.chooser {
+            Chooser::Network(net) => (Some(net), net.rotations()),
+            Chooser::Random { rotations } => (None, *rotations),
+        };
+        let explore = net.is_none() || rng.random_bool(epsilon.clamp(0.0, 1.0));
+        if explore || valid_pixels.is_empty() {
+            let pixel = if valid_pixels.is_empty() {
+                rng.random_range(0..side * side)
+            } else {
+                valid_pixels[rng.random_range(0..valid_pixels.len())]
+            };
+            let rotation = rng.random_range(0..rotations);
+            return Ok(Choice {
+                action: grid_action(pixel, side, rotation),
+                explored: true,
+                q: None,
+            });
+        }
+        let Some(net) = net else {
+            return Err(ActorError::config(
+                "policy",
+                "a greedy choice needs a network",
+            ));
+        };
+        let cell = net.config().qmap_downsample;
+        let grid = net.qmap_side();
+        let maps = self
+            .q_maps(perceived)?
+            .ok_or_else(|| ActorError::config("policy", "a greedy choice needs a network"))?;
+        let grid_valid: Vec<u8> = mask_to_grid(&valid, side, cell)
+            .into_iter()
+            .map(u8::from)
+            .collect();
+        let grid_valid = Tensor::from_slice(&grid_valid)
+            .reshape([1, grid as i64, grid as i64])
+            .to_kind(Kind::Bool);
+        let Some((rotation, best_cell)) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0] else {
+            return Err(ActorError::config(
+                "policy",
+                "no valid cell although pixels are valid",
+            ));
+        };
+        let q = maps.double_value(&[
+            rotation as i64,
+            (best_cell / grid) as i64,
+            (best_cell % grid) as i64,
+        ]) as f32;
+        let pixel = pixel_in_cell(best_cell, grid, cell, side, &valid);
+        Ok(Choice {
+            action: grid_action(pixel, side, rotation),
+            explored: false,
+            q: Some(q),
+        })
+    }
+}
+
+fn grid_action(pixel: usize, side: usize, rotation: usize) -> GridAction {
+    GridAction {
+        row: (pixel / side) as u32,
+        col: (pixel % side) as u32,
+        rotation: rotation as u32,
+    }
+}
+
+/// The valid pixel of Q-map cell `cell` nearest the cell's centre.
+fn pixel_in_cell(cell: usize, grid: usize, size: usize, side: usize, valid: &[bool]) -> usize {
+    let (r0, c0) = ((cell / grid) * size, (cell % grid) * size);
+    let centre = (size as f32 - 1.0) / 2.0;
+    let mut best = (f32::INFINITY, r0 * side + c0);
+    for dr in 0..size {
+        for dc in 0..size {
+            let pixel = (r0 + dr) * side + c0 + dc;
+            if valid[pixel] {
+                let d = (dr as f32 - centre).powi(2) + (dc as f32 - centre).powi(2);
+                if d < best.0 {
+                    best = (d, pixel);
+                }
+            }
+        }
+    }
+    best.1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_chosen_pixel_is_valid_and_nearest_the_cell_centre() {
+        let side = 8;
+        let mut valid = vec![false; side * side];
+        valid[4 * side + 7] = true; // cell (1, 1) of a 2×2 grid of 4×4 cells
+        valid[6 * side + 5] = true;
+        assert_eq!(pixel_in_cell(3, 2, 4, side, &valid), 6 * side + 5);
+    }
+}

@@ -1,0 +1,421 @@
+//! The learner: online and target Q-networks, the optimiser, and one update per call.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use fa_ddqn_models::input::{ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor};
+use fa_ddqn_models::qnet::argmax_valid;
+use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
+use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
+use fa_ddqn_replay::table::SampledItem;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::dqn::{TargetRule, TargetUpdate, check_range, gather_cells, masked_loss};
+use crate::error::LearnerError;
+use crate::optimiser::{Optimiser, OptimiserConfig};
+
+/// Learning hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Discount factor γ.
+    pub gamma: f64,
+    /// Double DQN (eq. 5) or vanilla DQN.
+    pub target_rule: TargetRule,
+    /// How θ⁻ follows θ.
+    pub target_update: TargetUpdate,
+    /// Loss weight of unoccupied cells regressing to 0 ("a small scale factor", eq. 4).
+    pub background_weight: f64,
+    /// Huber loss threshold.
+    pub huber_delta: f64,
+    /// Transitions per learning step.
+    pub batch_size: usize,
+    /// Added to |δ| so that no priority is zero.
+    pub priority_epsilon: f64,
+    /// Optimiser and learning rate.
+    pub optimiser: OptimiserConfig,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.95,
+            target_rule: TargetRule::DoubleDqn,
+            target_update: TargetUpdate::Period { updates: 20 },
+            background_weight: 0.01,
+            huber_delta: 1.0,
+            batch_size: 4,
+            priority_epsilon: 1e-3,
+            optimiser: OptimiserConfig::default(),
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// Checks every range, naming the field.
+    pub fn validate(&self) -> Result<(), LearnerError> {
+        check_range("learner.gamma", self.gamma, 0.0, 1.0)?;
+        check_range(
+            "learner.background_weight",
+            self.background_weight,
+            0.0,
+            1.0,
+        )?;
+        check_range("learner.huber_delta", self.huber_delta, 1e-6, 1e6)?;
+        check_range("learner.priority_epsilon", self.priority_epsilon, 0.0, 1.0)?;
+        if self.batch_size == 0 {
+            return Err(LearnerError::config(
+                "learner.batch_size",
+                "must be at least 1",
+            ));
+        }
+        match self.target_update {
+            TargetUpdate::Period { updates: 0 } => {
+                return Err(LearnerError::config(
+                    "learner.target_update.updates",
+                    "must be at least 1",
+                ));
+            }
+            TargetUpdate::Polyak { tau } => {
+                check_range("learner.target_update.tau", tau, 1e-9, 1.0)?
+            }
+            TargetUpdate::Period { .. } => {}
+        }
+        self.optimiser.validate()
+    }
+}
+
+/// What one learning step did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnStep {
+    /// The loss value.
+    pub loss: f64,
+    /// New priorities `(key, |δ| + ε)`.
+    pub priorities: Vec<(u64, f64)>,
+    /// Mean Q(s, a) of the batch before the step.
+    pub mean_q: f64,
+    /// Mean TD target ŷ.
+    pub mean_target: f64,
+}
+
+/// Online and target networks with their optimiser.
+#[derive(Debug)]
+pub struct Learner {
+    config: LearnerConfig,
+    channels: InputChannels,
+    mask: ActionMask,
+    online: QNetwork,
+    target: QNetwork,
+    optimiser: Optimiser,
+    updates: u64,
+}
+
+impl Learner {
+    /// A learner with freshly initialised networks (θ⁻ = θ).
+    pub fn new(
+        config: &LearnerConfig,
+        model: &QNetConfig,
+        geometry: &QNetGeometry,
+        channels: InputChannels,
+        mask: ActionMask,
+        device: Device,
+    ) -> Result<Self, LearnerError> {
+        config.validate()?;
+        let online = QNetwork::new(model, geometry, device)?;
+        let mut target = QNetwork::new(model, geometry, device)?;
+        weights::copy_variables(online.var_store(), target.var_store_mut())?;
+        let optimiser = Optimiser::new(&config.optimiser, online.var_store())?;
+        Ok(Self {
+            config: config.clone(),
+            channels,
+            mask,
+            online,
+            target,
+            optimiser,
+            updates: 0,
+        })
+    }
+
+    /// The online network (the policy actors run).
+    pub fn online(&self) -> &QNetwork {
+        &self.online
+    }
+
+    /// Learning steps taken.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LearnerConfig {
+        &self.config
+    }
+
+    /// One Double-DQN step on `batch`; returns the loss and the new priorities.
+    pub fn learn(&mut self, batch: &[SampledItem]) -> Result<LearnStep, LearnerError> {
+        if batch.is_empty() {
+            return Err(LearnerError::config(
+                "learner.batch_size",
+                "got an empty batch",
+            ));
+        }
+        let device = self.online.device();
+        let geometry = self.online.geometry().clone();
+        let cell = self.online.config().qmap_downsample;
+        let side = geometry.heightmap;
+        let grid = self.online.qmap_side();
+        let rotations = self.online.rotations();
+        let mut rewards = Vec::with_capacity(batch.len());
+        let mut cells = Vec::with_capacity(batch.len());
+        let mut rots = Vec::with_capacity(batch.len());
+        let mut states = Vec::with_capacity(batch.len());
+        let mut occupied = Vec::with_capacity(batch.len());
+        for item in batch {
+            let t = &item.transition;
+            let key = item.info.key;
+            let a = &t.action;
+            if t.state.height as usize != side || t.state.width as usize != side {
+                return Err(LearnerError::Transition {
+                    key,
+                    message: format!(
+                        "state is {}x{}, the network expects {side}x{side}",
+                        t.state.height, t.state.width
+                    ),
+                });
+            }
+            if a.row as usize >= side || a.col as usize >= side || a.rotation as usize >= rotations
+            {
+                return Err(LearnerError::Transition {
+                    key,
+                    message: format!(
+                        "action (row {}, col {}, rotation {}) is outside {side}x{side}x{rotations}",
+                        a.row, a.col, a.rotation
+                    ),
+                });
+            }
+            if !t.reward.is_finite() {
+                return Err(LearnerError::Transition {
+                    key,
+                    message: format!("reward {} is not finite", t.reward),
+                });
+            }
+            rewards.push(f64::from(t.reward));
+            cells.push((a.row as usize / cell) * grid + a.col as usize / cell);
+            rots.push(a.rotation as usize);
+            states.push(state_tensor(&t.state, self.channels, device));
+            occupied.push(mask_to_grid(&action_mask(&t.state, self.mask), side, cell));
+        }
+        let values = self.bootstrap_values(batch)?;
+        let targets: Vec<f32> = rewards
+            .iter()
+            .zip(&values)
+            .map(|(r, v)| (r + self.config.gamma * v) as f32)
+            .collect();
+        let targets = Tensor::from_slice(&targets).to_device(device);
+        let occupied_flat: Vec<u8> = occupied.concat().into_iter().map(u8::from).collect();
+        let b = batch.len() as i64;
+        let occupied = Tensor::from_slice(&occupied_flat)
+            .reshape([b, grid as i64, grid as i64])
+            .to_kind(Kind::Bool)
+            .to_device(device);
+        let is_weights: Vec<f32> = batch.iter().map(|i| i.weight as f32).collect();
+        let is_weights = Tensor::from_slice(&is_weights).to_device(device);
+
+        let states = Tensor::stack(&states, 0);
+        self.optimiser.zero_grad();
+        let q = self.online.forward_pairs(&states, &rots)?;
+        let (loss, td) = masked_loss(
+            &q,
+            &cells,
+            &targets,
+            &occupied,
+            &is_weights,
+            self.config.background_weight,
+            self.config.huber_delta,
+        );
+        loss.backward();
+        self.optimiser.step();
+        self.updates += 1;
+        self.follow_online()?;
+
+        let td = Vec::<f32>::try_from(td.to_device(Device::Cpu))?;
+        let loss_value = loss.double_value(&[]);
+        if !loss_value.is_finite() {
+            return Err(LearnerError::config(
+                "learner.optimiser.learning_rate",
+                format!("the loss became {loss_value}; lower the learning rate"),
+            ));
+        }
+        let predicted: Vec<f64> = td
+            .iter()
+            .zip(&targets_vec(&targets)?)
+            .map(|(d, y)| y - f64::from(*d))
+            .collect();
+        Ok(LearnStep {
+            loss: loss_value,
+            priorities: batch
+                .iter()
+                .zip(&td)
+                .map(|(item, d)| {
+                    (
+                        item.info.key,
+                        f64::from(d.abs()) + self.config.priority_epsilon,
+                    )
+                })
+                .collect(),
+            mean_q: predicted.iter().sum::<f64>() / predicted.len() as f64,
+            mean_target: targets_vec(&targets)?.iter().sum::<f64>() / batch.len() as f64,
+        })
+    }
+
+    /// Bootstrap values Q(s', a*; θ⁻) per item (0 for terminal s' or no valid action).
+    fn bootstrap_values(&self, batch: &[SampledItem]) -> Result<Vec<f64>, LearnerError> {
+        let device = self.online.device();
+        let cell = self.online.config().qmap_downsample;
+        let side = self.online.geometry().heightmap;
+        let grid = self.online.qmap_side() as i64;
+        let live: Vec<&SampledItem> = batch.iter().filter(|i| !i.transition.terminal).collect();
+        let mut values = vec![0.0; batch.len()];
+        if live.is_empty() {
+            return Ok(values);
+        }
+        let next: Vec<Tensor> = live
+            .iter()
+            .map(|i| state_tensor(&i.transition.next_state, self.channels, device))
+            .collect();
+        let valid: Vec<u8> = live
+            .iter()
+            .flat_map(|i| {
+                mask_to_grid(
+                    &action_mask(&i.transition.next_state, self.mask),
+                    side,
+                    cell,
+                )
+            })
+            .map(u8::from)
+            .collect();
+        let n = live.len() as i64;
+        let next = Tensor::stack(&next, 0);
+        let valid = Tensor::from_slice(&valid)
+            .reshape([n, grid, grid])
+            .to_kind(Kind::Bool)
+            .to_device(device);
+        let live_values: Vec<Option<f64>> = tch::no_grad(|| -> Result<_, LearnerError> {
+            let picker = match self.config.target_rule {
+                TargetRule::DoubleDqn => &self.online,
+                TargetRule::Dqn => &self.target,
+            };
+            let choices = argmax_valid(&picker.forward_all(&next)?, &valid);
+            let rows: Vec<i64> = (0..n).filter(|&i| choices[i as usize].is_some()).collect();
+            let mut out = vec![None; live.len()];
+            if rows.is_empty() {
+                return Ok(out);
+            }
+            let index = Tensor::from_slice(&rows).to_device(device);
+            let chosen: Vec<(usize, usize)> =
+                rows.iter().filter_map(|&i| choices[i as usize]).collect();
+            let rot: Vec<usize> = chosen.iter().map(|c| c.0).collect();
+            let cells: Vec<usize> = chosen.iter().map(|c| c.1).collect();
+            let maps = self
+                .target
+                .forward_pairs(&next.index_select(0, &index), &rot)?;
+            let v = Vec::<f32>::try_from(gather_cells(&maps, &cells).to_device(Device::Cpu))?;
+            for (&row, value) in rows.iter().zip(v) {
+                out[row as usize] = Some(f64::from(value));
+            }
+            Ok(out)
+        })?;
+        let mut live_iter = live_values.into_iter();
+        for (slot, item) in values.iter_mut().zip(batch) {
+            if !item.transition.terminal {
+                *slot = live_iter.next().flatten().unwrap_or(0.0);
+            }
+        }
+        Ok(values)
+    }
+
+    fn follow_online(&mut self) -> Result<(), LearnerError> {
+        match self.config.target_update {
+            TargetUpdate::Period { updates } => {
+                if self.updates.is_multiple_of(updates) {
+                    weights::copy_variables(self.online.var_store(), self.target.var_store_mut())?;
+                }
+            }
+            TargetUpdate::Polyak { tau } => {
+                let source = self.online.var_store().variables();
+                tch::no_grad(|| {
+                    for (name, mut var) in self.target.var_store().variables() {
+                        if let Some(src) = source.get(&name) {
+                            let mixed = src * tau + &var * (1.0 - tau);
+                            var.copy_(&mixed);
+                        }
+                    }
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes online, target and optimiser state into `dir` (one safetensors file).
+    pub fn save(&self, dir: &Path) -> Result<(), LearnerError> {
+        let mut tensors: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, net) in [("online", &self.online), ("target", &self.target)] {
+            tensors.extend(
+                net.var_store()
+                    .variables()
+                    .into_iter()
+                    .map(|(k, v)| (format!("{prefix}.{k}"), v)),
+            );
+        }
+        tensors.extend(self.optimiser.state_tensors());
+        let metadata = [
+            (ARCHITECTURE_KEY.to_string(), self.online.architecture()),
+            (
+                "fa_ddqn.learner_updates".to_string(),
+                self.updates.to_string(),
+            ),
+        ]
+        .into();
+        let bytes = weights::to_bytes(&tensors, &metadata)?;
+        weights::write_atomic(&dir.join("learner.safetensors"), &bytes)?;
+        self.online.save(&dir.join("policy.safetensors"))?;
+        Ok(())
+    }
+
+    /// Restores a learner written by [`save`](Self::save); everything is checked first.
+    pub fn restore(&mut self, dir: &Path) -> Result<(), LearnerError> {
+        let path = dir.join("learner.safetensors");
+        let file = WeightsFile::read(&path)?;
+        file.check_architecture(&self.online.architecture(), &path)?;
+        let updates: u64 = file
+            .require("fa_ddqn.learner_updates", &path)?
+            .parse()
+            .map_err(|_| {
+                LearnerError::checkpoint(format!("{}: bad update count", path.display()))
+            })?;
+        let split = |prefix: &str| WeightsFile {
+            metadata: file.metadata.clone(),
+            tensors: file
+                .tensors
+                .iter()
+                .filter_map(|(k, v)| {
+                    k.strip_prefix(&format!("{prefix}."))
+                        .map(|rest| (rest.to_string(), v.shallow_clone()))
+                })
+                .collect::<HashMap<_, _>>(),
+        };
+        split("online").load_into(self.online.var_store_mut(), &path)?;
+        split("target").load_into(self.target.var_store_mut(), &path)?;
+        self.optimiser.restore(&file.tensors)?;
+        self.updates = updates;
+        Ok(())
+    }
+}
+
+fn targets_vec(t: &Tensor) -> Result<Vec<f64>, LearnerError> {
+    Ok(Vec::<f32>::try_from(t.to_device(Device::Cpu))?
+        .into_iter()
+        .map(f64::from)
+        .collect())
+}

@@ -1,0 +1,17 @@
+//! The FA-DDQN learner: the Double-DQN update with the occupancy-masked target (eq. 4–5),
+//! importance-weighted per-pixel Huber loss, new priorities, the target network, and
+//! optimisers whose state checkpoints restore exactly.
+//!
+//! This crate owns learning. It uses the networks of `fa-ddqn-models` and the plain data types
+//! of `fa-ddqn-replay` (sampled items); it must not depend on the simulator, on perception or
+//! on a transport: the training loop hands it batches however they were sampled.
+
+pub mod dqn;
+pub mod error;
+pub mod learner;
+pub mod optimiser;
+
+pub use dqn::{TargetRule, TargetUpdate};
+pub use error::LearnerError;
+pub use learner::{LearnStep, Learner, LearnerConfig};
+pub use optimiser::{Optimiser, OptimiserConfig};

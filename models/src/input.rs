@@ -1,0 +1,179 @@
+//! Network inputs from stored observations: the one conversion used when acting and when
+//! learning, so both see exactly the same (quantised) channels.
+
+use fa_ddqn_replay::transition::Observation;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::qnet::INPUT_CHANNELS;
+
+/// ImageNet channel means, as the trunks' usual input normalisation.
+const RGB_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations.
+const RGB_STD: [f32; 3] = [0.229, 0.224, 0.225];
+/// Heights are divided by this (metres), so a 10 cm object reads 1.
+pub const DEPTH_SCALE_M: f32 = 0.1;
+
+/// Which channels the network sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InputChannels {
+    /// RGB-D-S-F (FA-DDQN).
+    Full,
+    /// RGB-D only: S and F forced to zero (FA-DDQN-zero, TO-DQN).
+    RgbdOnly,
+}
+
+/// Which pixels count as valid actions (and carry the occupancy-masked loss of eq. 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionMask {
+    /// 𝒢: the union of all object masks (FA-DDQN).
+    Occupancy,
+    /// The target object only: the occupied pixels of highest similarity S (TO-DQN).
+    TargetObject,
+}
+
+/// The valid-action mask of `obs` on the heightmap grid, row-major.
+pub fn action_mask(obs: &Observation, mask: ActionMask) -> Vec<bool> {
+    let occupied: Vec<bool> = (0..obs.pixels()).map(|i| obs.occupied(i)).collect();
+    match mask {
+        ActionMask::Occupancy => occupied,
+        ActionMask::TargetObject => {
+            let best = occupied
+                .iter()
+                .zip(obs.similarity.iter())
+                .filter(|(o, _)| **o)
+                .map(|(_, &s)| s)
+                .max()
+                .unwrap_or(0);
+            occupied
+                .iter()
+                .zip(obs.similarity.iter())
+                .map(|(&o, &s)| o && s == best)
+                .collect()
+        }
+    }
+}
+
+/// `[6, H, W]` float input of one observation: RGB normalised with ImageNet statistics,
+/// height / [`DEPTH_SCALE_M`], S and F in `[0, 1]` (or zero, per `channels`).
+pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) -> Tensor {
+    let n = obs.pixels();
+    let mut data = vec![0f32; INPUT_CHANNELS as usize * n];
+    for (i, px) in obs.rgb.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            data[c * n + i] = (f32::from(px[c]) / 255.0 - RGB_MEAN[c]) / RGB_STD[c];
+        }
+    }
+    for (i, d) in obs.depth_m().into_iter().enumerate() {
+        data[3 * n + i] = d / DEPTH_SCALE_M;
+    }
+    if channels == InputChannels::Full {
+        for (i, (&s, &f)) in obs.similarity.iter().zip(obs.fixture.iter()).enumerate() {
+            data[4 * n + i] = f32::from(s) / 255.0;
+            data[5 * n + i] = f32::from(f) / 255.0;
+        }
+    }
+    Tensor::from_slice(&data)
+        .reshape([INPUT_CHANNELS, i64::from(obs.height), i64::from(obs.width)])
+        .to_device(device)
+}
+
+/// A pixel mask of a `side`² image on the Q-map grid: a cell of `cell`×`cell` pixels is set
+/// when any of its pixels is. Row-major, `(side / cell)²` values.
+pub fn mask_to_grid(mask: &[bool], side: usize, cell: usize) -> Vec<bool> {
+    let g = side / cell;
+    let mut grid = vec![false; g * g];
+    for r in 0..g * cell {
+        for c in 0..g * cell {
+            if mask[r * side + c] {
+                grid[(r / cell) * g + c / cell] = true;
+            }
+        }
+    }
+    grid
+}
+
+/// A `[H, W]` boolean tensor from a row-major mask.
+pub fn mask_tensor(mask: &[bool], side: usize, device: Device) -> Tensor {
+    let values: Vec<u8> = mask.iter().map(|&m| u8::from(m)).collect();
+    Tensor::from_slice(&values)
+        .reshape([side as i64, side as i64])
+        .to_kind(Kind::Bool)
+        .to_device(device)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn observation() -> Observation {
+        let n = 4 * 4;
+        let mut occupancy = vec![false; n];
+        occupancy[5] = true;
+        let mut similarity = vec![0.0; n];
+        similarity[5] = 1.0;
+        Observation::encode(
+            4,
+            4,
+            &vec![255; 3 * n],
+            &vec![0.05; n],
+            &similarity,
+            &vec![0.5; n],
+            &occupancy,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn channels_are_normalised_and_zeroed_on_request() {
+        let obs = observation();
+        let full = state_tensor(&obs, InputChannels::Full, Device::Cpu);
+        assert_eq!(full.size(), vec![6, 4, 4]);
+        let red = full.double_value(&[0, 0, 0]);
+        assert!((red - (1.0 - 0.485) / 0.229).abs() < 1e-4);
+        assert!((full.double_value(&[3, 0, 0]) - 0.5).abs() < 1e-3);
+        assert!((full.double_value(&[4, 1, 1]) - 1.0).abs() < 1e-6);
+        assert!((full.double_value(&[5, 2, 2]) - 128.0 / 255.0).abs() < 1e-6);
+        let zero = state_tensor(&obs, InputChannels::RgbdOnly, Device::Cpu);
+        assert_eq!(
+            zero.narrow(0, 4, 2)
+                .abs()
+                .sum(Kind::Float)
+                .double_value(&[]),
+            0.0
+        );
+    }
+
+    #[test]
+    fn occupancy_grid_marks_any_occupied_pixel() {
+        let obs = observation();
+        let grid = mask_to_grid(&action_mask(&obs, ActionMask::Occupancy), 4, 2);
+        assert_eq!(grid, vec![true, false, false, false]);
+    }
+
+    #[test]
+    fn target_mask_keeps_the_most_similar_occupied_pixels() {
+        let n = 9;
+        let occupancy = [true, true, false, true, false, false, false, false, true];
+        let similarity = [0.2, 0.9, 1.0, 0.9, 0.0, 0.0, 0.0, 0.0, 0.2];
+        let obs = Observation::encode(
+            3,
+            3,
+            &[0; 27],
+            &[0.0; 9],
+            &similarity,
+            &[0.5; 9],
+            &occupancy,
+        )
+        .unwrap();
+        let mask = action_mask(&obs, ActionMask::TargetObject);
+        assert_eq!(mask.len(), n);
+        assert_eq!(
+            mask,
+            [false, true, false, true, false, false, false, false, false]
+        );
+    }
+}

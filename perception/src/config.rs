@@ -1,0 +1,189 @@
+//! Perception settings: the `[perception]` table of a run config.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::PerceptionError;
+
+/// Which segmenter Ψ_M produces the object masks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SegmenterKind {
+    /// [`ClassicalSegmenter`](crate::ClassicalSegmenter): height threshold and region growing
+    /// on the RGB-D image. The default, and the only one that uses no ground truth.
+    #[default]
+    Classical,
+    /// [`OracleSegmenter`](crate::OracleSegmenter): the simulator's instance image. Ground
+    /// truth, for ablations and tests only.
+    Oracle,
+}
+
+/// Perception settings. Every field has a default (the values below); unknown keys are errors.
+///
+/// The defaults follow from the simulator's 224 × 224 heightmap at 2 mm per pixel and its
+/// objects (see `fa_ddqn_sim::generators`):
+///
+/// - `min_object_height_m = 0.004`: the flattest objects are the targets (parcels 12–18 mm
+///   tall, plates 12 mm), so 4 mm is a third of the thinnest and still 4σ above a depth noise
+///   of 1 mm (`sim.render.depth_noise_m`; off by default).
+/// - `min_object_area_px = 40` (1.6 cm²): the smallest object, a clutter cylinder of 15 mm
+///   radius, covers about 177 px; stray noise pixels and shading slivers cover far fewer.
+/// - `split_height_step_m = 0.008`: the smallest height difference between two different
+///   objects that can touch is a target (≤ 18 mm) against clutter (≥ 30 mm), 12 mm; an
+///   upright object's top face varies by well under a millimetre between neighbours.
+/// - `split_color_distance = 40` (Euclidean RGB, 0–255 units): distinct object colours
+///   differ by more than 80; colour jitter of σ per channel makes neighbouring pixels of one
+///   object differ by about 2.5σ.
+/// - `motion_threshold_m = 0.01` (δ of Algorithm 1, 5 px): a static object's mask centre is
+///   stable to well under a pixel (exact rendering; noise moves only boundary pixels), while a
+///   free object the finger pushes moves by the remaining push, a few centimetres. δ must
+///   stay above the segmentation jitter and below the typical push, and 5 px does both.
+///   Objects pinned after a short slide (the generators' fixture gap starts at 6 mm) count
+///   as staying, as the paper intends.
+/// - `match_gate_m = 0.08`: above the push distance (7 cm) plus a little, so a pushed object
+///   is still matched to itself; two different objects' centres are rarely closer.
+/// - `crop_px = 96`, `crop_stride = 2`: a 19.2 cm window (the largest object, a 28 cm wall,
+///   is cut; every target and box fits) pooled to 48 × 48 for the Siamese network Ψ_T.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PerceptionConfig {
+    /// The segmenter Ψ_M: `"classical"` or `"oracle"`.
+    pub segmenter: SegmenterKind,
+    /// A pixel belongs to an object when its height above the table exceeds this (metres).
+    pub min_object_height_m: f32,
+    /// Segments smaller than this (pixels) are merged into the neighbour they share the most
+    /// border with, or dropped when they touch none.
+    pub min_object_area_px: usize,
+    /// Neighbouring pixels whose heights differ by this much or more (metres) belong to
+    /// different objects.
+    pub split_height_step_m: f32,
+    /// Neighbouring pixels whose colours differ by this much or more (Euclidean distance in
+    /// 0–255 RGB) belong to different objects.
+    pub split_color_distance: f32,
+    /// δ of Algorithm 1: an object whose mask centre moved by at least this (metres) moved.
+    pub motion_threshold_m: f32,
+    /// Masks whose centres lie farther apart than this (metres) are never the same object.
+    pub match_gate_m: f32,
+    /// Side of the square window (pixels) around an object's centre that is cropped for Ψ_T.
+    pub crop_px: usize,
+    /// Average-pooling factor applied to the crop window; must divide `crop_px`.
+    pub crop_stride: usize,
+}
+
+impl Default for PerceptionConfig {
+    fn default() -> Self {
+        Self {
+            segmenter: SegmenterKind::Classical,
+            min_object_height_m: 0.004,
+            min_object_area_px: 40,
+            split_height_step_m: 0.008,
+            split_color_distance: 40.0,
+            motion_threshold_m: 0.01,
+            match_gate_m: 0.08,
+            crop_px: 96,
+            crop_stride: 2,
+        }
+    }
+}
+
+impl PerceptionConfig {
+    /// Checks every field; returns the first problem found, naming the field.
+    pub fn validate(&self) -> Result<(), PerceptionError> {
+        positive("min_object_height_m", self.min_object_height_m)?;
+        at_least_one("min_object_area_px", self.min_object_area_px)?;
+        positive("split_height_step_m", self.split_height_step_m)?;
+        positive("split_color_distance", self.split_color_distance)?;
+        positive("motion_threshold_m", self.motion_threshold_m)?;
+        positive("match_gate_m", self.match_gate_m)?;
+        if self.match_gate_m <= self.motion_threshold_m {
+            return Err(PerceptionError::Config {
+                field: "match_gate_m",
+                message: format!(
+                    "must exceed perception.motion_threshold_m ({}), got {}: otherwise no \
+                     matched object could ever count as moved",
+                    self.motion_threshold_m, self.match_gate_m
+                ),
+            });
+        }
+        at_least_one("crop_px", self.crop_px)?;
+        at_least_one("crop_stride", self.crop_stride)?;
+        if !self.crop_px.is_multiple_of(self.crop_stride) {
+            return Err(PerceptionError::Config {
+                field: "crop_stride",
+                message: format!(
+                    "must divide perception.crop_px ({}), got {}",
+                    self.crop_px, self.crop_stride
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn positive(field: &'static str, value: f32) -> Result<(), PerceptionError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(PerceptionError::Config {
+            field,
+            message: format!("must be positive, got {value}"),
+        })
+    }
+}
+
+fn at_least_one(field: &'static str, value: usize) -> Result<(), PerceptionError> {
+    if value >= 1 {
+        Ok(())
+    } else {
+        Err(PerceptionError::Config {
+            field,
+            message: format!("must be at least 1, got {value}"),
+        })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        PerceptionConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn validation_names_the_field_and_the_value() {
+        let config = PerceptionConfig {
+            motion_threshold_m: -1.0,
+            ..PerceptionConfig::default()
+        };
+        let message = config.validate().unwrap_err().to_string();
+        assert_eq!(
+            message,
+            "perception.motion_threshold_m must be positive, got -1"
+        );
+
+        let config = PerceptionConfig {
+            crop_stride: 5,
+            ..PerceptionConfig::default()
+        };
+        let message = config.validate().unwrap_err().to_string();
+        assert!(
+            message.starts_with("perception.crop_stride must divide"),
+            "{message}"
+        );
+
+        let config = PerceptionConfig {
+            match_gate_m: 0.005,
+            ..PerceptionConfig::default()
+        };
+        let message = config.validate().unwrap_err().to_string();
+        assert!(message.starts_with("perception.match_gate_m"), "{message}");
+
+        let config = PerceptionConfig {
+            min_object_area_px: 0,
+            ..PerceptionConfig::default()
+        };
+        assert!(config.validate().is_err());
+    }
+}

@@ -1,0 +1,120 @@
+//! `fa-ddqn train`: the main job, embedded single-process training.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::Result;
+use fa_ddqn::config::RunConfig;
+use fa_ddqn::systems::System;
+use fa_ddqn::train::{MetricsRow, Progress, stop_on_signal, train};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::ConfigArgs;
+
+/// Flags of `fa-ddqn train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// System of Table I to train (overrides `train.system`).
+    #[arg(long)]
+    system: Option<System>,
+    /// Run directory (overrides `train.run_dir`).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Iterations (overrides `train.iterations`).
+    #[arg(long)]
+    iterations: Option<u64>,
+    /// Seed (overrides `train.seed`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Continue from the run directory's newest checkpoint.
+    #[arg(long)]
+    resume: bool,
+}
+
+/// A progress bar on a terminal, periodic log lines otherwise.
+struct Reporter {
+    bar: Option<ProgressBar>,
+    total: u64,
+}
+
+impl Progress for Reporter {
+    fn iteration(&mut self, row: &MetricsRow) {
+        let loss = row.loss.map_or("-".to_string(), |l| format!("{l:.4}"));
+        let message = format!(
+            "ε {:.3} | success(20) {:.0}% | loss {loss} | {}",
+            row.epsilon,
+            100.0 * row.recent_success,
+            row.scenes
+        );
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(row.iteration + 1);
+                bar.set_message(message);
+            }
+            None => {
+                if (row.iteration + 1).is_multiple_of(50) || row.iteration + 1 == self.total {
+                    tracing::info!(
+                        iteration = row.iteration + 1,
+                        total = self.total,
+                        "{message}"
+                    );
+                }
+            }
+        }
+    }
+
+    fn finish(&mut self) {
+        if let Some(bar) = &self.bar {
+            bar.finish();
+        }
+    }
+}
+
+/// Runs the command.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let mut config = RunConfig::load(args.config.config.as_deref())?;
+    if let Some(system) = args.system {
+        config.train.system = system;
+    }
+    config.train.system.apply(&mut config);
+    if let Some(dir) = &args.run_dir {
+        config.train.run_dir = dir.clone();
+    }
+    if let Some(n) = args.iterations {
+        config.train.iterations = n;
+    }
+    if let Some(seed) = args.seed {
+        config.train.seed = seed;
+    }
+    let stop = stop_on_signal()?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let bar = ProgressBar::new(config.train.iterations);
+        if let Ok(style) = ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}",
+        ) {
+            bar.set_style(style);
+        }
+        bar
+    });
+    let mut reporter = Reporter {
+        bar,
+        total: config.train.iterations,
+    };
+    let summary = train(&config, args.resume, &stop, &mut reporter)?;
+    println!(
+        "{} after {} iterations: {} episodes this run, {} grasps; run directory {}, checkpoint {}",
+        if summary.interrupted {
+            "stopped"
+        } else {
+            "finished"
+        },
+        summary.iterations,
+        summary.episodes,
+        summary.successes,
+        summary.run_dir.display(),
+        summary.checkpoint.display()
+    );
+    Ok(())
+}

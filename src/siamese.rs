@@ -1,0 +1,212 @@
+//! `train-siamese`: Ψ_T trained on simulator crops (Section V-A.2), its Fig. 3 similarity
+//! matrix on held-out crops, and loading it for a run.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use fa_ddqn_actor::siamese_data::{self, CLASSES, CropSet};
+use fa_ddqn_models::siamese::similarity_matrix;
+use fa_ddqn_models::{SiameseConfig, SiameseNet, TargetSimilarity};
+use fa_ddqn_perception::crop_side;
+use fa_ddqn_sim::SceneGenerator;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::config::RunConfig;
+
+/// The `[siamese]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SiameseSection {
+    /// Trained weights to use. Unset: `train` looks for `siamese.safetensors` in the run
+    /// directory and trains one there when it is missing.
+    pub weights: Option<PathBuf>,
+    /// Training crops per class (3 classes: 60 gives the paper's 180 images).
+    pub train_per_class: usize,
+    /// Held-out crops per class for the similarity matrix.
+    pub heldout_per_class: usize,
+    /// Seed of the dataset and of the initial weights.
+    pub seed: u64,
+    /// The network and its optimisation.
+    pub net: SiameseConfig,
+}
+
+impl Default for SiameseSection {
+    fn default() -> Self {
+        Self {
+            weights: None,
+            train_per_class: 60,
+            heldout_per_class: 30,
+            seed: 0,
+            net: SiameseConfig::default(),
+        }
+    }
+}
+
+/// The file name of Siamese weights in a run directory.
+pub const WEIGHTS_FILE: &str = "siamese.safetensors";
+
+/// Held-out quality of a trained Siamese net.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SiameseReport {
+    /// Mean similarity (eq. 6) between held-out crops of class i and class j.
+    pub class_means: Vec<Vec<f64>>,
+    /// Final training loss.
+    pub final_loss: f64,
+    /// Crops trained on.
+    pub train_crops: usize,
+    /// Held-out crops.
+    pub heldout_crops: usize,
+}
+
+impl SiameseReport {
+    /// Mean of the diagonal (same class).
+    pub fn same_class_mean(&self) -> f64 {
+        let k = self.class_means.len();
+        (0..k).map(|i| self.class_means[i][i]).sum::<f64>() / k as f64
+    }
+
+    /// Mean of the off-diagonal (different classes).
+    pub fn cross_class_mean(&self) -> f64 {
+        let k = self.class_means.len();
+        let mut sum = 0.0;
+        for i in 0..k {
+            for j in 0..k {
+                if i != j {
+                    sum += self.class_means[i][j];
+                }
+            }
+        }
+        sum / (k * (k - 1)) as f64
+    }
+
+    /// The matrix as a markdown table.
+    pub fn markdown(&self) -> String {
+        let mut out = String::from("| similarity |");
+        for name in CLASSES {
+            let _ = write!(out, " {name} |");
+        }
+        out.push_str("\n|---|");
+        out.push_str(&"---|".repeat(CLASSES.len()));
+        for (name, row) in CLASSES.iter().zip(&self.class_means) {
+            let _ = write!(out, "\n| {name} |");
+            for v in row {
+                let _ = write!(out, " {v:.3} |");
+            }
+        }
+        out.push('\n');
+        out
+    }
+}
+
+const TRAINING_GENERATORS: [SceneGenerator; 3] = [
+    SceneGenerator::Phase1,
+    SceneGenerator::Phase2,
+    SceneGenerator::Phase3,
+];
+
+/// Generates the dataset, trains Ψ_T, saves the weights (with the target's reference crop)
+/// and the Fig. 3 matrix (`similarity.png`, `similarity.md`) into `out`.
+pub fn train_siamese(config: &RunConfig, out: &Path) -> Result<(TargetSimilarity, SiameseReport)> {
+    let section = &config.siamese;
+    let sim = &config.sim;
+    let perception = &config.perception;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
+    let train = siamese_data::generate(
+        sim,
+        perception,
+        &TRAINING_GENERATORS,
+        section.train_per_class,
+        section.seed,
+    )?;
+    let heldout = siamese_data::generate(
+        sim,
+        perception,
+        &TRAINING_GENERATORS,
+        section.heldout_per_class,
+        section.seed.wrapping_add(0x5EED),
+    )?;
+    tch::manual_seed(section.seed as i64);
+    let side = crop_side(perception);
+    let mut net = SiameseNet::new(&section.net, side, Device::Cpu)?;
+    let data = net.crops_tensor(&train.crops)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(section.seed);
+    let final_loss = net.train(&data, &train.labels, &mut rng)?;
+    let reference =
+        siamese_data::target_reference(sim, perception, SceneGenerator::Phase1, section.seed)?;
+    let model = TargetSimilarity::new(net, &reference)?;
+    let report = evaluate(&model, &heldout, final_loss, train.crops.len())?;
+    model.save(&out.join(WEIGHTS_FILE))?;
+    std::fs::write(out.join("similarity.md"), report.markdown())
+        .with_context(|| format!("cannot write `{}`", out.join("similarity.md").display()))?;
+    write_matrix_png(&report.class_means, &out.join("similarity.png"))?;
+    Ok((model, report))
+}
+
+fn evaluate(
+    model: &TargetSimilarity,
+    heldout: &CropSet,
+    final_loss: f64,
+    train_crops: usize,
+) -> Result<SiameseReport> {
+    let net = model.net();
+    let crops = net.crops_tensor(&heldout.crops)?;
+    let embeddings = tch::no_grad(|| net.embed(&crops))?;
+    let s = Vec::<f32>::try_from(similarity_matrix(&embeddings, &embeddings).flatten(0, -1))?;
+    Ok(SiameseReport {
+        class_means: siamese_data::class_means(&s, &heldout.labels),
+        final_loss,
+        train_crops,
+        heldout_crops: heldout.crops.len(),
+    })
+}
+
+/// A grey-level picture of the matrix: one 64-pixel square per cell, white = 1.
+fn write_matrix_png(matrix: &[Vec<f64>], path: &Path) -> Result<()> {
+    const CELL: usize = 64;
+    let k = matrix.len();
+    let side = k * CELL;
+    let mut pixels = vec![0u8; side * side];
+    for (r, row) in pixels.chunks_exact_mut(side).enumerate() {
+        for (c, p) in row.iter_mut().enumerate() {
+            *p = (matrix[r / CELL][c / CELL].clamp(0.0, 1.0) * 255.0).round() as u8;
+        }
+    }
+    let file = std::fs::File::create(path)
+        .with_context(|| format!("cannot create `{}`", path.display()))?;
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), side as u32, side as u32);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder
+        .write_header()
+        .and_then(|mut w| w.write_image_data(&pixels))
+        .with_context(|| format!("cannot write `{}`", path.display()))
+}
+
+/// The Siamese model of a run: `[siamese].weights` when set, else the run directory's
+/// `siamese.safetensors`, trained there first when missing.
+pub fn load_or_train(config: &RunConfig, run_dir: &Path) -> Result<TargetSimilarity> {
+    let side = crop_side(&config.perception);
+    let path = match &config.siamese.weights {
+        Some(path) => path.clone(),
+        None => {
+            let path = run_dir.join(WEIGHTS_FILE);
+            if !path.exists() {
+                tracing::info!(path = %path.display(), "no Siamese weights yet: training them (fa-ddqn train-siamese)");
+                let (model, report) = train_siamese(config, run_dir)?;
+                tracing::info!(
+                    same_class = report.same_class_mean(),
+                    cross_class = report.cross_class_mean(),
+                    "Siamese net trained"
+                );
+                return Ok(model);
+            }
+            path
+        }
+    };
+    TargetSimilarity::load(&path, &config.siamese.net, side, Device::Cpu)
+        .with_context(|| format!("cannot load the Siamese weights `{}`", path.display()))
+}

@@ -1,0 +1,682 @@
+//! `fa-ddqn train`, embedded mode: the actor, the replay and the learner in one process,
+//! connected through the [`experience`](crate::experience) interfaces the distributed roles
+//! use. Writes a run directory:
+//!
+//! ```text
+//! <run_dir>/config.toml            resolved config (every value)
+//! <run_dir>/siamese.safetensors    Ψ_T (trained first when none is configured)
+//! <run_dir>/metrics.csv            one row per iteration
+//! <run_dir>/checkpoints/iter-NNNNNNNN/
+//!     policy.safetensors           the online Q-network (what `eval` and actors load)
+//!     learner.safetensors          online + target networks + optimiser state
+//!     replay/                      replay checkpoint (items, priorities, counters)
+//!     state.json                   iteration, episode, ε, random-generator states
+//! ```
+
+use std::fs;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail, ensure};
+use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_learner::Learner;
+use fa_ddqn_models::weights::copy_variables;
+use fa_ddqn_models::{QNetGeometry, QNetwork};
+use fa_ddqn_replay::{Checkpointer, ReplayStore};
+use fa_ddqn_sim::{EpisodeEnd, SceneGenerator};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::config::RunConfig;
+use crate::experience::{ExperienceSource, LocalReplay, TransitionSink};
+use crate::systems::System;
+
+/// The three-phase curriculum (Section V-A.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurriculumConfig {
+    /// Phases switch at fixed iterations; off: every episode draws one of the three phases'
+    /// scene families uniformly (FA-DDQN-no-curriculum).
+    pub enabled: bool,
+    /// First iteration of phase 2 (two fixtures).
+    pub phase2_at: u64,
+    /// First iteration of phase 3 (anchored box and decoy).
+    pub phase3_at: u64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            phase2_at: 1000,
+            phase3_at: 2000,
+        }
+    }
+}
+
+const PHASES: [SceneGenerator; 3] = [
+    SceneGenerator::Phase1,
+    SceneGenerator::Phase2,
+    SceneGenerator::Phase3,
+];
+
+impl CurriculumConfig {
+    /// The scene family of an episode starting at `iteration` (`draw` picks the phase when
+    /// the curriculum is off).
+    pub fn generator(&self, iteration: u64, draw: u64) -> SceneGenerator {
+        if !self.enabled {
+            PHASES[(draw % 3) as usize]
+        } else if iteration >= self.phase3_at {
+            SceneGenerator::Phase3
+        } else if iteration >= self.phase2_at {
+            SceneGenerator::Phase2
+        } else {
+            SceneGenerator::Phase1
+        }
+    }
+}
+
+/// ε-greedy exploration: ε = max(floor, start · decay^(t − decay_after)) once t > decay_after.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EpsilonConfig {
+    /// ε for the first iterations.
+    pub start: f64,
+    /// Factor per iteration (paper: 0.997).
+    pub decay: f64,
+    /// Iterations before decay starts (paper: 100).
+    pub decay_after: u64,
+    /// Lower bound.
+    pub floor: f64,
+}
+
+impl Default for EpsilonConfig {
+    fn default() -> Self {
+        Self {
+            start: 0.5,
+            decay: 0.997,
+            decay_after: 100,
+            floor: 0.05,
+        }
+    }
+}
+
+impl EpsilonConfig {
+    /// ε at `iteration`.
+    pub fn at(&self, iteration: u64) -> f64 {
+        let decays = iteration.saturating_sub(self.decay_after);
+        (self.start * self.decay.powf(decays as f64)).max(self.floor)
+    }
+}
+
+/// Where the networks run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeviceChoice {
+    /// The CPU (reproducible).
+    Cpu,
+    /// The first CUDA GPU (an error when there is none).
+    Cuda,
+    /// CUDA when available, else the CPU.
+    Auto,
+}
+
+impl DeviceChoice {
+    /// The libtorch device.
+    pub fn device(self) -> Result<Device> {
+        Ok(match self {
+            Self::Cpu => Device::Cpu,
+            Self::Cuda => {
+                ensure!(
+                    tch::Cuda::is_available(),
+                    "`train.device = \"cuda\"` but libtorch sees no CUDA GPU"
+                );
+                Device::Cuda(0)
+            }
+            Self::Auto => Device::cuda_if_available(),
+        })
+    }
+}
+
+/// The `[train]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Which system of Table I to train.
+    pub system: System,
+    /// Iterations (env steps) in all (paper: 4000).
+    pub iterations: u64,
+    /// Seed of the run: scenes, exploration, initial weights, replay sampling.
+    pub seed: u64,
+    /// The curriculum.
+    pub curriculum: CurriculumConfig,
+    /// Exploration.
+    pub epsilon: EpsilonConfig,
+    /// Learning starts once the replay holds this many transitions.
+    pub learning_starts: usize,
+    /// Learning steps per env step.
+    pub updates_per_step: usize,
+    /// Copy the learner's weights to the actor's policy every this many iterations.
+    pub weight_sync_every: u64,
+    /// Checkpoint every this many iterations (0: only at the end and on Ctrl-C).
+    pub checkpoint_every: u64,
+    /// Checkpoints kept.
+    pub keep_checkpoints: usize,
+    /// Where the networks run.
+    pub device: DeviceChoice,
+    /// libtorch intra-op threads (0: libtorch's default).
+    pub threads: usize,
+    /// The run directory.
+    pub run_dir: PathBuf,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            system: System::FaDdqn,
+            iterations: 4000,
+            seed: 0,
+            curriculum: CurriculumConfig::default(),
+            epsilon: EpsilonConfig::default(),
+            learning_starts: 4,
+            updates_per_step: 1,
+            weight_sync_every: 1,
+            checkpoint_every: 500,
+            keep_checkpoints: 3,
+            device: DeviceChoice::Cpu,
+            threads: 0,
+            run_dir: PathBuf::from("runs/fa-ddqn"),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks ranges, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let e = &self.epsilon;
+        for (field, v) in [
+            ("train.epsilon.start", e.start),
+            ("train.epsilon.floor", e.floor),
+            ("train.epsilon.decay", e.decay),
+        ] {
+            ensure!(
+                (0.0..=1.0).contains(&v),
+                "{field} must be in [0, 1], got {v}"
+            );
+        }
+        ensure!(
+            e.floor <= e.start,
+            "train.epsilon.floor ({}) must not exceed train.epsilon.start ({})",
+            e.floor,
+            e.start
+        );
+        let c = &self.curriculum;
+        ensure!(
+            c.phase2_at <= c.phase3_at,
+            "train.curriculum.phase2_at ({}) must not come after phase3_at ({})",
+            c.phase2_at,
+            c.phase3_at
+        );
+        ensure!(
+            self.updates_per_step >= 1,
+            "train.updates_per_step must be at least 1"
+        );
+        ensure!(
+            self.weight_sync_every >= 1,
+            "train.weight_sync_every must be at least 1"
+        );
+        ensure!(
+            self.keep_checkpoints >= 1,
+            "train.keep_checkpoints must be at least 1"
+        );
+        ensure!(
+            self.learning_starts >= 1,
+            "train.learning_starts must be at least 1"
+        );
+        Ok(())
+    }
+}
+
+/// What a finished (or interrupted) run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Iterations done in all (across resumes).
+    pub iterations: u64,
+    /// Episodes finished in this invocation.
+    pub episodes: u64,
+    /// Of which ended in a grasp.
+    pub successes: u64,
+    /// The last checkpoint written.
+    pub checkpoint: PathBuf,
+    /// Whether it stopped early on request.
+    pub interrupted: bool,
+}
+
+/// Counters a checkpoint restores besides the networks and the replay.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct RunState {
+    iteration: u64,
+    episodes: u64,
+    system: System,
+    rng_seed: Vec<u8>,
+    rng_stream: u64,
+    rng_word_pos: String,
+}
+
+impl RunState {
+    fn rng(&self) -> Result<ChaCha8Rng> {
+        use rand::SeedableRng;
+        let seed: [u8; 32] = self
+            .rng_seed
+            .clone()
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("state.json: rng_seed must be 32 bytes"))?;
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(self.rng_stream);
+        rng.set_word_pos(
+            self.rng_word_pos
+                .parse()
+                .context("state.json: bad rng_word_pos")?,
+        );
+        Ok(rng)
+    }
+}
+
+/// Called with each iteration's metrics (progress bars, logs).
+pub trait Progress {
+    /// After each iteration.
+    fn iteration(&mut self, row: &MetricsRow);
+    /// When finished.
+    fn finish(&mut self) {}
+}
+
+/// One row of `metrics.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MetricsRow {
+    /// Iteration (from 0).
+    pub iteration: u64,
+    /// Scene family of the episode.
+    pub scenes: &'static str,
+    /// ε used.
+    pub epsilon: f64,
+    /// Episode number (from 1).
+    pub episode: u64,
+    /// Step within the episode.
+    pub step: u32,
+    /// Reward (eq. 8).
+    pub reward: f32,
+    /// Whether the action was random.
+    pub explored: bool,
+    /// Episode end, when this step ended it.
+    pub end: String,
+    /// Whether the target was grasped.
+    pub grasp_success: bool,
+    /// Learning loss (empty before learning starts).
+    pub loss: Option<f64>,
+    /// Mean Q(s, a) of the batch.
+    pub mean_q: Option<f64>,
+    /// Replay size.
+    pub replay_size: usize,
+    /// Success rate of the last 20 finished episodes.
+    pub recent_success: f64,
+    /// Seconds since the start of this invocation.
+    pub elapsed_s: f64,
+}
+
+const CSV_HEADER: &str = "iteration,scenes,epsilon,episode,step,reward,explored,end,grasp_success,loss,mean_q,replay_size,recent_success,elapsed_s";
+
+impl MetricsRow {
+    fn csv(&self) -> String {
+        let opt = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
+        format!(
+            "{},{},{:.5},{},{},{},{},{},{},{},{},{},{:.3},{:.2}",
+            self.iteration,
+            self.scenes,
+            self.epsilon,
+            self.episode,
+            self.step,
+            self.reward,
+            self.explored,
+            self.end,
+            self.grasp_success,
+            opt(self.loss),
+            opt(self.mean_q),
+            self.replay_size,
+            self.recent_success,
+            self.elapsed_s
+        )
+    }
+}
+
+/// The directory of the newest complete checkpoint of `run_dir`.
+pub fn latest_checkpoint(run_dir: &Path) -> Result<Option<PathBuf>> {
+    let dir = run_dir.join("checkpoints");
+    let Ok(entries) = fs::read_dir(&dir) else {
+        return Ok(None);
+    };
+    let mut found: Vec<(u64, PathBuf)> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_str()?.to_owned();
+            let n = name.strip_prefix("iter-")?.parse().ok()?;
+            e.path().join("state.json").exists().then(|| (n, e.path()))
+        })
+        .collect();
+    found.sort();
+    Ok(found.pop().map(|(_, p)| p))
+}
+
+/// Runs (or, with `resume`, continues) training as `config` says until its iterations are
+/// done or `stop` is raised; checkpoints at the end either way.
+pub fn train(
+    config: &RunConfig,
+    resume: bool,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<TrainSummary> {
+    let t = &config.train;
+    let system = t.system;
+    if !system.learns() {
+        bail!(
+            "system `{system}` has nothing to train; evaluate it directly with `fa-ddqn eval --system {system}`"
+        );
+    }
+    let run_dir = &t.run_dir;
+    fs::create_dir_all(run_dir)
+        .with_context(|| format!("cannot create run directory `{}`", run_dir.display()))?;
+    config.write_resolved(&run_dir.join("config.toml"))?;
+    if t.threads > 0 {
+        tch::set_num_threads(t.threads as i32);
+    }
+    tch::manual_seed(t.seed as i64);
+    let device = t.device.device()?;
+
+    let similarity = crate::siamese::load_or_train(config, run_dir)?;
+    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
+    let geometry = QNetGeometry {
+        heightmap: config.sim.workspace.resolution_px,
+        angles_deg: config.sim.rotations.angles_deg(),
+    };
+    let mut learner = Learner::new(
+        &config.learner,
+        &config.model,
+        &geometry,
+        system.channels(),
+        system.action_mask(),
+        device,
+    )?;
+    let mut policy_net = QNetwork::new(&config.model, &geometry, device)?;
+    let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0");
+    let store = Arc::new(ReplayStore::new(&config.replay)?);
+    let mut replay = LocalReplay::new(
+        Arc::clone(&store),
+        Duration::from_millis(config.replay.insert_timeout_ms),
+    )?;
+
+    let mut start = 0;
+    if resume {
+        let Some(dir) = latest_checkpoint(run_dir)? else {
+            bail!(
+                "--resume: `{}` holds no complete checkpoint",
+                run_dir.join("checkpoints").display()
+            );
+        };
+        let state: RunState = serde_json::from_str(
+            &fs::read_to_string(dir.join("state.json"))
+                .with_context(|| format!("cannot read `{}`", dir.join("state.json").display()))?,
+        )
+        .with_context(|| format!("corrupt `{}`", dir.join("state.json").display()))?;
+        ensure!(
+            state.system == system,
+            "--resume: the checkpoint is of system `{}`, the config trains `{system}`",
+            state.system
+        );
+        learner
+            .restore(&dir)
+            .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))?;
+        Checkpointer::restore(&store, &dir.join("replay"))
+            .with_context(|| format!("cannot restore the replay from `{}`", dir.display()))?;
+        rollout.set_rng(state.rng()?);
+        rollout.set_episodes(state.episodes);
+        start = state.iteration;
+        tracing::info!(checkpoint = %dir.display(), iteration = start, "resumed");
+    }
+    copy_variables(learner.online().var_store(), policy_net.var_store_mut())?;
+    let mut policy = Policy::q_network(policy_net, system.channels(), system.action_mask());
+
+    let metrics_path = run_dir.join("metrics.csv");
+    let mut metrics = fs::OpenOptions::new()
+        .create(true)
+        .append(resume)
+        .write(true)
+        .truncate(!resume)
+        .open(&metrics_path)
+        .with_context(|| format!("cannot open `{}`", metrics_path.display()))?;
+    if !resume || metrics.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+        writeln!(metrics, "{CSV_HEADER}")?;
+    }
+
+    let began = Instant::now();
+    let mut episodes_done = 0u64;
+    let mut successes = 0u64;
+    let mut recent: std::collections::VecDeque<bool> = std::collections::VecDeque::new();
+    let mut scenes = SceneSource::Generator(t.curriculum.generator(start, rollout.episodes()));
+    let mut last_checkpoint = PathBuf::new();
+    let mut interrupted = false;
+    let mut iteration = start;
+    while iteration < t.iterations {
+        if stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        if rollout.current().is_none() {
+            scenes = SceneSource::Generator(t.curriculum.generator(iteration, rollout.episodes()));
+        }
+        let epsilon = t.epsilon.at(iteration);
+        let record = rollout.step(&policy, epsilon, &scenes)?;
+        let (episode, step, reward) = (
+            record.transition.episode,
+            record.transition.step,
+            record.transition.reward,
+        );
+        let priority = replay.initial_priority();
+        replay.insert(record.transition, priority)?;
+        let mut loss = None;
+        let mut mean_q = None;
+        if replay.len() >= t.learning_starts {
+            for _ in 0..t.updates_per_step {
+                let batch = replay.sample(config.learner.batch_size)?;
+                let step = learner.learn(&batch)?;
+                replay.update_priorities(&step.priorities)?;
+                loss = Some(step.loss);
+                mean_q = Some(step.mean_q);
+            }
+        }
+        if (iteration + 1) % t.weight_sync_every == 0
+            && let Some(net) = policy.network_mut()
+        {
+            copy_variables(learner.online().var_store(), net.var_store_mut())?;
+        }
+        if record.end.is_some() {
+            episodes_done += 1;
+            successes += u64::from(record.grasp_success);
+            recent.push_back(record.grasp_success);
+            if recent.len() > 20 {
+                recent.pop_front();
+            }
+        }
+        let row = MetricsRow {
+            iteration,
+            scenes: match &scenes {
+                SceneSource::Generator(g) => g.name(),
+                SceneSource::Spec(_) => "file",
+            },
+            epsilon,
+            episode,
+            step,
+            reward,
+            explored: record.choice.explored,
+            end: record
+                .end
+                .map(|e: EpisodeEnd| e.to_string())
+                .unwrap_or_default(),
+            grasp_success: record.grasp_success,
+            loss,
+            mean_q,
+            replay_size: replay.len(),
+            recent_success: if recent.is_empty() {
+                0.0
+            } else {
+                recent.iter().filter(|&&s| s).count() as f64 / recent.len() as f64
+            },
+            elapsed_s: began.elapsed().as_secs_f64(),
+        };
+        writeln!(metrics, "{}", row.csv())?;
+        progress.iteration(&row);
+        iteration += 1;
+        if t.checkpoint_every > 0 && iteration % t.checkpoint_every == 0 && iteration < t.iterations
+        {
+            last_checkpoint = write_checkpoint(
+                run_dir,
+                iteration,
+                system,
+                &learner,
+                &replay,
+                &rollout,
+                t.keep_checkpoints,
+            )?;
+        }
+    }
+    metrics.flush()?;
+    last_checkpoint = write_checkpoint(
+        run_dir,
+        iteration,
+        system,
+        &learner,
+        &replay,
+        &rollout,
+        t.keep_checkpoints,
+    )
+    .or_else(|e| {
+        if last_checkpoint.as_os_str().is_empty() {
+            Err(e)
+        } else {
+            Ok(last_checkpoint.clone())
+        }
+    })?;
+    progress.finish();
+    Ok(TrainSummary {
+        run_dir: run_dir.clone(),
+        iterations: iteration,
+        episodes: episodes_done,
+        successes,
+        checkpoint: last_checkpoint,
+        interrupted,
+    })
+}
+
+fn write_checkpoint(
+    run_dir: &Path,
+    iteration: u64,
+    system: System,
+    learner: &Learner,
+    replay: &LocalReplay,
+    rollout: &Rollout,
+    keep: usize,
+) -> Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    let name = format!("iter-{iteration:08}");
+    let tmp = root.join(format!("{name}.tmp"));
+    let done = root.join(&name);
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).with_context(|| format!("cannot clear `{}`", tmp.display()))?;
+    }
+    fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
+    learner.save(&tmp)?;
+    Checkpointer::new(tmp.join("replay"), 1).write(replay.store())?;
+    let rng = rollout.rng();
+    let state = RunState {
+        iteration,
+        episodes: rollout.episodes(),
+        system,
+        rng_seed: rng.get_seed().to_vec(),
+        rng_stream: rng.get_stream(),
+        rng_word_pos: rng.get_word_pos().to_string(),
+    };
+    fs::write(
+        tmp.join("state.json"),
+        serde_json::to_string_pretty(&state)?,
+    )?;
+    if done.exists() {
+        fs::remove_dir_all(&done)
+            .with_context(|| format!("cannot replace `{}`", done.display()))?;
+    }
+    fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
+    prune(&root, keep)?;
+    tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
+    Ok(done)
+}
+
+fn prune(root: &Path, keep: usize) -> Result<()> {
+    let mut found: Vec<(u64, PathBuf)> = fs::read_dir(root)?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let n = e
+                .file_name()
+                .to_str()?
+                .strip_prefix("iter-")?
+                .parse()
+                .ok()?;
+            Some((n, e.path()))
+        })
+        .collect();
+    found.sort();
+    let excess = found.len().saturating_sub(keep);
+    for (_, path) in found.into_iter().take(excess) {
+        fs::remove_dir_all(&path)
+            .with_context(|| format!("cannot remove old checkpoint `{}`", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Raises `stop` on Ctrl-C or SIGTERM.
+pub fn stop_on_signal() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || {
+        flag.store(true, Ordering::SeqCst);
+    })
+    .context("cannot install the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epsilon_decays_after_the_first_iterations_down_to_the_floor() {
+        let e = EpsilonConfig::default();
+        assert_eq!(e.at(0), 0.5);
+        assert_eq!(e.at(100), 0.5);
+        assert!((e.at(101) - 0.5 * 0.997).abs() < 1e-12);
+        assert_eq!(e.at(100_000), 0.05);
+    }
+
+    #[test]
+    fn curriculum_switches_at_fixed_iterations_or_mixes_when_off() {
+        let mut c = CurriculumConfig::default();
+        assert_eq!(c.generator(0, 0), SceneGenerator::Phase1);
+        assert_eq!(c.generator(1000, 0), SceneGenerator::Phase2);
+        assert_eq!(c.generator(3999, 0), SceneGenerator::Phase3);
+        c.enabled = false;
+        let drawn: std::collections::HashSet<_> = (0..3).map(|d| c.generator(0, d)).collect();
+        assert_eq!(drawn.len(), 3);
+    }
+}
