@@ -5,9 +5,12 @@
 //! It sits at the top of the workspace: it may use every crate below it, and nothing
 //! depends on it.
 
+pub mod bench;
 pub mod config;
 pub mod evaluation;
 pub mod experience;
+pub mod images;
+pub mod qmap;
 pub mod siamese;
 pub mod systems;
 pub mod train;

@@ -28,6 +28,10 @@ enum Command {
     TrainSiamese(commands::siamese::TrainSiameseArgs),
     /// Segmentation quality (mean IoU) against the simulator's ground truth.
     PerceptionReport(commands::perception::PerceptionReportArgs),
+    /// Write the input channels and Q-maps of one scene as PNGs (like the paper's Fig. 6).
+    Qmap(commands::qmap::QmapArgs),
+    /// Time a training iteration's network work for the Q-network trunks.
+    Bench(commands::bench::BenchArgs),
     /// Render a scene (before and after optional actions) as PNG images.
     Render(commands::render::RenderArgs),
     /// The prioritized replay server: serve it, or inspect a running one.
@@ -59,6 +63,8 @@ fn main() -> Result<()> {
         Command::Eval(args) => commands::eval::run(&args),
         Command::TrainSiamese(args) => commands::siamese::run(&args),
         Command::PerceptionReport(args) => commands::perception::run(&args),
+        Command::Qmap(args) => commands::qmap::run(&args),
+        Command::Bench(args) => commands::bench::run(&args),
         Command::Render(args) => commands::render::run(&args),
         Command::Replay(command) => commands::replay::run(command),
         Command::Info => commands::info::run(),

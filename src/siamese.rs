@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use tch::Device;
 
 use crate::config::RunConfig;
+use crate::images::{grey_levels, write_png};
 
 /// The `[siamese]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -167,23 +168,17 @@ fn evaluate(
 /// A grey-level picture of the matrix: one 64-pixel square per cell, white = 1.
 fn write_matrix_png(matrix: &[Vec<f64>], path: &Path) -> Result<()> {
     const CELL: usize = 64;
-    let k = matrix.len();
-    let side = k * CELL;
-    let mut pixels = vec![0u8; side * side];
-    for (r, row) in pixels.chunks_exact_mut(side).enumerate() {
-        for (c, p) in row.iter_mut().enumerate() {
-            *p = (matrix[r / CELL][c / CELL].clamp(0.0, 1.0) * 255.0).round() as u8;
-        }
-    }
-    let file = std::fs::File::create(path)
-        .with_context(|| format!("cannot create `{}`", path.display()))?;
-    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), side as u32, side as u32);
-    encoder.set_color(png::ColorType::Grayscale);
-    encoder.set_depth(png::BitDepth::Eight);
-    encoder
-        .write_header()
-        .and_then(|mut w| w.write_image_data(&pixels))
-        .with_context(|| format!("cannot write `{}`", path.display()))
+    let side = matrix.len() * CELL;
+    let values: Vec<f32> = (0..side * side)
+        .map(|i| matrix[(i / side) / CELL][(i % side) / CELL] as f32)
+        .collect();
+    write_png(
+        path,
+        side,
+        side,
+        png::ColorType::Grayscale,
+        &grey_levels(&values, 0.0, 1.0),
+    )
 }
 
 /// The Siamese model of a run: `[siamese].weights` when set, else the run directory's

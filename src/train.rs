@@ -356,20 +356,32 @@ impl MetricsRow {
 
 /// The directory of the newest complete checkpoint of `run_dir`.
 pub fn latest_checkpoint(run_dir: &Path) -> Result<Option<PathBuf>> {
-    let dir = run_dir.join("checkpoints");
-    let Ok(entries) = fs::read_dir(&dir) else {
-        return Ok(None);
+    Ok(checkpoint_dirs(&run_dir.join("checkpoints"))
+        .into_iter()
+        .rev()
+        .map(|(_, path)| path)
+        .find(|path| path.join("state.json").exists()))
+}
+
+/// The `iter-N` directories under `root`, oldest first (none when `root` is missing).
+fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
+    let Ok(entries) = fs::read_dir(root) else {
+        return Vec::new();
     };
     let mut found: Vec<(u64, PathBuf)> = entries
         .filter_map(|e| e.ok())
         .filter_map(|e| {
-            let name = e.file_name().to_str()?.to_owned();
-            let n = name.strip_prefix("iter-")?.parse().ok()?;
-            e.path().join("state.json").exists().then(|| (n, e.path()))
+            let n = e
+                .file_name()
+                .to_str()?
+                .strip_prefix("iter-")?
+                .parse()
+                .ok()?;
+            Some((n, e.path()))
         })
         .collect();
     found.sort();
-    Ok(found.pop().map(|(_, p)| p))
+    found
 }
 
 /// Runs (or, with `resume`, continues) training as `config` says until its iterations are
@@ -388,12 +400,27 @@ pub fn train(
         );
     }
     let run_dir = &t.run_dir;
+    let resume_from = if resume {
+        let Some(dir) = latest_checkpoint(run_dir)? else {
+            bail!(
+                "--resume: `{}` holds no complete checkpoint",
+                run_dir.join("checkpoints").display()
+            );
+        };
+        Some(dir)
+    } else {
+        None
+    };
     fs::create_dir_all(run_dir)
         .with_context(|| format!("cannot create run directory `{}`", run_dir.display()))?;
-    config.write_resolved(&run_dir.join("config.toml"))?;
+    // Results depend on libtorch's thread count: record the one used.
+    let mut resolved = config.clone();
     if t.threads > 0 {
         tch::set_num_threads(t.threads as i32);
+    } else {
+        resolved.train.threads = tch::get_num_threads().max(1) as usize;
     }
+    resolved.write_resolved(&run_dir.join("config.toml"))?;
     tch::manual_seed(t.seed as i64);
     let device = t.device.device()?;
 
@@ -420,13 +447,7 @@ pub fn train(
     )?;
 
     let mut start = 0;
-    if resume {
-        let Some(dir) = latest_checkpoint(run_dir)? else {
-            bail!(
-                "--resume: `{}` holds no complete checkpoint",
-                run_dir.join("checkpoints").display()
-            );
-        };
+    if let Some(dir) = &resume_from {
         let state: RunState = serde_json::from_str(
             &fs::read_to_string(dir.join("state.json"))
                 .with_context(|| format!("cannot read `{}`", dir.join("state.json").display()))?,
@@ -438,7 +459,7 @@ pub fn train(
             state.system
         );
         learner
-            .restore(&dir)
+            .restore(dir)
             .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))?;
         Checkpointer::restore(&store, &dir.join("replay"))
             .with_context(|| format!("cannot restore the replay from `{}`", dir.display()))?;
@@ -467,7 +488,11 @@ pub fn train(
     let mut successes = 0u64;
     let mut recent: std::collections::VecDeque<bool> = std::collections::VecDeque::new();
     let mut scenes = SceneSource::Generator(t.curriculum.generator(start, rollout.episodes()));
-    let mut last_checkpoint = PathBuf::new();
+    let checkpoints = CheckpointPlan {
+        run_dir,
+        system,
+        keep: t.keep_checkpoints,
+    };
     let mut interrupted = false;
     let mut iteration = start;
     while iteration < t.iterations {
@@ -542,34 +567,11 @@ pub fn train(
         iteration += 1;
         if t.checkpoint_every > 0 && iteration % t.checkpoint_every == 0 && iteration < t.iterations
         {
-            last_checkpoint = write_checkpoint(
-                run_dir,
-                iteration,
-                system,
-                &learner,
-                &replay,
-                &rollout,
-                t.keep_checkpoints,
-            )?;
+            checkpoints.write(iteration, &learner, &replay, &rollout)?;
         }
     }
     metrics.flush()?;
-    last_checkpoint = write_checkpoint(
-        run_dir,
-        iteration,
-        system,
-        &learner,
-        &replay,
-        &rollout,
-        t.keep_checkpoints,
-    )
-    .or_else(|e| {
-        if last_checkpoint.as_os_str().is_empty() {
-            Err(e)
-        } else {
-            Ok(last_checkpoint.clone())
-        }
-    })?;
+    let last_checkpoint = checkpoints.write(iteration, &learner, &replay, &rollout)?;
     progress.finish();
     Ok(TrainSummary {
         run_dir: run_dir.clone(),
@@ -581,62 +583,59 @@ pub fn train(
     })
 }
 
-fn write_checkpoint(
-    run_dir: &Path,
-    iteration: u64,
+/// Where and how a run writes its checkpoints.
+struct CheckpointPlan<'a> {
+    run_dir: &'a Path,
     system: System,
-    learner: &Learner,
-    replay: &LocalReplay,
-    rollout: &Rollout,
     keep: usize,
-) -> Result<PathBuf> {
-    let root = run_dir.join("checkpoints");
-    let name = format!("iter-{iteration:08}");
-    let tmp = root.join(format!("{name}.tmp"));
-    let done = root.join(&name);
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).with_context(|| format!("cannot clear `{}`", tmp.display()))?;
+}
+
+impl CheckpointPlan<'_> {
+    fn write(
+        &self,
+        iteration: u64,
+        learner: &Learner,
+        replay: &LocalReplay,
+        rollout: &Rollout,
+    ) -> Result<PathBuf> {
+        let (run_dir, system, keep) = (self.run_dir, self.system, self.keep);
+        let root = run_dir.join("checkpoints");
+        let name = format!("iter-{iteration:08}");
+        let tmp = root.join(format!("{name}.tmp"));
+        let done = root.join(&name);
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp)
+                .with_context(|| format!("cannot clear `{}`", tmp.display()))?;
+        }
+        fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
+        learner.save(&tmp)?;
+        Checkpointer::new(tmp.join("replay"), 1).write(replay.store())?;
+        let rng = rollout.rng();
+        let state = RunState {
+            iteration,
+            episodes: rollout.episodes(),
+            system,
+            rng_seed: rng.get_seed().to_vec(),
+            rng_stream: rng.get_stream(),
+            rng_word_pos: rng.get_word_pos().to_string(),
+        };
+        fs::write(
+            tmp.join("state.json"),
+            serde_json::to_string_pretty(&state)?,
+        )?;
+        if done.exists() {
+            fs::remove_dir_all(&done)
+                .with_context(|| format!("cannot replace `{}`", done.display()))?;
+        }
+        fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
+        prune(&root, keep)?;
+        tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
+        Ok(done)
     }
-    fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
-    learner.save(&tmp)?;
-    Checkpointer::new(tmp.join("replay"), 1).write(replay.store())?;
-    let rng = rollout.rng();
-    let state = RunState {
-        iteration,
-        episodes: rollout.episodes(),
-        system,
-        rng_seed: rng.get_seed().to_vec(),
-        rng_stream: rng.get_stream(),
-        rng_word_pos: rng.get_word_pos().to_string(),
-    };
-    fs::write(
-        tmp.join("state.json"),
-        serde_json::to_string_pretty(&state)?,
-    )?;
-    if done.exists() {
-        fs::remove_dir_all(&done)
-            .with_context(|| format!("cannot replace `{}`", done.display()))?;
-    }
-    fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
-    prune(&root, keep)?;
-    tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
-    Ok(done)
 }
 
 fn prune(root: &Path, keep: usize) -> Result<()> {
-    let mut found: Vec<(u64, PathBuf)> = fs::read_dir(root)?
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            let n = e
-                .file_name()
-                .to_str()?
-                .strip_prefix("iter-")?
-                .parse()
-                .ok()?;
-            Some((n, e.path()))
-        })
-        .collect();
-    found.sort();
+    let found = checkpoint_dirs(root);
     let excess = found.len().saturating_sub(keep);
     for (_, path) in found.into_iter().take(excess) {
         fs::remove_dir_all(&path)

@@ -2,26 +2,12 @@
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn fa_ddqn(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fa-ddqn"))
-        .args(args)
-        .output()
-        .expect("run fa-ddqn")
-}
-
-fn stderr(output: &Output) -> String {
-    String::from_utf8_lossy(&output.stderr).into_owned()
-}
-
-fn png_size(path: &Path) -> (u32, u32, png::ColorType) {
-    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
-    let reader = decoder.read_info().unwrap();
-    let info = reader.info();
-    (info.width, info.height, info.color_type)
-}
+use common::{fa_ddqn, png_size, stderr};
 
 #[test]
 fn render_writes_images_before_and_after_an_action() {
@@ -263,7 +249,7 @@ struct ReplayProcess {
 impl ReplayProcess {
     fn start(args: &[&str]) -> Self {
         use std::io::BufRead;
-        let mut child = Command::new(env!("CARGO_BIN_EXE_fa-ddqn"))
+        let mut child = common::command()
             .args(["replay", "serve", "--listen", "127.0.0.1:0"])
             .args(args)
             .stdout(std::process::Stdio::piped())
@@ -363,7 +349,7 @@ fn replay_serve_refuses_a_corrupt_restore_naming_the_file() {
     let ckpt = dir.path().join("ckpt-0000000001");
     std::fs::create_dir_all(&ckpt).unwrap();
     std::fs::write(ckpt.join("MANIFEST.json"), "{ not json").unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_fa-ddqn"))
+    let output = common::command()
         .args([
             "replay",
             "serve",

@@ -39,6 +39,10 @@ pub struct SiameseConfig {
     pub steps: usize,
     /// Triplets per step.
     pub batch: usize,
+    /// Probability that a training crop is repainted in a random flat colour, so that the
+    /// net also learns shape and height and can rank a target it never saw (the zero-shot
+    /// reference swap of Section IV-C) instead of keying on the training colours alone.
+    pub recolour_probability: f64,
 }
 
 impl Default for SiameseConfig {
@@ -50,6 +54,7 @@ impl Default for SiameseConfig {
             learning_rate: 1e-3,
             steps: 300,
             batch: 32,
+            recolour_probability: 0.5,
         }
     }
 }
@@ -76,6 +81,12 @@ impl SiameseConfig {
             return Err(ModelError::config(
                 "siamese.learning_rate",
                 "must be positive",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.recolour_probability) {
+            return Err(ModelError::config(
+                "siamese.net.recolour_probability",
+                format!("must be in [0, 1], got {}", self.recolour_probability),
             ));
         }
         if self.batch == 0 {
@@ -215,9 +226,10 @@ impl SiameseNet {
             let pick = |idx: &[i64]| {
                 crops.index_select(0, &Tensor::from_slice(idx).to_device(crops.device()))
             };
-            let a = self.embed(&pick(&anchors))?;
-            let p = self.embed(&pick(&positives))?;
-            let n = self.embed(&pick(&negatives))?;
+            let p_recolour = self.config.recolour_probability;
+            let a = self.embed(&recolour(&pick(&anchors), p_recolour, rng))?;
+            let p = self.embed(&recolour(&pick(&positives), p_recolour, rng))?;
+            let n = self.embed(&recolour(&pick(&negatives), p_recolour, rng))?;
             let distance = |x: &Tensor, y: &Tensor| -> Tensor {
                 1.0 - (x * y).sum_dim_intlist(&[1i64][..], false, Kind::Float)
             };
@@ -229,6 +241,34 @@ impl SiameseNet {
         }
         Ok(last)
     }
+}
+
+/// Repaints each crop of `crops` `[N, 4, c, c]` with probability `p` in a uniformly random
+/// flat colour, keeping its coverage (the brightness pattern relative to its brightest pixel)
+/// and its height channel.
+fn recolour(crops: &Tensor, p: f64, rng: &mut impl Rng) -> Tensor {
+    let n = crops.size()[0];
+    let mut colours = Vec::with_capacity(3 * n as usize);
+    let mut chosen = Vec::with_capacity(n as usize);
+    for _ in 0..n {
+        chosen.push(f32::from(u8::from(rng.random_bool(p))));
+        for _ in 0..3 {
+            colours.push(rng.random::<f32>());
+        }
+    }
+    let device = crops.device();
+    let colours = Tensor::from_slice(&colours)
+        .reshape([n, 3, 1, 1])
+        .to_device(device);
+    let chosen = Tensor::from_slice(&chosen)
+        .reshape([n, 1, 1, 1])
+        .to_device(device);
+    let rgb = crops.narrow(1, 0, 3);
+    let luminance = rgb.mean_dim(&[1i64][..], true, Kind::Float);
+    let peak = luminance.amax(&[2i64, 3][..], true).clamp_min(1e-6);
+    let repainted = colours * (luminance / peak);
+    let rgb = &chosen * repainted + (1.0 - &chosen) * rgb;
+    Tensor::cat(&[rgb, crops.narrow(1, 3, 1)], 1)
 }
 
 fn group_by_class(labels: &[usize]) -> Vec<Vec<i64>> {
@@ -368,9 +408,11 @@ mod tests {
     fn triplet_training_separates_two_colour_classes() {
         tch::manual_seed(4);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        // The two classes differ only in colour: no repainting here.
         let config = SiameseConfig {
             steps: 60,
             batch: 8,
+            recolour_probability: 0.0,
             ..SiameseConfig::default()
         };
         let mut net = SiameseNet::new(&config, 16, Device::Cpu).unwrap();

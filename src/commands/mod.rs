@@ -1,8 +1,10 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod eval;
 pub mod info;
 pub mod perception;
+pub mod qmap;
 pub mod render;
 pub mod replay;
 pub mod siamese;

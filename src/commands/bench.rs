@@ -1,0 +1,76 @@
+//! `fa-ddqn bench`: training-iteration times of the Q-network trunks, side by side.
+
+use anyhow::Result;
+use fa_ddqn::bench::{iteration_times, perception_step_ms};
+use fa_ddqn::config::RunConfig;
+use fa_ddqn_models::{QNetConfig, TrunkKind};
+
+use crate::ConfigArgs;
+
+/// Flags of `fa-ddqn bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Repetitions per configuration (the median is printed).
+    #[arg(long, default_value_t = 5)]
+    reps: usize,
+    /// Also time the paper's ResNet-34 trunks at full resolution (seconds per step on a CPU).
+    #[arg(long)]
+    resnet34: bool,
+}
+
+/// Runs the command.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    let config = RunConfig::load(args.config.config.as_deref())?;
+    let device = config.train.device.device()?;
+    let mut models = vec![
+        QNetConfig {
+            trunk: TrunkKind::Small,
+            qmap_downsample: 4,
+            input_downsample: 2,
+            max_batch: 0,
+        },
+        QNetConfig {
+            trunk: TrunkKind::Small,
+            qmap_downsample: 4,
+            input_downsample: 1,
+            max_batch: 0,
+        },
+    ];
+    if args.resnet34 {
+        models.push(QNetConfig {
+            trunk: TrunkKind::Resnet34,
+            qmap_downsample: 1,
+            input_downsample: 1,
+            max_batch: 38,
+        });
+    }
+    println!(
+        "device {device:?}, {} threads, {} rotations, batch {}, median of {} reps",
+        tch::get_num_threads(),
+        config.sim.rotations.count(),
+        config.learner.batch_size,
+        args.reps
+    );
+    println!(
+        "perception step (segment + match + Λ_F + Siamese S + paint) at {0}×{0}, one thread: {1:.2} ms",
+        config.sim.workspace.resolution_px,
+        perception_step_ms(&config, args.reps.max(5) * 4)?
+    );
+    println!("| trunk | input | Q-map | select (ms) | learn (ms) | iteration (ms) |");
+    println!("|---|---|---|---|---|---|");
+    let side = config.sim.workspace.resolution_px;
+    for t in iteration_times(&config, &models, args.reps, device)? {
+        let input = side / t.input_downsample;
+        let q = side / t.qmap_downsample;
+        println!(
+            "| {} | {input}² | {q}² | {:.0} | {:.0} | {:.0} |",
+            t.trunk.name(),
+            t.select_ms,
+            t.learn_ms,
+            t.select_ms + t.learn_ms
+        );
+    }
+    Ok(())
+}

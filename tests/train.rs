@@ -1,0 +1,670 @@
+//! `fa-ddqn train`, `eval` and `train-siamese` end to end with `configs/ci.toml`: real
+//! processes, real run directories.
+//!
+//! Every test works in its own temporary directory. The tests that only read a finished
+//! ci run share one ([`ci_run`], trained once per test process); a test that changes a run
+//! copies it first.
+
+#![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
+
+mod common;
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use common::{command, fa_ddqn, png_size, stderr};
+
+const CI: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ci.toml");
+const DECOY_SCENE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/decoy-beside-wall.toml");
+
+fn path(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+/// `fa-ddqn train --config configs/ci.toml --run-dir RUN ARGS…`.
+fn train(run: &Path, args: &[&str]) -> Output {
+    let mut all = vec!["train", "--config", CI, "--run-dir", path(run)];
+    all.extend_from_slice(args);
+    fa_ddqn(&all)
+}
+
+/// [`train`], which must succeed; its stdout.
+fn train_ok(run: &Path, args: &[&str]) -> String {
+    let output = train(run, args);
+    assert!(
+        output.status.success(),
+        "train failed:\n{}",
+        stderr(&output)
+    );
+    stdout(&output)
+}
+
+/// `fa-ddqn eval --config CONFIG ARGS…` run in `cwd`, a test's own directory: were eval to
+/// miss the checkpoint's Siamese model, it would train one into `cwd/runs/` (the configured
+/// `train.run_dir` is relative), where [`eval_ok`] looks, not into the checkout.
+fn eval_in(cwd: &Path, config: &str, args: &[&str]) -> Output {
+    command()
+        .current_dir(cwd)
+        .args(["eval", "--config", config])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// [`eval_in`] with configs/ci.toml, which must succeed and find the run's Siamese model;
+/// its stdout.
+fn eval_ok(cwd: &Path, args: &[&str]) -> String {
+    let output = eval_in(cwd, CI, args);
+    assert!(output.status.success(), "eval failed:\n{}", stderr(&output));
+    assert!(
+        !cwd.join("runs").exists(),
+        "eval trained a Siamese model of its own instead of using the checkpoint's run's"
+    );
+    stdout(&output)
+}
+
+/// A finished ci run (default seed), shared by the tests that only read it.
+struct CiRun {
+    run: PathBuf,
+    stdout: String,
+}
+
+fn ci_run() -> &'static CiRun {
+    static RUN: OnceLock<CiRun> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let run = fixture_dir().join("run");
+        let stdout = train_ok(&run, &[]);
+        CiRun { run, stdout }
+    })
+}
+
+/// A directory under Cargo's target/tmp that outlives the tests using it (statics are
+/// never dropped). Its name holds this process's id: earlier processes' ones are removed.
+fn fixture_dir() -> PathBuf {
+    const PREFIX: &str = "fa-ddqn-train-ci-run-";
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    for entry in fs::read_dir(root).into_iter().flatten().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix(PREFIX)
+            .and_then(|rest| rest.split('-').next())
+        else {
+            continue;
+        };
+        let gone = !Path::new("/proc").join(pid).exists();
+        let old = entry
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age > Duration::from_secs(24 * 3600));
+        if gone || old {
+            let _ = fs::remove_dir_all(entry.path());
+        }
+    }
+    tempfile::Builder::new()
+        .prefix(&format!("{PREFIX}{}-", std::process::id()))
+        .tempdir_in(root)
+        .unwrap()
+        .keep()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    fs::create_dir_all(to).unwrap();
+    for entry in fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+fn read_toml(file: &Path) -> toml::Table {
+    fs::read_to_string(file)
+        .unwrap_or_else(|e| panic!("{}: {e}", file.display()))
+        .parse()
+        .unwrap_or_else(|e| panic!("{} is not TOML: {e}", file.display()))
+}
+
+fn int(table: &toml::Table, section: &str, key: &str) -> i64 {
+    table[section][key]
+        .as_integer()
+        .unwrap_or_else(|| panic!("{section}.{key} is not an integer"))
+}
+
+/// The data rows of `RUN/metrics.csv` (the header checked), each split into its fields.
+fn metrics(run: &Path) -> Vec<Vec<String>> {
+    let text = fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header.first(), Some(&"iteration"), "{header:?}");
+    assert_eq!(header.last(), Some(&"elapsed_s"), "{header:?}");
+    lines
+        .map(|line| {
+            let row: Vec<String> = line.split(',').map(str::to_owned).collect();
+            assert_eq!(row.len(), header.len(), "metrics row {line:?}");
+            row
+        })
+        .collect()
+}
+
+/// `metrics.csv` without its last column (elapsed_s, a wall time).
+fn metrics_without_time(run: &Path) -> String {
+    fs::read_to_string(run.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .map(|line| line.rsplit_once(',').unwrap().0)
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+fn iterations(rows: &[Vec<String>]) -> Vec<u64> {
+    rows.iter().map(|r| r[0].parse().unwrap()).collect()
+}
+
+/// Names of the checkpoint directories of `run`, oldest first.
+fn checkpoints(run: &Path) -> Vec<String> {
+    let mut names: Vec<String> = fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    names
+}
+
+fn state(checkpoint: &Path) -> serde_json::Value {
+    serde_json::from_str(&fs::read_to_string(checkpoint.join("state.json")).unwrap()).unwrap()
+}
+
+/// The command failed with an error message (exit status 1, or 2 for clap's usage errors),
+/// not a panic, and its stderr names each of `needles`.
+fn assert_refused(output: &Output, needles: &[&str]) {
+    let err = stderr(output);
+    assert!(
+        matches!(output.status.code(), Some(1 | 2)),
+        "expected a clean failure, got {:?}:\n{err}",
+        output.status
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    for needle in needles {
+        assert!(err.contains(needle), "`{needle}` missing from:\n{err}");
+    }
+}
+
+#[test]
+fn train_writes_the_run_directory_with_pruned_checkpoints() {
+    let CiRun { run, stdout } = ci_run();
+    let config = read_toml(&run.join("config.toml"));
+    assert_eq!(config["train"]["system"].as_str(), Some("fa-ddqn"));
+    assert_eq!(config["train"]["run_dir"].as_str(), Some(path(run)));
+    let ci = read_toml(Path::new(CI));
+    assert_eq!(
+        int(&config, "train", "iterations"),
+        int(&ci, "train", "iterations")
+    );
+    // What the expected checkpoints below follow from.
+    assert_eq!(
+        (
+            int(&config, "train", "iterations"),
+            int(&config, "train", "checkpoint_every"),
+            int(&config, "train", "keep_checkpoints")
+        ),
+        (12, 5, 3),
+        "configs/ci.toml changed: update this test"
+    );
+    assert!(stdout.contains("finished after 12 iterations"), "{stdout}");
+    assert!(fs::metadata(run.join("siamese.safetensors")).unwrap().len() > 0);
+
+    let rows = metrics(run);
+    assert_eq!(iterations(&rows), (0..12).collect::<Vec<_>>());
+
+    assert_eq!(
+        checkpoints(run),
+        ["iter-00000005", "iter-00000010", "iter-00000012"]
+    );
+    for (name, iteration) in [
+        ("iter-00000005", 5),
+        ("iter-00000010", 10),
+        ("iter-00000012", 12),
+    ] {
+        let dir = run.join("checkpoints").join(name);
+        for file in ["policy.safetensors", "learner.safetensors"] {
+            let len = fs::metadata(dir.join(file)).map(|m| m.len()).unwrap_or(0);
+            assert!(len > 0, "{name}/{file} missing or empty");
+        }
+        let state = state(&dir);
+        assert_eq!(state["iteration"], iteration, "{name}/state.json");
+        assert_eq!(state["system"], "fa-ddqn", "{name}/state.json");
+        let replay = fs::read_dir(dir.join("replay"))
+            .unwrap_or_else(|e| panic!("{name}/replay: {e}"))
+            .count();
+        assert!(replay > 0, "{name}/replay is empty");
+    }
+}
+
+#[test]
+fn the_same_seed_reproduces_a_run_and_another_seed_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let again = dir.path().join("again");
+    let other = dir.path().join("other");
+    // The independent runs first, so that another test can train the shared run meanwhile.
+    train_ok(&again, &[]);
+    train_ok(&other, &["--seed", "1"]);
+    let first = &ci_run().run;
+
+    assert!(
+        metrics_without_time(first) == metrics_without_time(&again),
+        "the same seed gave different metrics:\n{}\n---\n{}",
+        metrics_without_time(first),
+        metrics_without_time(&again)
+    );
+    for name in checkpoints(first) {
+        let file = |run: &Path| {
+            fs::read(
+                run.join("checkpoints")
+                    .join(&name)
+                    .join("policy.safetensors"),
+            )
+            .unwrap()
+        };
+        assert!(
+            file(first) == file(&again),
+            "{name}/policy.safetensors differs"
+        );
+    }
+    assert_eq!(checkpoints(first), checkpoints(&again));
+
+    assert_eq!(
+        int(&read_toml(&other.join("config.toml")), "train", "seed"),
+        1
+    );
+    assert_ne!(
+        metrics_without_time(first),
+        metrics_without_time(&other),
+        "--seed 1 changed nothing"
+    );
+}
+
+#[test]
+fn resume_continues_from_the_newest_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let original = &ci_run().run;
+    copy_dir(original, &run);
+
+    let stdout = train_ok(&run, &["--resume", "--iterations", "20"]);
+    assert!(stdout.contains("finished after 20 iterations"), "{stdout}");
+
+    let rows = metrics(&run);
+    assert_eq!(iterations(&rows), (0..20).collect::<Vec<_>>());
+    // The first run's rows are kept as they were.
+    assert_eq!(rows[..12], metrics(original)[..]);
+    // Episode numbers go on from the checkpoint's.
+    let episodes: Vec<u64> = rows.iter().map(|r| r[3].parse().unwrap()).collect();
+    assert!(
+        episodes.is_sorted(),
+        "episode numbers went back: {episodes:?}"
+    );
+
+    assert_eq!(
+        checkpoints(&run),
+        ["iter-00000012", "iter-00000015", "iter-00000020"]
+    );
+    assert_eq!(
+        state(&run.join("checkpoints/iter-00000020"))["iteration"],
+        20
+    );
+    assert_eq!(
+        int(&read_toml(&run.join("config.toml")), "train", "iterations"),
+        20
+    );
+}
+
+#[test]
+fn resume_without_a_checkpoint_fails_naming_the_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("empty");
+    let output = train(&run, &["--resume"]);
+    assert_refused(
+        &output,
+        &[
+            "holds no complete checkpoint",
+            path(&run.join("checkpoints")),
+        ],
+    );
+}
+
+#[test]
+fn sigint_stops_a_long_run_with_a_final_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let log = dir.path().join("stderr.log");
+    let mut child = command()
+        .args(["train", "--config", CI, "--run-dir", path(&run)])
+        .args(["--iterations", "100000"])
+        .stdout(Stdio::piped())
+        .stderr(fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let log = || fs::read_to_string(&log).unwrap_or_default();
+
+    let deadline = Instant::now() + Duration::from_secs(180);
+    loop {
+        let rows = fs::read_to_string(run.join("metrics.csv"))
+            .map(|text| text.lines().count().saturating_sub(1))
+            .unwrap_or(0);
+        if rows >= 3 {
+            break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("train exited early ({status}):\n{}", log());
+        }
+        if Instant::now() > deadline {
+            child.kill().unwrap();
+            panic!("no metrics rows within 180 s:\n{}", log());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            child.kill().unwrap();
+            panic!("train did not stop within 60 s of SIGINT:\n{}", log());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let output = child.wait_with_output().unwrap();
+    assert!(status.success(), "{status}:\n{}", log());
+
+    let rows = metrics(&run).len();
+    assert!((3..100_000).contains(&rows), "{rows} rows");
+    let stdout = stdout(&output);
+    assert!(
+        stdout.contains(&format!("stopped after {rows} iterations")),
+        "{rows} metrics rows; stdout:\n{stdout}"
+    );
+    let newest = checkpoints(&run).pop().unwrap();
+    assert_eq!(newest, format!("iter-{rows:08}"));
+    assert_eq!(
+        state(&run.join("checkpoints").join(&newest))["iteration"],
+        rows
+    );
+}
+
+#[test]
+fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
+    let dir = tempfile::tempdir().unwrap();
+    let checkpoint = ci_run().run.join("checkpoints/iter-00000012");
+    let run_eval = |name: &str| {
+        let out = dir.path().join(name);
+        let cwd = dir.path().join(format!("{name}-cwd"));
+        fs::create_dir_all(&cwd).unwrap();
+        let stdout = eval_ok(
+            &cwd,
+            &[
+                "--system",
+                "random",
+                "--system",
+                "fa-ddqn",
+                "--checkpoint",
+                path(&checkpoint),
+                "--out",
+                path(&out),
+            ],
+        );
+        (out, stdout)
+    };
+    let (out, stdout) = run_eval("first");
+
+    let table = fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(
+        stdout.starts_with(&table),
+        "stdout:\n{stdout}\ntable.md:\n{table}"
+    );
+    let lines: Vec<&str> = table.lines().collect();
+    assert_eq!(lines.len(), 4, "{table}");
+    assert!(
+        lines[0].starts_with("| Model |")
+            && lines[0].contains("Known Fixture")
+            && lines[0].contains("Novel Fixture"),
+        "{table}"
+    );
+    for (line, model) in lines[2..].iter().zip(["Random", "FA-DDQN"]) {
+        assert!(line.starts_with(&format!("| {model} |")), "{table}");
+        assert_eq!(line.matches('±').count(), 2, "{table}");
+    }
+
+    let config = read_toml(&out.join("config.toml"));
+    let (known, novel) = (
+        int(&config, "eval", "known_trials"),
+        int(&config, "eval", "novel_trials"),
+    );
+    let csv = fs::read_to_string(out.join("trials.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len() as i64, 2 * (known + novel), "{csv}");
+    for row in &rows {
+        let expected = match row[0] {
+            "random" => "",
+            "fa-ddqn" => path(&checkpoint),
+            other => panic!("system {other} in\n{csv}"),
+        };
+        assert_eq!(row[7], expected, "{csv}");
+    }
+
+    // Deterministic: the same scenes and greedy choices again.
+    let (again, _) = run_eval("again");
+    assert_eq!(
+        fs::read_to_string(again.join("table.md")).unwrap(),
+        table,
+        "a second eval gave another table"
+    );
+    assert_eq!(fs::read_to_string(again.join("trials.csv")).unwrap(), csv);
+}
+
+#[test]
+fn eval_runs_trials_on_a_scene_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let checkpoint = ci_run().run.join("checkpoints/iter-00000012");
+    let out = dir.path().join("out");
+    let stdout = eval_ok(
+        dir.path(),
+        &[
+            "--system",
+            "random",
+            "--system",
+            "fa-ddqn",
+            "--checkpoint",
+            path(&checkpoint),
+            "--scene",
+            DECOY_SCENE,
+            "--trials",
+            "2",
+            "--episodes",
+            "1",
+            "--out",
+            path(&out),
+        ],
+    );
+    let table = fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(stdout.starts_with(&table), "{stdout}");
+    assert!(
+        table.starts_with("| Model | decoy-beside-wall (%) |"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| Random |") && table.contains("| FA-DDQN |"),
+        "{table}"
+    );
+    let csv = fs::read_to_string(out.join("trials.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 2, "{csv}");
+    assert!(
+        csv.lines()
+            .skip(1)
+            .all(|l| l.contains(",decoy-beside-wall,")),
+        "{csv}"
+    );
+}
+
+#[test]
+fn an_unknown_system_is_refused_listing_the_systems() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let output = train(&run, &["--system", "fa-dddqn"]);
+    assert_refused(&output, &["unknown system `fa-dddqn`", "fa-ddqn-zero"]);
+    assert!(!run.exists());
+    let output = eval_in(dir.path(), CI, &["--system", "fa-dddqn"]);
+    assert_refused(&output, &["unknown system `fa-dddqn`"]);
+}
+
+#[test]
+fn a_config_value_out_of_range_is_refused_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("gamma.toml");
+    fs::write(&config, "[learner]\ngamma = 1.5\n").unwrap();
+    let run = dir.path().join("run");
+    let output = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    assert_refused(&output, &["gamma.toml", "learner.gamma", "1.5"]);
+    assert!(!run.exists(), "a refused config created the run directory");
+}
+
+#[test]
+fn an_unknown_config_key_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("typo.toml");
+    fs::write(&config, "[train]\ncheckpoint_evry = 5\n").unwrap();
+    let run = dir.path().join("run");
+    let output = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    assert_refused(&output, &["typo.toml", "checkpoint_evry"]);
+    assert!(!run.exists(), "a refused config created the run directory");
+}
+
+#[test]
+fn eval_refuses_a_corrupt_checkpoint_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let original = &ci_run().run;
+    // The layout of a run: the copied checkpoint finds the run's Siamese model.
+    let run = dir.path().join("run");
+    let checkpoint = run.join("checkpoints/iter-00000012");
+    copy_dir(&original.join("checkpoints/iter-00000012"), &checkpoint);
+    fs::copy(
+        original.join("siamese.safetensors"),
+        run.join("siamese.safetensors"),
+    )
+    .unwrap();
+    let policy = checkpoint.join("policy.safetensors");
+    let intact = fs::read(&policy).unwrap();
+
+    for (what, bytes) in [
+        ("garbage", b"not safetensors at all".to_vec()),
+        ("truncated", intact[..intact.len() / 2].to_vec()),
+    ] {
+        fs::write(&policy, bytes).unwrap();
+        let output = eval_in(
+            dir.path(),
+            CI,
+            &["--system", "fa-ddqn", "--checkpoint", path(&checkpoint)],
+        );
+        assert_refused(&output, &[path(&policy), "not a readable safetensors"]);
+        assert!(output.stdout.is_empty(), "{what}: {}", stdout(&output));
+    }
+}
+
+#[test]
+fn eval_refuses_a_checkpoint_of_another_architecture() {
+    let dir = tempfile::tempdir().unwrap();
+    let ci = fs::read_to_string(CI).unwrap();
+    let resnet = ci.replace("trunk = \"small\"", "trunk = \"resnet18\"");
+    assert_ne!(
+        ci, resnet,
+        "configs/ci.toml no longer sets `trunk = \"small\"`"
+    );
+    let config = dir.path().join("resnet18.toml");
+    fs::write(&config, resnet).unwrap();
+    let checkpoint = ci_run().run.join("checkpoints/iter-00000012");
+    let output = eval_in(
+        dir.path(),
+        path(&config),
+        &["--system", "fa-ddqn", "--checkpoint", path(&checkpoint)],
+    );
+    assert_refused(
+        &output,
+        &[
+            path(&checkpoint.join("policy.safetensors")),
+            "architecture",
+            "resnet18",
+        ],
+    );
+}
+
+#[test]
+fn eval_of_a_learning_system_needs_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = eval_in(
+        dir.path(),
+        CI,
+        &["--system", "random", "--system", "fa-ddqn"],
+    );
+    assert_refused(&output, &["--checkpoint"]);
+    assert!(!dir.path().join("runs").exists());
+}
+
+#[test]
+fn train_of_random_has_nothing_to_train() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let output = train(&run, &["--system", "random"]);
+    assert_refused(&output, &["`random`", "nothing to train", "fa-ddqn eval"]);
+    assert!(!run.exists());
+}
+
+#[test]
+fn train_siamese_writes_weights_and_the_similarity_matrix() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("siamese");
+    let output = fa_ddqn(&["train-siamese", "--config", CI, "--out", path(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let stdout = stdout(&output);
+    assert!(stdout.contains("same-class mean"), "{stdout}");
+
+    assert!(fs::metadata(out.join("siamese.safetensors")).unwrap().len() > 0);
+    // Three classes, one 64-pixel square per cell.
+    assert_eq!(
+        png_size(&out.join("similarity.png")),
+        (192, 192, png::ColorType::Grayscale)
+    );
+    let matrix = fs::read_to_string(out.join("similarity.md")).unwrap();
+    assert!(matrix.starts_with("| similarity |"), "{matrix}");
+    assert_eq!(matrix.lines().count(), 2 + 3, "{matrix}");
+    assert!(
+        stdout.contains(&matrix),
+        "stdout lacks the matrix:\n{stdout}"
+    );
+    let config = read_toml(&out.join("config.toml"));
+    assert_eq!(
+        int(&config, "siamese", "train_per_class"),
+        int(&read_toml(Path::new(CI)), "siamese", "train_per_class")
+    );
+}
