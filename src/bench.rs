@@ -153,12 +153,14 @@ pub fn iteration_times(
             &geometry,
             system.channels(),
             system.action_mask(),
+            config.descent_footprint(),
             device,
         )?;
         let policy = Policy::q_network(
             QNetwork::new(model, &geometry, device)?,
             system.channels(),
             system.action_mask(),
+            config.descent_footprint(),
         );
         let mut select = Vec::new();
         let mut learn = Vec::new();

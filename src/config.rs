@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use fa_ddqn_actor::RewardConfig;
 use fa_ddqn_learner::LearnerConfig;
-use fa_ddqn_models::QNetConfig;
+use fa_ddqn_models::{DescentFootprint, QNetConfig};
 use fa_ddqn_perception::PerceptionConfig;
 use fa_ddqn_replay::ReplayConfig;
 use fa_ddqn_sim::SimConfig;
@@ -95,6 +95,18 @@ impl RunConfig {
             self.model.qmap_downsample
         );
         Ok(())
+    }
+
+    /// The finger's descent footprint in heightmap pixels, when refused actions are masked
+    /// (`train.mask_refused_actions`).
+    pub fn descent_footprint(&self) -> Option<DescentFootprint> {
+        let px = self.sim.workspace.pixel_size();
+        let g = &self.sim.grasp;
+        self.train.mask_refused_actions.then(|| DescentFootprint {
+            push_px: g.push_distance_m / px,
+            along_px: g.finger_thickness_m / px,
+            across_px: g.finger_width_m / px,
+        })
     }
 
     /// Writes the resolved config (every value, defaults included) to `path`.

@@ -168,7 +168,12 @@ pub fn evaluate(
                 file.display()
             )
         })?;
-        Policy::q_network(net, system.channels(), system.action_mask())
+        Policy::q_network(
+            net,
+            system.channels(),
+            system.action_mask(),
+            config.descent_footprint(),
+        )
     } else {
         Policy::random(config.sim.rotations.count())
     };

@@ -49,7 +49,12 @@ pub fn write_qmaps(
     net.load(&file)
         .with_context(|| format!("cannot load `{}`", file.display()))?;
     let cell = config.model.qmap_downsample;
-    let policy = Policy::q_network(net, system.channels(), system.action_mask());
+    let policy = Policy::q_network(
+        net,
+        system.channels(),
+        system.action_mask(),
+        config.descent_footprint(),
+    );
     let mut perceiver = Perceiver::new(
         &config.perception,
         &config.sim,

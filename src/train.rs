@@ -172,6 +172,9 @@ pub struct TrainConfig {
     pub threads: usize,
     /// The run directory.
     pub run_dir: PathBuf,
+    /// Leave out actions whose finger would come down on an object (the simulator refuses
+    /// them, so they change nothing) when acting and when bootstrapping.
+    pub mask_refused_actions: bool,
 }
 
 impl Default for TrainConfig {
@@ -190,6 +193,7 @@ impl Default for TrainConfig {
             device: DeviceChoice::Cpu,
             threads: 0,
             run_dir: PathBuf::from("runs/fa-ddqn"),
+            mask_refused_actions: true,
         }
     }
 }
@@ -436,6 +440,7 @@ pub fn train(
         &geometry,
         system.channels(),
         system.action_mask(),
+        config.descent_footprint(),
         device,
     )?;
     let mut policy_net = QNetwork::new(&config.model, &geometry, device)?;
@@ -469,7 +474,12 @@ pub fn train(
         tracing::info!(checkpoint = %dir.display(), iteration = start, "resumed");
     }
     copy_variables(learner.online().var_store(), policy_net.var_store_mut())?;
-    let mut policy = Policy::q_network(policy_net, system.channels(), system.action_mask());
+    let mut policy = Policy::q_network(
+        policy_net,
+        system.channels(),
+        system.action_mask(),
+        config.descent_footprint(),
+    );
 
     let metrics_path = run_dir.join("metrics.csv");
     let mut metrics = fs::OpenOptions::new()

@@ -1,6 +1,8 @@
 //! Action selection: ε-greedy over masked Q-maps (eq. 7) or the Random baseline.
 
-use fa_ddqn_models::input::{ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor};
+use fa_ddqn_models::input::{
+    ActionMask, DescentFootprint, InputChannels, masks_to_grid, state_tensor, valid_actions,
+};
 use fa_ddqn_models::qnet::argmax_valid;
 use fa_ddqn_models::{ModelError, QNetwork};
 use fa_ddqn_replay::transition::GridAction;
@@ -36,15 +38,23 @@ pub struct Policy {
     chooser: Chooser,
     channels: InputChannels,
     mask: ActionMask,
+    footprint: Option<DescentFootprint>,
 }
 
 impl Policy {
-    /// ε-greedy over `net`'s Q-maps, restricted to `mask`.
-    pub fn q_network(net: QNetwork, channels: InputChannels, mask: ActionMask) -> Self {
+    /// ε-greedy over `net`'s Q-maps, restricted to `mask` and, with a `footprint`, to
+    /// actions whose finger would not land on an object (the simulator refuses those).
+    pub fn q_network(
+        net: QNetwork,
+        channels: InputChannels,
+        mask: ActionMask,
+        footprint: Option<DescentFootprint>,
+    ) -> Self {
         Self {
             chooser: Chooser::Network(Box::new(net)),
             channels,
             mask,
+            footprint,
         }
     }
 
@@ -55,6 +65,7 @@ impl Policy {
             chooser: Chooser::Random { rotations },
             channels: InputChannels::Full,
             mask: ActionMask::TargetObject,
+            footprint: None,
         }
     }
 
@@ -94,20 +105,35 @@ impl Policy {
         rng: &mut impl Rng,
     ) -> Result<Choice, ActorError> {
         let side = perceived.stored.width as usize;
-        let valid = action_mask(&perceived.stored, self.mask);
-        let valid_pixels: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
+        let pixels = side * side;
         let (net, rotations) = match &self.chooser {
             Chooser::Network(net) => (Some(net), net.rotations()),
             Chooser::Random { rotations } => (None, *rotations),
         };
+        let angles: Vec<f32> = match net {
+            Some(net) => net.geometry().angles_deg.clone(),
+            None => vec![0.0; rotations],
+        };
+        // valid[r · pixels + p]: pixel p at rotation r.
+        let valid = valid_actions(
+            &perceived.stored,
+            self.mask,
+            &angles,
+            self.footprint.as_ref(),
+        );
         let explore = net.is_none() || rng.random_bool(epsilon.clamp(0.0, 1.0));
-        if explore || valid_pixels.is_empty() {
-            let pixel = if valid_pixels.is_empty() {
-                rng.random_range(0..side * side)
+        if explore || !valid.contains(&true) {
+            let choices: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
+            let (rotation, pixel) = if choices.is_empty() {
+                (rng.random_range(0..rotations), rng.random_range(0..pixels))
+            } else if net.is_none() {
+                // Random baseline: a pixel of the mask, then a rotation, uniformly.
+                let i = choices[rng.random_range(0..choices.len())];
+                (rng.random_range(0..rotations), i % pixels)
             } else {
-                valid_pixels[rng.random_range(0..valid_pixels.len())]
+                let i = choices[rng.random_range(0..choices.len())];
+                (i / pixels, i % pixels)
             };
-            let rotation = rng.random_range(0..rotations);
             return Ok(Choice {
                 action: grid_action(pixel, side, rotation),
                 explored: true,
@@ -125,12 +151,12 @@ impl Policy {
         let maps = self
             .q_maps(perceived)?
             .ok_or_else(|| ActorError::config("policy", "a greedy choice needs a network"))?;
-        let grid_valid: Vec<u8> = mask_to_grid(&valid, side, cell)
+        let grid_valid: Vec<u8> = masks_to_grid(&valid, side, cell)
             .into_iter()
             .map(u8::from)
             .collect();
         let grid_valid = Tensor::from_slice(&grid_valid)
-            .reshape([1, grid as i64, grid as i64])
+            .reshape([1, rotations as i64, grid as i64, grid as i64])
             .to_kind(Kind::Bool);
         let Some((rotation, best_cell)) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0] else {
             return Err(ActorError::config(
@@ -143,7 +169,8 @@ impl Policy {
             (best_cell / grid) as i64,
             (best_cell % grid) as i64,
         ]) as f32;
-        let pixel = pixel_in_cell(best_cell, grid, cell, side, &valid);
+        let rotation_valid = &valid[rotation * pixels..(rotation + 1) * pixels];
+        let pixel = pixel_in_cell(best_cell, grid, cell, side, rotation_valid);
         Ok(Choice {
             action: grid_action(pixel, side, rotation),
             explored: false,

@@ -3,7 +3,10 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use fa_ddqn_models::input::{ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor};
+use fa_ddqn_models::input::{
+    ActionMask, DescentFootprint, InputChannels, action_mask, mask_to_grid, masks_to_grid,
+    state_tensor, valid_actions,
+};
 use fa_ddqn_models::qnet::argmax_valid;
 use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
 use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
@@ -105,6 +108,7 @@ pub struct Learner {
     config: LearnerConfig,
     channels: InputChannels,
     mask: ActionMask,
+    footprint: Option<DescentFootprint>,
     online: QNetwork,
     target: QNetwork,
     optimiser: Optimiser,
@@ -112,13 +116,16 @@ pub struct Learner {
 }
 
 impl Learner {
-    /// A learner with freshly initialised networks (θ⁻ = θ).
+    /// A learner with freshly initialised networks (θ⁻ = θ). Valid actions of s' are the
+    /// `mask` pixels, less those whose finger would land on an object when a `footprint`
+    /// is given (the simulator refuses them).
     pub fn new(
         config: &LearnerConfig,
         model: &QNetConfig,
         geometry: &QNetGeometry,
         channels: InputChannels,
         mask: ActionMask,
+        footprint: Option<DescentFootprint>,
         device: Device,
     ) -> Result<Self, LearnerError> {
         config.validate()?;
@@ -130,6 +137,7 @@ impl Learner {
             config: config.clone(),
             channels,
             mask,
+            footprint,
             online,
             target,
             optimiser,
@@ -284,21 +292,25 @@ impl Learner {
             .iter()
             .map(|i| state_tensor(&i.transition.next_state, self.channels, device))
             .collect();
+        let angles = &self.online.geometry().angles_deg;
         let valid: Vec<u8> = live
             .iter()
             .flat_map(|i| {
-                mask_to_grid(
-                    &action_mask(&i.transition.next_state, self.mask),
-                    side,
-                    cell,
-                )
+                let pixels = valid_actions(
+                    &i.transition.next_state,
+                    self.mask,
+                    angles,
+                    self.footprint.as_ref(),
+                );
+                masks_to_grid(&pixels, side, cell)
             })
             .map(u8::from)
             .collect();
         let n = live.len() as i64;
+        let r = angles.len() as i64;
         let next = Tensor::stack(&next, 0);
         let valid = Tensor::from_slice(&valid)
-            .reshape([n, grid, grid])
+            .reshape([n, r, grid, grid])
             .to_kind(Kind::Bool)
             .to_device(device);
         let live_values: Vec<Option<f64>> = tch::no_grad(|| -> Result<_, LearnerError> {

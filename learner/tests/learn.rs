@@ -92,6 +92,7 @@ fn learner(seed: i64, rule: TargetRule) -> Learner {
         &geometry(),
         InputChannels::Full,
         ActionMask::Occupancy,
+        None,
         Device::Cpu,
     )
     .unwrap()

@@ -56,6 +56,84 @@ pub fn action_mask(obs: &Observation, mask: ActionMask) -> Vec<bool> {
     }
 }
 
+/// The finger's footprint where it descends, in heightmap pixels: the simulator refuses an
+/// action whose finger would come down on an object at the push's start `p − d·u(φ)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DescentFootprint {
+    /// Push distance d.
+    pub push_px: f32,
+    /// Finger extent along the push.
+    pub along_px: f32,
+    /// Finger extent across the push.
+    pub across_px: f32,
+}
+
+impl DescentFootprint {
+    /// Pixel offsets `(row, col)` of the footprint around its centre for rotation `phi_deg`
+    /// (half a pixel of margin, so that a doubtful pixel counts as under the finger).
+    fn offsets(&self, phi_deg: f32) -> Vec<(i64, i64)> {
+        let (s, c) = phi_deg.to_radians().sin_cos();
+        let half_along = self.along_px / 2.0 + 0.5;
+        let half_across = self.across_px / 2.0 + 0.5;
+        let reach = half_along.hypot(half_across).ceil() as i64;
+        let mut out = Vec::new();
+        for dr in -reach..=reach {
+            for dc in -reach..=reach {
+                // u(φ) in image axes (col right, row down) is (−sin φ, −cos φ).
+                let along = -(dc as f32) * s - dr as f32 * c;
+                let across = dc as f32 * c - dr as f32 * s;
+                if along.abs() <= half_along && across.abs() <= half_across {
+                    out.push((dr, dc));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Valid actions per rotation, `angles_deg.len() × pixels` row-major: the pixels of `mask`
+/// where, with `footprint`, the finger can come down at the push's start without landing on
+/// an occupied pixel. A refused action changes nothing, so a greedy policy that picked one
+/// would pick it again; masking them is the invalid-action masking of eq. 4 applied to what
+/// the robot can see. Without a footprint every rotation gets `mask` itself.
+pub fn valid_actions(
+    obs: &Observation,
+    mask: ActionMask,
+    angles_deg: &[f32],
+    footprint: Option<&DescentFootprint>,
+) -> Vec<bool> {
+    let base = action_mask(obs, mask);
+    let Some(footprint) = footprint else {
+        return angles_deg
+            .iter()
+            .flat_map(|_| base.iter().copied())
+            .collect();
+    };
+    let (h, w) = (obs.height as i64, obs.width as i64);
+    let occupied = |r: i64, c: i64| {
+        (0..h).contains(&r) && (0..w).contains(&c) && obs.occupied((r * w + c) as usize)
+    };
+    let mut valid = Vec::with_capacity(angles_deg.len() * base.len());
+    for &phi in angles_deg {
+        let offsets = footprint.offsets(phi);
+        let (s, c) = phi.to_radians().sin_cos();
+        // p − d·u(φ) in image axes.
+        let (start_dr, start_dc) = (footprint.push_px * c, footprint.push_px * s);
+        valid.extend(base.iter().enumerate().map(|(i, &ok)| {
+            if !ok {
+                return false;
+            }
+            let (row, col) = (i as i64 / w, i as i64 % w);
+            let (sr, sc) = (
+                (row as f32 + start_dr).round() as i64,
+                (col as f32 + start_dc).round() as i64,
+            );
+            !offsets.iter().any(|&(dr, dc)| occupied(sr + dr, sc + dc))
+        }));
+    }
+    valid
+}
+
 /// `[6, H, W]` float input of one observation: RGB normalised with ImageNet statistics,
 /// height / [`DEPTH_SCALE_M`], S and F in `[0, 1]` (or zero, per `channels`).
 pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) -> Tensor {
@@ -78,6 +156,14 @@ pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) 
     Tensor::from_slice(&data)
         .reshape([INPUT_CHANNELS, i64::from(obs.height), i64::from(obs.width)])
         .to_device(device)
+}
+
+/// Per-rotation pixel masks (`rotations × side²`) on the Q-map grid (`rotations × (side/cell)²`).
+pub fn masks_to_grid(masks: &[bool], side: usize, cell: usize) -> Vec<bool> {
+    masks
+        .chunks_exact(side * side)
+        .flat_map(|m| mask_to_grid(m, side, cell))
+        .collect()
 }
 
 /// A pixel mask of a `side`² image on the Q-map grid: a cell of `cell`×`cell` pixels is set
@@ -152,6 +238,51 @@ mod tests {
         let obs = observation();
         let grid = mask_to_grid(&action_mask(&obs, ActionMask::Occupancy), 4, 2);
         assert_eq!(grid, vec![true, false, false, false]);
+    }
+
+    #[test]
+    fn actions_whose_finger_would_land_on_an_object_are_invalid() {
+        // Two objects on a 32² map: a wall at rows 4..8 and a target at rows 16..24, same
+        // columns. At φ = 0 the finger starts d = 10 px below (larger row) the end pixel.
+        let side = 32u32;
+        let n = (side * side) as usize;
+        let occupied: Vec<bool> = (0..n)
+            .map(|i| {
+                let (r, c) = (i / 32, i % 32);
+                (12..20).contains(&c) && ((4..8).contains(&r) || (16..24).contains(&r))
+            })
+            .collect();
+        let obs = Observation::encode(
+            side,
+            side,
+            &[0; 3 * 1024],
+            &[0.0; 1024],
+            &[0.0; 1024],
+            &[0.0; 1024],
+            &occupied,
+        )
+        .unwrap();
+        let footprint = DescentFootprint {
+            push_px: 10.0,
+            along_px: 2.0,
+            across_px: 4.0,
+        };
+        let valid = valid_actions(&obs, ActionMask::Occupancy, &[0.0, 90.0], Some(&footprint));
+        let at = |rot: usize, r: usize, c: usize| valid[rot * n + r * 32 + c];
+        // End at row 6 (wall): start row 16 lies on the target → refused.
+        assert!(!at(0, 6, 15));
+        // End at row 22 (target): start row 32 is off the map → fine.
+        assert!(at(0, 22, 15));
+        // End at row 16 (target's top edge): start row 26 is clear → fine.
+        assert!(at(0, 16, 15));
+        // φ = 90° pushes left: the finger starts 10 px to the right of the end pixel.
+        assert!(at(1, 20, 12), "start col 22 is clear");
+        assert!(!at(1, 20, 2), "not occupied at all");
+        let plain = valid_actions(&obs, ActionMask::Occupancy, &[0.0, 90.0], None);
+        assert_eq!(
+            plain.iter().filter(|&&v| v).count(),
+            2 * occupied.iter().filter(|&&o| o).count()
+        );
     }
 
     #[test]

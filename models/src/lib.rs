@@ -14,7 +14,10 @@ pub mod siamese;
 pub mod weights;
 
 pub use error::ModelError;
-pub use input::{ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor};
+pub use input::{
+    ActionMask, DescentFootprint, InputChannels, action_mask, mask_to_grid, state_tensor,
+    valid_actions,
+};
 pub use layers::TrunkKind;
 pub use qnet::{QNetConfig, QNetGeometry, QNetwork};
 pub use siamese::{SiameseConfig, SiameseNet, TargetSimilarity};

@@ -355,15 +355,21 @@ pub fn rotate(images: &Tensor, angles_deg: &[f32], inverse: bool) -> Tensor {
     images.grid_sampler(&grid, 0, 0, false)
 }
 
-/// The best valid action of each state: `q` is `[B, R, A, A]`, `valid` is `[B, A, A]` (bool).
+/// The best valid action of each state: `q` is `[B, R, A, A]`, `valid` is `[B, A, A]` (the
+/// same cells for every rotation) or `[B, R, A, A]` (bool).
 /// Returns `(rotation, cell)` per state, or `None` where no cell is valid.
 pub fn argmax_valid(q: &Tensor, valid: &Tensor) -> Vec<Option<(usize, usize)>> {
     let (b, r, a) = (q.size()[0], q.size()[1], q.size()[2]);
     let cells = a * a;
-    let masked = q.masked_fill(&valid.unsqueeze(1).logical_not(), f64::NEG_INFINITY);
+    let valid = if valid.dim() == 3 {
+        valid.unsqueeze(1).expand_as(q)
+    } else {
+        valid.shallow_clone()
+    };
+    let masked = q.masked_fill(&valid.logical_not(), f64::NEG_INFINITY);
     let flat = masked.reshape([b, r * cells]);
     let best = flat.argmax(1, false);
-    let any = valid.reshape([b, cells]).any_dim(1, false);
+    let any = valid.reshape([b, r * cells]).any_dim(1, false);
     (0..b)
         .map(|i| {
             any.int64_value(&[i]).ne(&0).then(|| {
