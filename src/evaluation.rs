@@ -13,7 +13,7 @@ use fa_ddqn_sim::{SceneGenerator, SceneSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
-use crate::siamese::{WEIGHTS_FILE, load_or_train};
+use crate::siamese::{WEIGHTS_FILE, load_or_train, load_siamese};
 use crate::systems::System;
 
 /// The `[eval]` section.
@@ -137,9 +137,7 @@ pub fn siamese_for(config: &RunConfig, checkpoint: Option<&Path>) -> Result<Targ
             .map(|dir| dir.join(WEIGHTS_FILE))
             .find(|p| p.exists())
     {
-        let mut with_weights = config.clone();
-        with_weights.siamese.weights = Some(found);
-        return load_or_train(&with_weights, &config.train.run_dir);
+        return load_siamese(config, &found);
     }
     load_or_train(config, &config.train.run_dir)
 }

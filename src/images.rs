@@ -1,27 +1,4 @@
-//! Small PNG writers for the figures the commands produce.
-
-use std::path::Path;
-
-use anyhow::{Context, Result};
-
-/// Writes an 8-bit image (`Grayscale` or `Rgb`) of `width`×`height` pixels.
-pub fn write_png(
-    path: &Path,
-    width: usize,
-    height: usize,
-    color: png::ColorType,
-    pixels: &[u8],
-) -> Result<()> {
-    let file = std::fs::File::create(path)
-        .with_context(|| format!("cannot create `{}`", path.display()))?;
-    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-    encoder.set_color(color);
-    encoder.set_depth(png::BitDepth::Eight);
-    encoder
-        .write_header()
-        .and_then(|mut w| w.write_image_data(pixels))
-        .with_context(|| format!("cannot write `{}`", path.display()))
-}
+//! Grey levels for the figures the commands write (with `fa_ddqn_sim::export::write_png`).
 
 /// Maps `values` linearly from `[low, high]` to grey levels.
 pub fn grey_levels(values: &[f32], low: f32, high: f32) -> Vec<u8> {

@@ -11,6 +11,7 @@ pub mod evaluation;
 pub mod experience;
 pub mod images;
 pub mod qmap;
+pub mod scenes;
 pub mod siamese;
 pub mod systems;
 pub mod train;

@@ -7,12 +7,13 @@ use anyhow::{Context, Result};
 use fa_ddqn_actor::{Perceiver, Policy};
 use fa_ddqn_models::{QNetGeometry, QNetwork};
 use fa_ddqn_sim::Env;
+use fa_ddqn_sim::export::write_png;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::RunConfig;
 use crate::evaluation::{policy_file, siamese_for};
-use crate::images::{grey_levels, write_png};
+use crate::images::grey_levels;
 use crate::systems::System;
 
 /// What `qmap` wrote.
@@ -69,7 +70,7 @@ pub fn write_qmaps(
     let mut files = Vec::new();
     let mut save =
         |name: String, width: usize, color: png::ColorType, pixels: &[u8]| -> Result<()> {
-            write_png(&out.join(&name), width, width, color, pixels)?;
+            write_png(&out.join(&name), width, color, pixels)?;
             files.push(name);
             Ok(())
         };

@@ -10,13 +10,14 @@ use fa_ddqn_models::siamese::similarity_matrix;
 use fa_ddqn_models::{SiameseConfig, SiameseNet, TargetSimilarity};
 use fa_ddqn_perception::crop_side;
 use fa_ddqn_sim::SceneGenerator;
+use fa_ddqn_sim::export::write_png;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
 use crate::config::RunConfig;
-use crate::images::{grey_levels, write_png};
+use crate::images::grey_levels;
 
 /// The `[siamese]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -172,19 +173,17 @@ fn write_matrix_png(matrix: &[Vec<f64>], path: &Path) -> Result<()> {
     let values: Vec<f32> = (0..side * side)
         .map(|i| matrix[(i / side) / CELL][(i % side) / CELL] as f32)
         .collect();
-    write_png(
+    Ok(write_png(
         path,
-        side,
         side,
         png::ColorType::Grayscale,
         &grey_levels(&values, 0.0, 1.0),
-    )
+    )?)
 }
 
 /// The Siamese model of a run: `[siamese].weights` when set, else the run directory's
 /// `siamese.safetensors`, trained there first when missing.
 pub fn load_or_train(config: &RunConfig, run_dir: &Path) -> Result<TargetSimilarity> {
-    let side = crop_side(&config.perception);
     let path = match &config.siamese.weights {
         Some(path) => path.clone(),
         None => {
@@ -202,6 +201,12 @@ pub fn load_or_train(config: &RunConfig, run_dir: &Path) -> Result<TargetSimilar
             path
         }
     };
-    TargetSimilarity::load(&path, &config.siamese.net, side, Device::Cpu)
+    load_siamese(config, &path)
+}
+
+/// Loads Siamese weights from `path` into a net built from `config`'s `[siamese.net]`.
+pub fn load_siamese(config: &RunConfig, path: &Path) -> Result<TargetSimilarity> {
+    let side = crop_side(&config.perception);
+    TargetSimilarity::load(path, &config.siamese.net, side, Device::Cpu)
         .with_context(|| format!("cannot load the Siamese weights `{}`", path.display()))
 }

@@ -541,23 +541,31 @@ fn an_unknown_system_is_refused_listing_the_systems() {
 
 #[test]
 fn a_config_value_out_of_range_is_refused_naming_the_field() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("gamma.toml");
-    fs::write(&config, "[learner]\ngamma = 1.5\n").unwrap();
-    let run = dir.path().join("run");
-    let output = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
-    assert_refused(&output, &["gamma.toml", "learner.gamma", "1.5"]);
-    assert!(!run.exists(), "a refused config created the run directory");
+    assert_config_refused(
+        "gamma.toml",
+        "[learner]\ngamma = 1.5\n",
+        &["gamma.toml", "learner.gamma", "1.5"],
+    );
 }
 
 #[test]
 fn an_unknown_config_key_is_refused_naming_it() {
+    assert_config_refused(
+        "typo.toml",
+        "[train]\ncheckpoint_evry = 5\n",
+        &["typo.toml", "checkpoint_evry"],
+    );
+}
+
+/// `train` with a config file `name` holding `text` fails naming `expected` and creates no
+/// run directory.
+fn assert_config_refused(name: &str, text: &str, expected: &[&str]) {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("typo.toml");
-    fs::write(&config, "[train]\ncheckpoint_evry = 5\n").unwrap();
+    let config = dir.path().join(name);
+    fs::write(&config, text).unwrap();
     let run = dir.path().join("run");
     let output = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
-    assert_refused(&output, &["typo.toml", "checkpoint_evry"]);
+    assert_refused(&output, expected);
     assert!(!run.exists(), "a refused config created the run directory");
 }
 

@@ -215,12 +215,12 @@ impl Learner {
             occupied.push(mask_to_grid(&action_mask(&t.state, self.mask), side, cell));
         }
         let values = self.bootstrap_values(batch)?;
-        let targets: Vec<f32> = rewards
+        let target_values: Vec<f32> = rewards
             .iter()
             .zip(&values)
             .map(|(r, v)| (r + self.config.gamma * v) as f32)
             .collect();
-        let targets = Tensor::from_slice(&targets).to_device(device);
+        let targets = Tensor::from_slice(&target_values).to_device(device);
         let occupied_flat: Vec<u8> = occupied.concat().into_iter().map(u8::from).collect();
         let b = batch.len() as i64;
         let occupied = Tensor::from_slice(&occupied_flat)
@@ -255,11 +255,15 @@ impl Learner {
                 format!("the loss became {loss_value}; lower the learning rate"),
             ));
         }
-        let predicted: Vec<f64> = td
+        let n = batch.len() as f64;
+        let mean_target = target_values.iter().map(|&y| f64::from(y)).sum::<f64>() / n;
+        // Q(s, a) = ŷ − δ.
+        let mean_q = target_values
             .iter()
-            .zip(&targets_vec(&targets)?)
-            .map(|(d, y)| y - f64::from(*d))
-            .collect();
+            .zip(&td)
+            .map(|(&y, &d)| f64::from(y) - f64::from(d))
+            .sum::<f64>()
+            / n;
         Ok(LearnStep {
             loss: loss_value,
             priorities: batch
@@ -272,8 +276,8 @@ impl Learner {
                     )
                 })
                 .collect(),
-            mean_q: predicted.iter().sum::<f64>() / predicted.len() as f64,
-            mean_target: targets_vec(&targets)?.iter().sum::<f64>() / batch.len() as f64,
+            mean_q,
+            mean_target,
         })
     }
 
@@ -423,11 +427,4 @@ impl Learner {
         self.updates = updates;
         Ok(())
     }
-}
-
-fn targets_vec(t: &Tensor) -> Result<Vec<f64>, LearnerError> {
-    Ok(Vec::<f32>::try_from(t.to_device(Device::Cpu))?
-        .into_iter()
-        .map(f64::from)
-        .collect())
 }

@@ -63,7 +63,13 @@ pub fn instance_color(id: u16) -> [u8; 3] {
     [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
 }
 
-fn write_png(path: &Path, side: usize, color: png::ColorType, data: &[u8]) -> Result<(), SimError> {
+/// Writes a square 8-bit image (`Grayscale` or `Rgb`) of `side`×`side` pixels.
+pub fn write_png(
+    path: &Path,
+    side: usize,
+    color: png::ColorType,
+    data: &[u8],
+) -> Result<(), SimError> {
     let file = File::create(path).map_err(|source| SimError::Io {
         action: "cannot create image",
         path: path.to_owned(),

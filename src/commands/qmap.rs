@@ -1,12 +1,12 @@
 //! `fa-ddqn qmap`: input channels and Q-maps of one scene as PNGs.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use fa_ddqn::config::RunConfig;
 use fa_ddqn::qmap::write_qmaps;
+use fa_ddqn::scenes::env_for;
 use fa_ddqn::systems::System;
-use fa_ddqn_sim::{Env, SceneGenerator, SceneSpec};
 
 use crate::ConfigArgs;
 
@@ -38,20 +38,7 @@ pub struct QmapArgs {
 /// Runs the command.
 pub fn run(args: &QmapArgs) -> Result<()> {
     let config = RunConfig::load(args.config.config.as_deref())?;
-    let env = match args.scene.parse::<SceneGenerator>() {
-        Ok(g) => Env::generate(&config.sim, g, args.seed)?,
-        Err(not_a_generator) => {
-            let path = Path::new(&args.scene);
-            if !path.exists() {
-                bail!(
-                    "{not_a_generator}, and no scene file `{}` exists",
-                    path.display()
-                );
-            }
-            Env::new(&config.sim, &SceneSpec::from_file(path)?, args.seed)
-                .with_context(|| format!("cannot set up scene file `{}`", path.display()))?
-        }
-    };
+    let env = env_for(&config.sim, &args.scene, args.seed)?;
     let summary = write_qmaps(
         &config,
         args.system,

@@ -1,15 +1,16 @@
 //! `fa-ddqn render`: writes a scene's colour, height and instance images as PNG, before and
 //! after optional actions, with the resolved config and scene, so a person can look at it.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::str::FromStr;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use fa_ddqn_sim::export::write_observation_pngs;
-use fa_ddqn_sim::{Action, Env, SceneGenerator, SceneSpec, StepOutcome};
+use fa_ddqn_sim::{Action, Env, StepOutcome};
 
 use crate::ConfigArgs;
 use fa_ddqn::config::RunConfig;
+use fa_ddqn::scenes::env_for;
 
 /// Flags of `fa-ddqn render`.
 #[derive(Debug, clap::Args)]
@@ -70,22 +71,7 @@ impl FromStr for PixelAction {
 pub fn run(args: &RenderArgs) -> Result<()> {
     let config = RunConfig::load(args.config.config.as_deref())?;
     let sim = &config.sim;
-    let mut env = match args.scene.parse::<SceneGenerator>() {
-        Ok(generator) => Env::generate(sim, generator, args.seed)
-            .with_context(|| format!("cannot generate a `{generator}` scene"))?,
-        Err(not_a_generator) => {
-            let path = Path::new(&args.scene);
-            if !path.exists() {
-                bail!(
-                    "{not_a_generator}, and no scene file `{}` exists",
-                    path.display()
-                );
-            }
-            let scene = SceneSpec::from_file(path)?;
-            Env::new(sim, &scene, args.seed)
-                .with_context(|| format!("cannot set up scene file `{}`", path.display()))?
-        }
-    };
+    let mut env = env_for(sim, &args.scene, args.seed)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory `{}`", args.out.display()))?;
     config.write_resolved(&args.out.join("config.toml"))?;
