@@ -13,6 +13,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let protos = [
         "fa_ddqn/replay/v1/replay.proto",
         "fa_ddqn/replay/v1/checkpoint.proto",
+        "fa_ddqn/learner/v1/weights.proto",
     ];
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("fa_ddqn_descriptor.bin"))

@@ -11,6 +11,7 @@ use fa_ddqn_replay::ReplayConfig;
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::distributed::config::DistributedConfig;
 use crate::evaluation::EvalConfig;
 use crate::siamese::SiameseSection;
 use crate::train::TrainConfig;
@@ -38,6 +39,8 @@ pub struct RunConfig {
     pub train: TrainConfig,
     /// The Table I evaluation protocol (`[eval]`).
     pub eval: EvalConfig,
+    /// The distributed roles (`[distributed]`).
+    pub distributed: DistributedConfig,
 }
 
 impl RunConfig {
@@ -63,6 +66,7 @@ impl RunConfig {
         config.learner.validate().with_context(context)?;
         config.train.validate().with_context(context)?;
         config.eval.validate().with_context(context)?;
+        config.distributed.validate().with_context(context)?;
         config.check_consistency().with_context(context)?;
         Ok(config)
     }

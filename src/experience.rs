@@ -8,30 +8,73 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use tonic::Status;
+
 use fa_ddqn_replay::table::{SampledItem, Table};
 use fa_ddqn_replay::transition::Transition;
 use fa_ddqn_replay::{ReplayError, ReplayStore};
 
+/// Why moving experience failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperienceError {
+    /// The in-process table refused the call.
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    /// The replay server refused the call (bad data, rate-limited, shutting down…).
+    #[error("replay server {endpoint} refused the call: {status}")]
+    Refused {
+        /// The server.
+        endpoint: String,
+        /// Its answer.
+        status: Status,
+    },
+    /// The replay server stayed unreachable past the give-up time.
+    #[error("replay server {endpoint} unreachable for {waited:?}; last error: {last}")]
+    Unreachable {
+        /// The server.
+        endpoint: String,
+        /// How long the client tried.
+        waited: Duration,
+        /// The last failure.
+        last: String,
+    },
+    /// The server's answer broke the contract of `replay.proto`.
+    #[error("replay server {endpoint} answered out of contract: {message}")]
+    Protocol {
+        /// The server.
+        endpoint: String,
+        /// What was wrong.
+        message: String,
+    },
+}
+
+impl ExperienceError {
+    /// Whether the failure is the rate limiter holding a call back (try again later).
+    pub fn is_rate_limited(&self) -> bool {
+        match self {
+            Self::Replay(ReplayError::RateLimited { .. }) => true,
+            Self::Refused { status, .. } => status.code() == tonic::Code::DeadlineExceeded,
+            _ => false,
+        }
+    }
+}
+
 /// Where an actor's transitions go.
 pub trait TransitionSink {
     /// Stores `transition` with an initial `priority`; returns its key.
-    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ReplayError>;
+    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError>;
     /// The priority new transitions get when the actor computes none (PER: the max so far).
-    fn initial_priority(&self) -> f64;
+    fn initial_priority(&mut self) -> Result<f64, ExperienceError>;
 }
 
 /// Where the learner's batches come from.
 pub trait ExperienceSource {
     /// Items stored.
-    fn len(&self) -> usize;
-    /// Whether nothing is stored.
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
+    fn stored(&mut self) -> Result<usize, ExperienceError>;
     /// A prioritized batch of `size` items.
-    fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ReplayError>;
+    fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError>;
     /// New priorities by key; returns the keys no longer stored.
-    fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ReplayError>;
+    fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ExperienceError>;
 }
 
 /// An in-process replay store used through the two traits (its default table).
@@ -60,26 +103,26 @@ impl LocalReplay {
 }
 
 impl TransitionSink for LocalReplay {
-    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ReplayError> {
-        self.table.insert(transition, priority, self.timeout)
+    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError> {
+        Ok(self.table.insert(transition, priority, self.timeout)?)
     }
 
-    fn initial_priority(&self) -> f64 {
+    fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
         let max = self.table.info().max_priority;
-        if max > 0.0 { max } else { 1.0 }
+        Ok(if max > 0.0 { max } else { 1.0 })
     }
 }
 
 impl ExperienceSource for LocalReplay {
-    fn len(&self) -> usize {
-        self.table.info().size
+    fn stored(&mut self) -> Result<usize, ExperienceError> {
+        Ok(self.table.info().size)
     }
 
-    fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ReplayError> {
-        self.table.sample(size, self.timeout)
+    fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError> {
+        Ok(self.table.sample(size, self.timeout)?)
     }
 
-    fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ReplayError> {
+    fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ExperienceError> {
         Ok(self.table.update_priorities(updates)?.unknown_keys)
     }
 }

@@ -1,12 +1,13 @@
 //! The `fa-ddqn` application library: the run config, the Table I systems, the embedded
-//! training loop, Siamese training, evaluation and the interfaces that connect actor,
-//! replay and learner. The `fa-ddqn` binary parses flags and calls into it.
+//! training loop, the distributed roles, Siamese training, evaluation and the interfaces that
+//! connect actor, replay and learner. The `fa-ddqn` binary parses flags and calls into it.
 //!
 //! It sits at the top of the workspace: it may use every crate below it, and nothing
 //! depends on it.
 
 pub mod bench;
 pub mod config;
+pub mod distributed;
 pub mod evaluation;
 pub mod experience;
 pub mod images;

@@ -20,8 +20,13 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Train a system (the main job): actor, replay and learner in one process.
+    /// Train a system (the main job): actor, replay and learner in one process, or as a
+    /// local cluster of processes with --actors N.
     Train(commands::train::TrainArgs),
+    /// The distributed learner: samples the replay server, learns, publishes weights.
+    Learner(commands::roles::LearnerArgs),
+    /// A distributed actor: runs episodes, pushes transitions, fetches newer weights.
+    Actor(commands::roles::ActorArgs),
     /// Evaluate systems with the protocol of Table I (or on scene files).
     Eval(commands::eval::EvalArgs),
     /// Train the Siamese target-similarity net and write its similarity matrix.
@@ -60,6 +65,8 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Train(args) => commands::train::run(&args),
+        Command::Learner(args) => commands::roles::learner(&args),
+        Command::Actor(args) => commands::roles::actor(&args),
         Command::Eval(args) => commands::eval::run(&args),
         Command::TrainSiamese(args) => commands::siamese::run(&args),
         Command::PerceptionReport(args) => commands::perception::run(&args),

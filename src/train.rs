@@ -415,35 +415,13 @@ pub fn train(
     } else {
         None
     };
-    fs::create_dir_all(run_dir)
-        .with_context(|| format!("cannot create run directory `{}`", run_dir.display()))?;
-    // Results depend on libtorch's thread count: record the one used.
-    let mut resolved = config.clone();
-    if t.threads > 0 {
-        tch::set_num_threads(t.threads as i32);
-    } else {
-        resolved.train.threads = tch::get_num_threads().max(1) as usize;
-    }
-    resolved.write_resolved(&run_dir.join("config.toml"))?;
-    tch::manual_seed(t.seed as i64);
+    prepare_run_dir(config)?;
     let device = t.device.device()?;
 
     let similarity = crate::siamese::load_or_train(config, run_dir)?;
     let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
-    let geometry = QNetGeometry {
-        heightmap: config.sim.workspace.resolution_px,
-        angles_deg: config.sim.rotations.angles_deg(),
-    };
-    let mut learner = Learner::new(
-        &config.learner,
-        &config.model,
-        &geometry,
-        system.channels(),
-        system.action_mask(),
-        config.descent_footprint(),
-        device,
-    )?;
-    let mut policy_net = QNetwork::new(&config.model, &geometry, device)?;
+    let mut learner = build_learner(config, device)?;
+    let mut policy_net = QNetwork::new(&config.model, &geometry(config), device)?;
     let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0");
     let store = Arc::new(ReplayStore::new(&config.replay)?);
     let mut replay = LocalReplay::new(
@@ -520,11 +498,12 @@ pub fn train(
             record.transition.step,
             record.transition.reward,
         );
-        let priority = replay.initial_priority();
+        let priority = replay.initial_priority()?;
         replay.insert(record.transition, priority)?;
         let mut loss = None;
         let mut mean_q = None;
-        if replay.len() >= t.learning_starts {
+        let replay_size = replay.stored()?;
+        if replay_size >= t.learning_starts {
             for _ in 0..t.updates_per_step {
                 let batch = replay.sample(config.learner.batch_size)?;
                 let step = learner.learn(&batch)?;
@@ -564,7 +543,7 @@ pub fn train(
             grasp_success: record.grasp_success,
             loss,
             mean_q,
-            replay_size: replay.len(),
+            replay_size,
             recent_success: if recent.is_empty() {
                 0.0
             } else {
@@ -608,40 +587,90 @@ impl CheckpointPlan<'_> {
         replay: &LocalReplay,
         rollout: &Rollout,
     ) -> Result<PathBuf> {
-        let (run_dir, system, keep) = (self.run_dir, self.system, self.keep);
-        let root = run_dir.join("checkpoints");
-        let name = format!("iter-{iteration:08}");
-        let tmp = root.join(format!("{name}.tmp"));
-        let done = root.join(&name);
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp)
-                .with_context(|| format!("cannot clear `{}`", tmp.display()))?;
-        }
-        fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
-        learner.save(&tmp)?;
-        Checkpointer::new(tmp.join("replay"), 1).write(replay.store())?;
         let rng = rollout.rng();
         let state = RunState {
             iteration,
             episodes: rollout.episodes(),
-            system,
+            system: self.system,
             rng_seed: rng.get_seed().to_vec(),
             rng_stream: rng.get_stream(),
             rng_word_pos: rng.get_word_pos().to_string(),
         };
-        fs::write(
-            tmp.join("state.json"),
-            serde_json::to_string_pretty(&state)?,
-        )?;
-        if done.exists() {
-            fs::remove_dir_all(&done)
-                .with_context(|| format!("cannot replace `{}`", done.display()))?;
-        }
-        fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
-        prune(&root, keep)?;
-        tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
-        Ok(done)
+        write_checkpoint(self.run_dir, iteration, self.keep, &state, |tmp| {
+            learner.save(tmp)?;
+            Checkpointer::new(tmp.join("replay"), 1).write(replay.store())?;
+            Ok(())
+        })
     }
+}
+
+/// Writes checkpoint `iter-<iteration>` of `run_dir` atomically: `fill` writes the files
+/// into a temporary directory, `state` goes to its `state.json` (which marks it complete),
+/// and the directory is renamed into place; only the newest `keep` are kept.
+pub(crate) fn write_checkpoint(
+    run_dir: &Path,
+    iteration: u64,
+    keep: usize,
+    state: &impl Serialize,
+    fill: impl FnOnce(&Path) -> Result<()>,
+) -> Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    let name = format!("iter-{iteration:08}");
+    let tmp = root.join(format!("{name}.tmp"));
+    let done = root.join(&name);
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).with_context(|| format!("cannot clear `{}`", tmp.display()))?;
+    }
+    fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
+    fill(&tmp)?;
+    fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state)?)?;
+    if done.exists() {
+        fs::remove_dir_all(&done)
+            .with_context(|| format!("cannot replace `{}`", done.display()))?;
+    }
+    fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
+    prune(&root, keep)?;
+    tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
+    Ok(done)
+}
+
+/// Creates the run directory, fixes libtorch's thread count and seed, and writes the
+/// resolved config (with the thread count used, which results depend on) into it.
+pub(crate) fn prepare_run_dir(config: &RunConfig) -> Result<()> {
+    let t = &config.train;
+    fs::create_dir_all(&t.run_dir)
+        .with_context(|| format!("cannot create run directory `{}`", t.run_dir.display()))?;
+    let mut resolved = config.clone();
+    if t.threads > 0 {
+        tch::set_num_threads(t.threads as i32);
+    } else {
+        resolved.train.threads = tch::get_num_threads().max(1) as usize;
+    }
+    resolved.write_resolved(&t.run_dir.join("config.toml"))?;
+    tch::manual_seed(t.seed as i64);
+    Ok(())
+}
+
+/// The Q-network geometry of `config`'s simulator.
+pub(crate) fn geometry(config: &RunConfig) -> QNetGeometry {
+    QNetGeometry {
+        heightmap: config.sim.workspace.resolution_px,
+        angles_deg: config.sim.rotations.angles_deg(),
+    }
+}
+
+/// The learner of `config`'s system.
+pub(crate) fn build_learner(config: &RunConfig, device: Device) -> Result<Learner> {
+    let system = config.train.system;
+    Ok(Learner::new(
+        &config.learner,
+        &config.model,
+        &geometry(config),
+        system.channels(),
+        system.action_mask(),
+        config.descent_footprint(),
+        device,
+    )?)
 }
 
 fn prune(root: &Path, keep: usize) -> Result<()> {

@@ -58,7 +58,7 @@ fn swapping_the_reference_to_the_plate_makes_the_plate_most_similar() {
     let mut perceiver = Perceiver::new(&perception, &sim, similarity).unwrap();
     let plate = target_reference(&sim, &perception, SceneGenerator::NovelTarget, 5).unwrap();
     perceiver.similarity_mut().set_reference(&plate).unwrap();
-    for seed in 0..5 {
+    for seed in 0..10 {
         let env = Env::generate(&sim, SceneGenerator::NovelTarget, 100 + seed).unwrap();
         let perceived = perceiver.reset(&env.observe()).unwrap();
         let best = perceived.target_object().unwrap();

@@ -1,7 +1,8 @@
 //! Ψ_T, the Siamese target-similarity network (Section IV-C, eq. 6).
 //!
-//! A convolutional trunk over a masked RGB-D object crop, global average pooling and a linear
-//! layer give an L2-normalised embedding; the similarity of two crops is `max(cos, 0)`. The
+//! A convolutional trunk over a masked RGB-D object crop, global average pooling, the crop's
+//! summary statistics (mean colour and height, peak height, coverage) and a linear layer give
+//! an L2-normalised embedding; the similarity of two crops is `max(cos, 0)`. The
 //! net is trained with a triplet loss on the cosine distance `1 − cos` (not clipped) over
 //! three classes (target, fixture, clutter), as in Section V-A.2.
 
@@ -19,6 +20,10 @@ use crate::weights::{self, ARCHITECTURE_KEY, WeightsFile};
 
 /// Channels of a crop: R, G, B, height.
 pub const CROP_CHANNELS: i64 = 4;
+
+/// Whole-crop statistics appended to the pooled trunk features: the mean R, G, B and
+/// height over the object's pixels, its peak height, and the fraction of the crop it covers.
+pub const CROP_STATISTICS: i64 = 6;
 
 /// Name of the reference crop tensor inside a Siamese weights file.
 pub const REFERENCE_KEY: &str = "reference.crop";
@@ -64,13 +69,13 @@ impl SiameseConfig {
     pub fn validate(&self) -> Result<(), ModelError> {
         if self.embedding_dim < 2 {
             return Err(ModelError::config(
-                "siamese.embedding_dim",
+                "siamese.net.embedding_dim",
                 "must be at least 2",
             ));
         }
         if !(self.margin > 0.0 && self.margin <= 2.0) {
             return Err(ModelError::config(
-                "siamese.margin",
+                "siamese.net.margin",
                 format!(
                     "must be in (0, 2] (cosine distances lie in [0, 2]), got {}",
                     self.margin
@@ -79,7 +84,7 @@ impl SiameseConfig {
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return Err(ModelError::config(
-                "siamese.learning_rate",
+                "siamese.net.learning_rate",
                 "must be positive",
             ));
         }
@@ -90,7 +95,10 @@ impl SiameseConfig {
             ));
         }
         if self.batch == 0 {
-            return Err(ModelError::config("siamese.batch", "must be at least 1"));
+            return Err(ModelError::config(
+                "siamese.net.batch",
+                "must be at least 1",
+            ));
         }
         Ok(())
     }
@@ -119,7 +127,7 @@ impl SiameseNet {
         let trunk = Trunk::new(&(&root / "trunk"), config.trunk, CROP_CHANNELS);
         let projection = nn::linear(
             &root / "projection",
-            config.trunk.channels(),
+            config.trunk.channels() + CROP_STATISTICS,
             config.embedding_dim,
             Default::default(),
         );
@@ -144,6 +152,7 @@ impl SiameseNet {
             "trunk": self.config.trunk.name(),
             "embedding_dim": self.config.embedding_dim,
             "crop_side": self.crop_side,
+            "crop_statistics": CROP_STATISTICS,
         })
         .to_string()
     }
@@ -186,10 +195,11 @@ impl SiameseNet {
                 expected: format!("[N, {CROP_CHANNELS}, {0}, {0}]", self.crop_side),
             });
         }
-        let features = crops
+        let pooled = crops
             .apply(&self.trunk)
             .adaptive_avg_pool2d([1, 1])
             .flatten(1, -1);
+        let features = Tensor::cat(&[pooled, crop_statistics(crops)], 1);
         let e = features.apply(&self.projection);
         let norm = e.norm_scalaropt_dim(2, [1], true).clamp_min(1e-8);
         Ok(e / norm)
@@ -227,9 +237,10 @@ impl SiameseNet {
                 crops.index_select(0, &Tensor::from_slice(idx).to_device(crops.device()))
             };
             let p_recolour = self.config.recolour_probability;
-            let a = self.embed(&recolour(&pick(&anchors), p_recolour, rng))?;
-            let p = self.embed(&recolour(&pick(&positives), p_recolour, rng))?;
-            let n = self.embed(&recolour(&pick(&negatives), p_recolour, rng))?;
+            let mut augment = |idx: &[i64]| recolour(&turn(&pick(idx), rng), p_recolour, rng);
+            let a = self.embed(&augment(&anchors))?;
+            let p = self.embed(&augment(&positives))?;
+            let n = self.embed(&augment(&negatives))?;
             let distance = |x: &Tensor, y: &Tensor| -> Tensor {
                 1.0 - (x * y).sum_dim_intlist(&[1i64][..], false, Kind::Float)
             };
@@ -241,6 +252,41 @@ impl SiameseNet {
         }
         Ok(last)
     }
+}
+
+/// The [`CROP_STATISTICS`] of crops `[N, 4, c, c]` as `[N, 6]`. The trunk's group
+/// normalisation removes the absolute level of its inputs (a flat disk and a tall box of the
+/// same outline look alike to it); these restore how high, how bright and how large the
+/// object is.
+fn crop_statistics(crops: &Tensor) -> Tensor {
+    let size = crops.size();
+    let cells = (size[2] * size[3]).max(1) as f64;
+    let mask = crops
+        .sum_dim_intlist(&[1i64][..], true, Kind::Float)
+        .gt(0.0)
+        .to_kind(Kind::Float);
+    let area = mask.sum_dim_intlist(&[2i64, 3][..], false, Kind::Float);
+    let means =
+        (crops * &mask).sum_dim_intlist(&[2i64, 3][..], false, Kind::Float) / area.clamp_min(1.0);
+    let peak_height = crops.narrow(1, 3, 1).amax(&[2i64, 3][..], false);
+    Tensor::cat(&[means, peak_height, area / cells], 1)
+}
+
+/// Turns each crop of `crops` `[N, 4, c, c]` by a uniformly random element of the square's
+/// symmetry group (a multiple of 90° about the crop centre, then optionally a mirror), so
+/// that the embedding does not depend on how an object happens to lie on the table.
+fn turn(crops: &Tensor, rng: &mut impl Rng) -> Tensor {
+    let turned: Vec<Tensor> = (0..crops.size()[0])
+        .map(|i| {
+            let crop = crops.get(i).rot90(rng.random_range(0..4), [1, 2]);
+            if rng.random_bool(0.5) {
+                crop.flip([2])
+            } else {
+                crop
+            }
+        })
+        .collect();
+    Tensor::stack(&turned, 0)
 }
 
 /// Repaints each crop of `crops` `[N, 4, c, c]` with probability `p` in a uniformly random

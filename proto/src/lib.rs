@@ -15,5 +15,13 @@ pub mod replay {
     }
 }
 
+/// The learner's weight service (`fa_ddqn.learner.v1`).
+pub mod learner {
+    /// Version 1.
+    pub mod v1 {
+        tonic::include_proto!("fa_ddqn.learner.v1");
+    }
+}
+
 /// Encoded `FileDescriptorSet` of every `.proto` file, for `tonic-reflection`.
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("fa_ddqn_descriptor");

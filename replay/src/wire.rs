@@ -1,8 +1,12 @@
 //! Conversions between the table's bookkeeping types and their wire forms.
 
+use std::sync::Arc;
+
 use fa_ddqn_proto::replay::v1 as pb;
 
-use crate::table::{ItemInfo, TableInfo};
+use crate::error::InvalidField;
+use crate::table::{ItemInfo, SampledItem, TableInfo};
+use crate::transition::{Transition, TransitionShape};
 
 impl From<&ItemInfo> for pb::ItemInfo {
     fn from(info: &ItemInfo) -> Self {
@@ -60,5 +64,39 @@ impl From<&TableInfo> for pb::TableInfo {
                 sample_timeouts: w.sample_timeouts,
             }),
         }
+    }
+}
+
+impl SampledItem {
+    /// Validates a sampled item received from a server against `shape`, naming the field
+    /// under the path prefix `field`.
+    pub fn from_proto(
+        field: &str,
+        item: pb::SampledItem,
+        shape: &TransitionShape,
+    ) -> Result<Self, InvalidField> {
+        let info = item
+            .info
+            .ok_or_else(|| InvalidField::new(format!("{field}.info"), "is missing"))?;
+        if !(item.probability > 0.0 && item.probability <= 1.0) {
+            return Err(InvalidField::new(
+                format!("{field}.probability"),
+                format!("must be in (0, 1], got {}", item.probability),
+            ));
+        }
+        if !(item.weight > 0.0 && item.weight.is_finite()) {
+            return Err(InvalidField::new(
+                format!("{field}.weight"),
+                format!("must be positive and finite, got {}", item.weight),
+            ));
+        }
+        let transition =
+            Transition::from_proto(&format!("{field}.transition"), item.transition, shape)?;
+        Ok(Self {
+            info: info.into(),
+            transition: Arc::new(transition),
+            probability: item.probability,
+            weight: item.weight,
+        })
     }
 }

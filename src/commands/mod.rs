@@ -7,5 +7,6 @@ pub mod perception;
 pub mod qmap;
 pub mod render;
 pub mod replay;
+pub mod roles;
 pub mod siamese;
 pub mod train;

@@ -1,26 +1,28 @@
-//! `fa-ddqn train`: the main job, embedded single-process training.
+//! `fa-ddqn train`: the main job, embedded single-process training or a local cluster.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use fa_ddqn::config::RunConfig;
+use fa_ddqn::distributed::cluster::{ClusterSettings, run_cluster};
+use fa_ddqn::distributed::config::Transport;
 use fa_ddqn::systems::System;
 use fa_ddqn::train::{MetricsRow, Progress, stop_on_signal, train};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::ConfigArgs;
 
-/// Flags of `fa-ddqn train`.
+/// The run flags shared by `train`, `learner` and `actor`: the config and its overrides.
 #[derive(Debug, clap::Args)]
-pub struct TrainArgs {
+pub struct RunArgs {
     #[command(flatten)]
     config: ConfigArgs,
     /// System of Table I to train (overrides `train.system`).
     #[arg(long)]
     system: Option<System>,
     /// Run directory (overrides `train.run_dir`).
-    #[arg(long)]
+    #[arg(long, env = "FA_DDQN_RUN_DIR")]
     run_dir: Option<PathBuf>,
     /// Iterations (overrides `train.iterations`).
     #[arg(long)]
@@ -28,9 +30,44 @@ pub struct TrainArgs {
     /// Seed (overrides `train.seed`).
     #[arg(long)]
     seed: Option<u64>,
+}
+
+impl RunArgs {
+    /// The config file with the system's preset and the flags applied.
+    pub fn load(&self) -> Result<RunConfig> {
+        let mut config = RunConfig::load(self.config.config.as_deref())?;
+        if let Some(system) = self.system {
+            config.train.system = system;
+        }
+        config.train.system.apply(&mut config);
+        if let Some(dir) = &self.run_dir {
+            config.train.run_dir = dir.clone();
+        }
+        if let Some(n) = self.iterations {
+            config.train.iterations = n;
+        }
+        if let Some(seed) = self.seed {
+            config.train.seed = seed;
+        }
+        Ok(config)
+    }
+}
+
+/// Flags of `fa-ddqn train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    run: RunArgs,
     /// Continue from the run directory's newest checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Actor processes: 0 (the default) trains in one process; N ≥ 1 starts the replay
+    /// server, the learner and N actors as processes on loopback.
+    #[arg(long, default_value_t = 0)]
+    actors: u32,
+    /// How the actors push transitions (overrides `distributed.transport`).
+    #[arg(long)]
+    transport: Option<Transport>,
 }
 
 /// A progress bar on a terminal, periodic log lines otherwise.
@@ -74,21 +111,31 @@ impl Progress for Reporter {
 
 /// Runs the command.
 pub fn run(args: &TrainArgs) -> Result<()> {
-    let mut config = RunConfig::load(args.config.config.as_deref())?;
-    if let Some(system) = args.system {
-        config.train.system = system;
-    }
-    config.train.system.apply(&mut config);
-    if let Some(dir) = &args.run_dir {
-        config.train.run_dir = dir.clone();
-    }
-    if let Some(n) = args.iterations {
-        config.train.iterations = n;
-    }
-    if let Some(seed) = args.seed {
-        config.train.seed = seed;
+    let mut config = args.run.load()?;
+    if let Some(transport) = args.transport {
+        config.distributed.transport = transport;
     }
     let stop = stop_on_signal()?;
+    if args.actors > 0 {
+        let settings = ClusterSettings {
+            actors: args.actors,
+            executable: std::env::current_exe().context("cannot find the fa-ddqn executable")?,
+            resume: args.resume,
+        };
+        let summary = run_cluster(&config, &settings, &stop)?;
+        println!(
+            "{} with {} actor(s); run directory {}, logs in {}",
+            if summary.interrupted {
+                "stopped"
+            } else {
+                "finished"
+            },
+            args.actors,
+            summary.run_dir.display(),
+            summary.run_dir.join("logs").display()
+        );
+        return Ok(());
+    }
     let bar = std::io::stderr().is_terminal().then(|| {
         let bar = ProgressBar::new(config.train.iterations);
         if let Ok(style) = ProgressStyle::with_template(

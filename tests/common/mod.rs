@@ -1,5 +1,8 @@
 //! Helpers shared by the end-to-end tests of the `fa-ddqn` binary (`tests/cli.rs`,
-//! `tests/train.rs`).
+//! `tests/train.rs`, `tests/cluster.rs`).
+
+// Each test binary uses a subset of these helpers.
+#![allow(dead_code)]
 
 use std::path::Path;
 use std::process::{Command, Output};

@@ -1,0 +1,299 @@
+//! `fa-ddqn actor`: runs episodes (sim → perception → ε-greedy policy → Shovel-and-Grasp),
+//! pushes every transition with an initial priority (the replay's current maximum, as in
+//! Ape-X) to the replay server, and keeps its policy fresh by asking the learner for a newer
+//! weight version every `distributed.weight_poll_every` steps.
+//!
+//! The exploration schedule and the curriculum follow the cluster's step count (the
+//! replay's insert counter, refreshed at every poll), so an actor that joins late or is
+//! restarted acts as the embedded loop would at that point. Each actor writes
+//! `actors/actor-<id>.csv` in the run directory, one row per step, with the weight version
+//! it acted with.
+
+use std::fs;
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_models::QNetwork;
+use fa_ddqn_replay::shm::ShmPublisher;
+use fa_ddqn_replay::transition::Transition;
+use tonic::transport::Endpoint;
+
+use super::config::Transport;
+use super::remote::RemoteReplay;
+use super::weights::WeightsFetcher;
+use crate::config::RunConfig;
+use crate::experience::{ExperienceError, TransitionSink};
+use crate::train::geometry;
+
+/// Settings of one actor process.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorSettings {
+    /// Its index: names it (`actor-<id>`) and offsets its seed.
+    pub id: u32,
+    /// Stop after this many steps of its own (`None`: when the cluster has done
+    /// `train.iterations` steps, or on a signal).
+    pub max_steps: Option<u64>,
+}
+
+/// What a finished actor did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorSummary {
+    /// Steps taken.
+    pub steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Of which ended in a grasp.
+    pub successes: u64,
+    /// The first and the last weight version acted with.
+    pub versions: (u64, u64),
+    /// Whether it stopped early on request.
+    pub interrupted: bool,
+}
+
+/// Transitions over iceoryx2, with the gRPC client for the control plane (priorities,
+/// the step count).
+struct ShmSink {
+    publisher: ShmPublisher,
+    control: RemoteReplay,
+    actor: String,
+}
+
+impl TransitionSink for ShmSink {
+    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError> {
+        self.publisher
+            .publish(&transition, priority, &self.actor)
+            .map_err(|e| ExperienceError::Protocol {
+                endpoint: "iceoryx2".into(),
+                message: e.to_string(),
+            })?;
+        Ok(0)
+    }
+
+    fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
+        self.control.initial_priority()
+    }
+}
+
+/// The seed of actor `id`'s episodes and exploration.
+pub fn actor_seed(seed: u64, id: u32) -> u64 {
+    seed.wrapping_add(1_000_003 * (u64::from(id) + 1))
+}
+
+/// Runs one actor until its steps are done, the cluster's are, or `stop` is raised.
+pub fn run_actor(
+    config: &RunConfig,
+    settings: &ActorSettings,
+    stop: &AtomicBool,
+) -> Result<ActorSummary> {
+    let t = &config.train;
+    let d = &config.distributed;
+    let system = t.system;
+    if !system.learns() {
+        bail!("system `{system}` has no network for an actor to fetch");
+    }
+    let name = format!("actor-{}", settings.id);
+    let run_dir = &t.run_dir;
+    let actors_dir = run_dir.join("actors");
+    fs::create_dir_all(&actors_dir)
+        .with_context(|| format!("cannot create `{}`", actors_dir.display()))?;
+    if t.threads > 0 {
+        tch::set_num_threads(t.threads as i32);
+    }
+    tch::manual_seed(actor_seed(t.seed, settings.id) as i64);
+    let device = t.device.device()?;
+    let similarity = crate::siamese::load_or_train(config, run_dir)?;
+    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
+    let mut rollout = Rollout::new(
+        &config.sim,
+        perceiver,
+        &config.reward,
+        actor_seed(t.seed, settings.id),
+        &name,
+    );
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let shape = config
+        .replay
+        .tables
+        .first()
+        .map(|table| table.shape)
+        .unwrap_or_default();
+    let mut replay = RemoteReplay::connect(
+        runtime.handle().clone(),
+        &d.replay,
+        "",
+        shape,
+        d.backoff(),
+        Duration::from_millis(d.sample_timeout_ms),
+        config.replay.max_message_bytes,
+    )?;
+    let mut shm = match d.transport {
+        Transport::Grpc => None,
+        Transport::Shm => {
+            let table = config
+                .replay
+                .tables
+                .first()
+                .map(|t| t.name.clone())
+                .unwrap_or_default();
+            let publisher = ShmPublisher::new(
+                &table,
+                shape.height,
+                shape.width,
+                Duration::from_millis(config.replay.insert_timeout_ms),
+            )
+            .context("cannot open the iceoryx2 publisher (is the replay serving with --shm?)")?;
+            let control = RemoteReplay::connect(
+                runtime.handle().clone(),
+                &d.replay,
+                "",
+                shape,
+                d.backoff(),
+                Duration::from_millis(d.sample_timeout_ms),
+                config.replay.max_message_bytes,
+            )?;
+            Some(ShmSink {
+                publisher,
+                control,
+                actor: name.clone(),
+            })
+        }
+    };
+
+    let _runtime_context = runtime.enter();
+    let channel = Endpoint::from_shared(d.learner.clone())
+        .with_context(|| format!("bad learner address `{}`", d.learner))?
+        .connect_timeout(Duration::from_secs(2))
+        .connect_lazy();
+    let mut fetcher = WeightsFetcher::new(channel, d.weight_chunk_bytes);
+    let mut net = QNetwork::new(&config.model, &geometry(config), device)?;
+    let origin = PathBuf::from(format!("{} (weight service)", d.learner));
+    // Wait for the learner's first version: acting on random weights would waste steps.
+    let backoff = d.backoff();
+    let waiting = Instant::now();
+    let mut attempt = 0;
+    let mut held = loop {
+        if stop.load(Ordering::SeqCst) {
+            bail!("stopped before the learner published weights");
+        }
+        match runtime.block_on(fetcher.fetch_newer(None)) {
+            Ok(Some(weights)) => {
+                net.load_bytes(&weights.bytes, &origin)?;
+                break weights.id;
+            }
+            Ok(None) => {}
+            Err(e) => tracing::debug!(error = %e, "learner not ready"),
+        }
+        if backoff.give_up.is_some_and(|g| waiting.elapsed() >= g) {
+            bail!(
+                "the learner at {} published no weights within {:?}",
+                d.learner,
+                waiting.elapsed()
+            );
+        }
+        std::thread::sleep(backoff.delay(attempt));
+        attempt += 1;
+    };
+    let first_version = held.version;
+    tracing::info!(actor = %name, version = held.version, "acting with the learner's weights");
+    let mut policy = Policy::q_network(
+        net,
+        system.channels(),
+        system.action_mask(),
+        config.descent_footprint(),
+    );
+
+    let csv_path = actors_dir.join(format!("{name}.csv"));
+    let mut csv = fs::File::create(&csv_path)
+        .with_context(|| format!("cannot create `{}`", csv_path.display()))?;
+    writeln!(
+        csv,
+        "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,elapsed_s"
+    )?;
+
+    let began = Instant::now();
+    let mut cluster_step = replay.info()?.inserts;
+    let (mut steps, mut episodes, mut successes) = (0u64, 0u64, 0u64);
+    let mut interrupted = false;
+    let mut scenes =
+        SceneSource::Generator(t.curriculum.generator(cluster_step, rollout.episodes()));
+    loop {
+        if settings.max_steps.is_some_and(|m| steps >= m) || cluster_step >= t.iterations {
+            break;
+        }
+        if stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        if rollout.current().is_none() {
+            scenes =
+                SceneSource::Generator(t.curriculum.generator(cluster_step, rollout.episodes()));
+        }
+        let epsilon = t.epsilon.at(cluster_step);
+        let record = rollout.step(&policy, epsilon, &scenes)?;
+        let tr = &record.transition;
+        let row = format!(
+            "{steps},{cluster_step},{},{},{epsilon:.4},{},{},{},{},{},{:.3}",
+            tr.episode,
+            tr.step,
+            held.version,
+            tr.reward,
+            u8::from(record.choice.explored),
+            record.end.map(|e| e.to_string()).unwrap_or_default(),
+            u8::from(record.grasp_success),
+            began.elapsed().as_secs_f64()
+        );
+        let sink: &mut dyn TransitionSink = match shm.as_mut() {
+            Some(shm) => shm,
+            None => &mut replay,
+        };
+        let priority = sink.initial_priority()?;
+        sink.insert(record.transition, priority)?;
+        writeln!(csv, "{row}")?;
+        steps += 1;
+        cluster_step += 1;
+        if record.end.is_some() {
+            episodes += 1;
+            successes += u64::from(record.grasp_success);
+        }
+        if steps.is_multiple_of(d.weight_poll_every) {
+            cluster_step = cluster_step.max(replay.info()?.inserts);
+            match runtime.block_on(fetcher.fetch_newer(Some(held))) {
+                Ok(Some(weights)) => {
+                    if let Some(net) = policy.network_mut() {
+                        net.load_bytes(&weights.bytes, &origin)?;
+                        if weights.id.incarnation != held.incarnation {
+                            tracing::info!(actor = %name, version = weights.id.version, "a new learner process publishes; following it");
+                        }
+                        held = weights.id;
+                    }
+                }
+                Ok(None) => {}
+                // A learner that is away (restarting) costs staleness, not the actor.
+                Err(e) => tracing::warn!(
+                    actor = %name,
+                    error = %e,
+                    "cannot refresh weights; acting on version {}",
+                    held.version
+                ),
+            }
+        }
+    }
+    csv.flush()?;
+    tracing::info!(actor = %name, steps, episodes, successes, version = held.version, "actor finished");
+    Ok(ActorSummary {
+        steps,
+        episodes,
+        successes,
+        versions: (first_version, held.version),
+        interrupted,
+    })
+}

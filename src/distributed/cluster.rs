@@ -1,0 +1,263 @@
+//! `fa-ddqn train --actors N`: the replay server, the learner and N actors as separate
+//! processes on loopback, started and stopped together. The run directory gains
+//! `logs/<role>.log` (each process's output) and `replay/` (the replay's checkpoints);
+//! the rest is the learner's and the actors' (see their modules).
+//!
+//! The learner ends the run when its updates are done; the actors and then the replay are
+//! sent SIGTERM (actors flush, the replay writes a final checkpoint) and waited for. A role
+//! that fails ends the run: the others are stopped and the error names the role and its log.
+
+use std::fs;
+use std::net::{SocketAddr, TcpListener};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+
+use super::config::Transport;
+use crate::config::RunConfig;
+use crate::train::prepare_run_dir;
+
+/// How long a role may take to exit after SIGTERM before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(60);
+
+/// Settings of a local cluster.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterSettings {
+    /// Actor processes.
+    pub actors: u32,
+    /// The `fa-ddqn` executable the roles run.
+    pub executable: PathBuf,
+    /// Continue the run directory's learner (`--resume`) and replay checkpoints.
+    pub resume: bool,
+}
+
+/// What a finished cluster did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterSummary {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// The file the roles were started with.
+    pub config: PathBuf,
+    /// Whether it stopped early on request.
+    pub interrupted: bool,
+}
+
+/// One role's process.
+struct Role {
+    name: String,
+    child: Child,
+    log: PathBuf,
+    status: Option<ExitStatus>,
+}
+
+impl Role {
+    fn spawn(name: &str, executable: &Path, args: &[String], logs: &Path) -> Result<Self> {
+        let log = logs.join(format!("{name}.log"));
+        let file =
+            fs::File::create(&log).with_context(|| format!("cannot create `{}`", log.display()))?;
+        let child = Command::new(executable)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .spawn()
+            .with_context(|| format!("cannot start the {name} ({})", executable.display()))?;
+        tracing::info!(role = name, pid = child.id(), log = %log.display(), "started");
+        Ok(Self {
+            name: name.to_owned(),
+            child,
+            log,
+            status: None,
+        })
+    }
+
+    /// The exit status, once it has exited.
+    fn poll(&mut self) -> Result<Option<ExitStatus>> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait()?;
+        }
+        Ok(self.status)
+    }
+
+    fn terminate(&mut self) {
+        if self.status.is_none()
+            && let Ok(pid) = i32::try_from(self.child.id())
+        {
+            let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
+        }
+    }
+
+    /// Waits for the exit after [`terminate`](Self::terminate), killing it after the grace.
+    fn wait(&mut self) -> Result<ExitStatus> {
+        let began = Instant::now();
+        loop {
+            if let Some(status) = self.poll()? {
+                return Ok(status);
+            }
+            if began.elapsed() > STOP_GRACE {
+                tracing::warn!(role = %self.name, "did not stop in time; killing it");
+                let _ = self.child.kill();
+                let status = self.child.wait()?;
+                self.status = Some(status);
+                return Ok(status);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// The last lines of its log, for error messages.
+    fn log_tail(&self) -> String {
+        let text = fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(12)..].join("\n")
+    }
+}
+
+/// A free TCP port on loopback (bound and released; the role binds it right after).
+fn free_loopback_port() -> Result<u16> {
+    let listener =
+        TcpListener::bind("127.0.0.1:0").context("cannot find a free port on 127.0.0.1")?;
+    Ok(listener.local_addr()?.port())
+}
+
+/// Runs the cluster until the learner is done or `stop` is raised.
+pub fn run_cluster(
+    config: &RunConfig,
+    settings: &ClusterSettings,
+    stop: &AtomicBool,
+) -> Result<ClusterSummary> {
+    if settings.actors == 0 {
+        bail!("a cluster needs at least one actor (--actors 0 is the embedded mode)");
+    }
+    let run_dir = config.train.run_dir.clone();
+    let mut config = config.clone();
+    prepare_run_dir(&config)?;
+    // Train Ψ_T once, here, so that the actors load it instead of racing to train it.
+    if config.siamese.weights.is_none() {
+        crate::siamese::load_or_train(&config, &run_dir)?;
+        config.siamese.weights = Some(run_dir.join(crate::siamese::WEIGHTS_FILE));
+    }
+    let replay_port = free_loopback_port()?;
+    let learner_port = free_loopback_port()?;
+    let d = &mut config.distributed;
+    d.replay = format!("http://127.0.0.1:{replay_port}");
+    d.learner = format!("http://127.0.0.1:{learner_port}");
+    d.learner_listen = SocketAddr::from(([127, 0, 0, 1], learner_port));
+    let config_path = run_dir.join("config.toml");
+    config.write_resolved(&config_path)?;
+    let logs = run_dir.join("logs");
+    fs::create_dir_all(&logs).with_context(|| format!("cannot create `{}`", logs.display()))?;
+    let exe = &settings.executable;
+    let with_config = |args: &[&str]| -> Vec<String> {
+        let mut all: Vec<String> = args.iter().map(|a| (*a).to_owned()).collect();
+        all.push("--config".into());
+        all.push(config_path.display().to_string());
+        all
+    };
+
+    let replay_dir = run_dir.join("replay");
+    let mut replay_args = with_config(&["replay", "serve"]);
+    replay_args.extend([
+        "--listen".into(),
+        format!("127.0.0.1:{replay_port}"),
+        "--checkpoint-dir".into(),
+        replay_dir.display().to_string(),
+    ]);
+    if settings.resume && replay_dir.exists() {
+        replay_args.extend(["--restore".into(), replay_dir.display().to_string()]);
+    }
+    if config.distributed.transport == Transport::Shm {
+        replay_args.push("--shm".into());
+    }
+    let mut replay = Role::spawn("replay", exe, &replay_args, &logs)?;
+    let mut learner_args = with_config(&["learner"]);
+    if settings.resume {
+        learner_args.push("--resume".into());
+    }
+    let mut learner = Role::spawn("learner", exe, &learner_args, &logs)?;
+    let mut actors = (0..settings.actors)
+        .map(|id| {
+            let args = with_config(&["actor", "--id", &id.to_string()]);
+            Role::spawn(&format!("actor-{id}"), exe, &args, &logs)
+        })
+        .collect::<Result<Vec<_>>>()?;
+
+    let mut interrupted = false;
+    let failure = loop {
+        if stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            break None;
+        }
+        if let Some(status) = learner.poll()? {
+            break (!status.success()).then(|| learner.name.clone());
+        }
+        if let Some(status) = replay.poll()? {
+            break Some(format!(
+                "{} (exited {status} before the learner)",
+                replay.name
+            ));
+        }
+        let mut failed = None;
+        for actor in &mut actors {
+            if let Some(status) = actor.poll()?
+                && !status.success()
+            {
+                failed = Some(actor.name.clone());
+            }
+        }
+        if failed.is_some() {
+            break failed;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    // Stop order: actors (they flush), the learner (it checkpoints), then the replay (its
+    // final checkpoint holds everything the others sent).
+    for actor in &mut actors {
+        actor.terminate();
+    }
+    for actor in &mut actors {
+        actor.wait()?;
+    }
+    learner.terminate();
+    let learner_status = learner.wait()?;
+    replay.terminate();
+    let replay_status = replay.wait()?;
+    if let Some(role) = failure {
+        let tail = [&learner, &replay]
+            .into_iter()
+            .chain(actors.iter())
+            .find(|r| role.starts_with(&r.name))
+            .map(|r| {
+                format!(
+                    "\n--- last lines of {} ---\n{}",
+                    r.log.display(),
+                    r.log_tail()
+                )
+            })
+            .unwrap_or_default();
+        bail!("the cluster's {role} failed{tail}");
+    }
+    if !learner_status.success() {
+        bail!(
+            "the learner exited {learner_status}; see `{}`\n{}",
+            learner.log.display(),
+            learner.log_tail()
+        );
+    }
+    if !replay_status.success() {
+        bail!(
+            "the replay server exited {replay_status}; see `{}`",
+            replay.log.display()
+        );
+    }
+    Ok(ClusterSummary {
+        run_dir,
+        config: config_path,
+        interrupted,
+    })
+}

@@ -1,0 +1,16 @@
+//! The distributed roles: many actor processes push transitions to the replay server, the
+//! learner samples from it, sends priorities back and broadcasts weights (Ape-X's shape),
+//! and `train --actors N` runs them all as processes on one machine.
+//!
+//! - [`config`]: the `[distributed]` section (addresses, periods, reconnection backoff).
+//! - [`remote`]: the replay server over gRPC behind the embedded mode's interfaces.
+//! - [`weights`]: the learner's `Weights` service and the actors' fetcher.
+//! - [`learner`], [`actor`]: the two roles' loops.
+//! - [`cluster`]: the local multi-process cluster.
+
+pub mod actor;
+pub mod cluster;
+pub mod config;
+pub mod learner;
+pub mod remote;
+pub mod weights;

@@ -1,0 +1,318 @@
+//! [`RemoteReplay`]: the replay server used over gRPC through the same
+//! [`TransitionSink`] and [`ExperienceSource`] interfaces as the in-process table.
+//!
+//! Calls are blocking (the actor and learner loops are synchronous torch code) and run on a
+//! Tokio runtime the caller owns. A server that goes away is reconnected with exponential
+//! backoff. Delivery of an insert is at least once: a transition whose acknowledgement was
+//! lost is sent again after reconnecting (counted in [`RemoteStats::resent`]), so a server
+//! that had stored it before it died may hold it twice; a transition is only reported
+//! dropped (an error) when the server stays away past `reconnect_give_up_s` or refuses it
+//! as invalid.
+
+use std::time::{Duration, Instant};
+
+use fa_ddqn_proto::replay::v1 as pb;
+use fa_ddqn_replay::table::SampledItem;
+use fa_ddqn_replay::transition::{Transition, TransitionShape};
+use pb::replay_client::ReplayClient;
+use tokio::runtime::Handle;
+use tokio::sync::mpsc;
+use tonic::transport::{Channel, Endpoint};
+use tonic::{Code, Status, Streaming};
+
+use super::config::Backoff;
+use crate::experience::{ExperienceError, ExperienceSource, TransitionSink};
+
+/// Messages the insert stream holds before `insert` waits (backpressure).
+const INSERT_QUEUE: usize = 4;
+/// Inserts between refreshes of the cached maximum priority.
+const MAX_PRIORITY_REFRESH: u32 = 16;
+
+/// Counters of the client's recoveries.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RemoteStats {
+    /// Connections re-established after a failure.
+    pub reconnects: u64,
+    /// Inserts sent again because their acknowledgement never came.
+    pub resent: u64,
+}
+
+/// An open `Insert` stream.
+struct InsertStream {
+    requests: mpsc::Sender<pb::InsertRequest>,
+    acks: Streaming<pb::InsertResponse>,
+}
+
+/// A replay server reached over gRPC.
+pub struct RemoteReplay {
+    runtime: Handle,
+    endpoint: String,
+    table: String,
+    shape: TransitionShape,
+    backoff: Backoff,
+    sample_timeout: Duration,
+    max_message_bytes: usize,
+    client: Option<ReplayClient<Channel>>,
+    inserts: Option<InsertStream>,
+    max_priority: f64,
+    inserts_since_refresh: u32,
+    stats: RemoteStats,
+}
+
+/// Whether a failed call may succeed when retried on a new connection.
+fn is_transient(status: &Status) -> bool {
+    matches!(
+        status.code(),
+        Code::Unavailable | Code::Unknown | Code::Cancelled | Code::Aborted
+    )
+}
+
+impl RemoteReplay {
+    /// Connects to `endpoint` (waiting for it with `backoff`), for table `table` (empty: the
+    /// server's default) of transitions of `shape`.
+    pub fn connect(
+        runtime: Handle,
+        endpoint: &str,
+        table: &str,
+        shape: TransitionShape,
+        backoff: Backoff,
+        sample_timeout: Duration,
+        max_message_bytes: usize,
+    ) -> Result<Self, ExperienceError> {
+        let mut replay = Self {
+            runtime,
+            endpoint: endpoint.to_owned(),
+            table: table.to_owned(),
+            shape,
+            backoff,
+            sample_timeout,
+            max_message_bytes,
+            client: None,
+            inserts: None,
+            max_priority: 0.0,
+            inserts_since_refresh: MAX_PRIORITY_REFRESH,
+            stats: RemoteStats::default(),
+        };
+        replay.with_retries("connect", |_| async { Ok(()) })?;
+        Ok(replay)
+    }
+
+    /// Recovery counters so far.
+    pub fn stats(&self) -> RemoteStats {
+        self.stats
+    }
+
+    /// The table's bookkeeping as the server reports it.
+    pub fn info(&mut self) -> Result<pb::TableInfo, ExperienceError> {
+        let table = self.table.clone();
+        let response = self.with_retries("info", move |mut client| {
+            let table = table.clone();
+            async move { Ok(client.info(pb::InfoRequest { table }).await?.into_inner()) }
+        })?;
+        response
+            .tables
+            .into_iter()
+            .next()
+            .ok_or_else(|| ExperienceError::Protocol {
+                endpoint: self.endpoint.clone(),
+                message: "Info returned no table".into(),
+            })
+    }
+
+    fn client(&mut self) -> Result<ReplayClient<Channel>, Status> {
+        if let Some(client) = &self.client {
+            return Ok(client.clone());
+        }
+        let endpoint = Endpoint::from_shared(self.endpoint.clone())
+            .map_err(|e| Status::invalid_argument(format!("bad endpoint: {e}")))?
+            .connect_timeout(Duration::from_secs(2))
+            .tcp_nodelay(true);
+        let channel = self
+            .runtime
+            .block_on(endpoint.connect())
+            .map_err(|e| Status::unavailable(format!("cannot connect: {e}")))?;
+        let client = ReplayClient::new(channel)
+            .max_decoding_message_size(self.max_message_bytes)
+            .max_encoding_message_size(self.max_message_bytes);
+        self.client = Some(client.clone());
+        Ok(client)
+    }
+
+    /// Runs `call` on a client, reconnecting with backoff after transient failures until the
+    /// give-up time has passed.
+    fn with_retries<T, F, Fut>(&mut self, what: &str, mut call: F) -> Result<T, ExperienceError>
+    where
+        F: FnMut(ReplayClient<Channel>) -> Fut,
+        Fut: Future<Output = Result<T, Status>>,
+    {
+        let began = Instant::now();
+        let mut attempt = 0u32;
+        loop {
+            let result = self
+                .client()
+                .and_then(|client| self.runtime.block_on(call(client)));
+            match result {
+                Ok(value) => {
+                    if attempt > 0 {
+                        self.stats.reconnects += 1;
+                        tracing::info!(endpoint = %self.endpoint, what, attempts = attempt + 1, "replay server reachable again");
+                    }
+                    return Ok(value);
+                }
+                Err(status) if is_transient(&status) => {
+                    self.client = None;
+                    self.inserts = None;
+                    if self.backoff.give_up.is_some_and(|g| began.elapsed() >= g) {
+                        return Err(ExperienceError::Unreachable {
+                            endpoint: self.endpoint.clone(),
+                            waited: began.elapsed(),
+                            last: status.to_string(),
+                        });
+                    }
+                    let delay = self.backoff.delay(attempt);
+                    tracing::warn!(endpoint = %self.endpoint, what, status = %status.message(), retry_in_ms = delay.as_millis() as u64, "replay server call failed; reconnecting");
+                    std::thread::sleep(delay);
+                    attempt += 1;
+                }
+                Err(status) => {
+                    return Err(ExperienceError::Refused {
+                        endpoint: self.endpoint.clone(),
+                        status,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Sends one insert on the open stream (opening it first) and waits for its ack.
+    fn insert_once(&mut self, request: pb::InsertRequest) -> Result<u64, Status> {
+        if self.inserts.is_none() {
+            let mut client = self.client()?;
+            let (requests, rx) = mpsc::channel(INSERT_QUEUE);
+            let acks = self
+                .runtime
+                .block_on(client.insert(tokio_stream::wrappers::ReceiverStream::new(rx)))?
+                .into_inner();
+            self.inserts = Some(InsertStream { requests, acks });
+        }
+        let Some(stream) = self.inserts.as_mut() else {
+            return Err(Status::internal("insert stream missing"));
+        };
+        self.runtime
+            .block_on(stream.requests.send(request))
+            .map_err(|_| Status::unavailable("insert stream closed"))?;
+        match self.runtime.block_on(stream.acks.message())? {
+            Some(ack) => Ok(ack.key),
+            None => Err(Status::unavailable("insert stream ended without an ack")),
+        }
+    }
+}
+
+impl TransitionSink for RemoteReplay {
+    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError> {
+        let request = pb::InsertRequest {
+            table: self.table.clone(),
+            transition: Some(transition.to_proto()),
+            priority,
+        };
+        let began = Instant::now();
+        let mut attempt = 0u32;
+        loop {
+            match self.insert_once(request.clone()) {
+                Ok(key) => {
+                    if attempt > 0 {
+                        self.stats.reconnects += 1;
+                        self.stats.resent += 1;
+                    }
+                    self.max_priority = self.max_priority.max(priority);
+                    return Ok(key);
+                }
+                Err(status) if is_transient(&status) => {
+                    self.client = None;
+                    self.inserts = None;
+                    if self.backoff.give_up.is_some_and(|g| began.elapsed() >= g) {
+                        return Err(ExperienceError::Unreachable {
+                            endpoint: self.endpoint.clone(),
+                            waited: began.elapsed(),
+                            last: status.to_string(),
+                        });
+                    }
+                    let delay = self.backoff.delay(attempt);
+                    tracing::warn!(endpoint = %self.endpoint, status = %status.message(), retry_in_ms = delay.as_millis() as u64, "insert failed; reconnecting to resend it");
+                    std::thread::sleep(delay);
+                    attempt += 1;
+                }
+                Err(status) => {
+                    self.inserts = None;
+                    return Err(ExperienceError::Refused {
+                        endpoint: self.endpoint.clone(),
+                        status,
+                    });
+                }
+            }
+        }
+    }
+
+    fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
+        if self.inserts_since_refresh >= MAX_PRIORITY_REFRESH {
+            self.max_priority = self.info()?.max_priority;
+            self.inserts_since_refresh = 0;
+        }
+        self.inserts_since_refresh += 1;
+        Ok(if self.max_priority > 0.0 {
+            self.max_priority
+        } else {
+            1.0
+        })
+    }
+}
+
+impl ExperienceSource for RemoteReplay {
+    fn stored(&mut self) -> Result<usize, ExperienceError> {
+        Ok(self.info()?.size as usize)
+    }
+
+    fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError> {
+        let request = pb::SampleRequest {
+            table: self.table.clone(),
+            batch_size: size as u32,
+            timeout_ms: self.sample_timeout.as_millis().min(u128::from(u32::MAX)) as u32,
+        };
+        let response = self.with_retries("sample", move |mut client| {
+            let request = request.clone();
+            async move { Ok(client.sample(request).await?.into_inner()) }
+        })?;
+        let shape = self.shape;
+        response
+            .items
+            .into_iter()
+            .enumerate()
+            .map(|(i, item)| {
+                SampledItem::from_proto(&format!("items[{i}]"), item, &shape).map_err(|e| {
+                    ExperienceError::Protocol {
+                        endpoint: self.endpoint.clone(),
+                        message: e.to_string(),
+                    }
+                })
+            })
+            .collect()
+    }
+
+    fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ExperienceError> {
+        let request = pb::UpdatePrioritiesRequest {
+            table: self.table.clone(),
+            updates: updates
+                .iter()
+                .map(|&(key, priority)| pb::PriorityUpdate { key, priority })
+                .collect(),
+        };
+        let response = self.with_retries("update priorities", move |mut client| {
+            let request = request.clone();
+            async move { Ok(client.update_priorities(request).await?.into_inner()) }
+        })?;
+        if let Some(max) = updates.iter().map(|u| u.1).reduce(f64::max) {
+            self.max_priority = self.max_priority.max(max);
+        }
+        Ok(response.unknown_keys)
+    }
+}

@@ -1,0 +1,442 @@
+//! `fa-ddqn train --actors N`: the replay server, the learner and an actor as real processes
+//! on 127.0.0.1, over gRPC and over iceoryx2 shared memory.
+
+#![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
+
+mod common;
+
+use std::fs;
+use std::path::Path;
+
+use common::{fa_ddqn, stderr};
+
+const CI: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ci.toml");
+
+/// configs/ci.toml with weights published and polled every 2 updates / steps.
+fn cluster_config(dir: &Path) -> String {
+    let mut text = fs::read_to_string(CI).unwrap();
+    text.push_str(
+        "\n[distributed]\npublish_every = 2\nweight_poll_every = 2\nreconnect_give_up_s = 60\n",
+    );
+    let path = dir.join("cluster.toml");
+    fs::write(&path, text).unwrap();
+    path.display().to_string()
+}
+
+/// Rows of a CSV file as maps from column name to value.
+fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    lines
+        .map(|line| {
+            header
+                .iter()
+                .cloned()
+                .zip(line.split(',').map(str::to_owned))
+                .collect()
+        })
+        .collect()
+}
+
+fn column(row: &std::collections::HashMap<String, String>, name: &str) -> u64 {
+    row[name]
+        .parse()
+        .unwrap_or_else(|_| panic!("{name} = {}", row[name]))
+}
+
+fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let config = cluster_config(dir.path());
+    let run = dir.path().join("run");
+    let iterations = 16u64;
+    let output = fa_ddqn(&[
+        "train",
+        "--config",
+        &config,
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--iterations",
+        &iterations.to_string(),
+        "--actors",
+        "1",
+        "--transport",
+        transport,
+    ]);
+    let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
+    assert!(
+        output.status.success(),
+        "{}\n--- learner ---\n{}\n--- actor ---\n{}\n--- replay ---\n{}",
+        stderr(&output),
+        logs("learner.log"),
+        logs("actor-0.log"),
+        logs("replay.log")
+    );
+
+    // The learner did every update ci.toml's schedule allows (learning_starts = 2), and
+    // each sent priorities that the replay server applied to stored items.
+    let learner = csv_rows(&run.join("metrics.csv"));
+    assert_eq!(
+        learner.len() as u64,
+        iterations + 1 - 2,
+        "one row per update"
+    );
+    for row in &learner {
+        assert!(column(row, "priorities_updated") >= 1, "{row:?}");
+    }
+    // The replay filled: the learner saw the actor's inserts grow to the run's length.
+    let inserts: Vec<u64> = learner.iter().map(|r| column(r, "inserts")).collect();
+    assert!(inserts.windows(2).all(|w| w[0] <= w[1]), "{inserts:?}");
+    assert!(*inserts.last().unwrap() >= iterations - 1, "{inserts:?}");
+
+    // The actor started on the learner's first weights and acted on newer ones later.
+    let actor = csv_rows(&run.join("actors").join("actor-0.csv"));
+    assert_eq!(actor.len() as u64, iterations, "one row per step");
+    let versions: Vec<u64> = actor.iter().map(|r| column(r, "weight_version")).collect();
+    assert_eq!(versions[0], 1, "{versions:?}");
+    assert!(versions.windows(2).all(|w| w[0] <= w[1]), "{versions:?}");
+    assert!(*versions.last().unwrap() > versions[0], "{versions:?}");
+
+    // Same kind of run directory as embedded mode: config, checkpoints that eval accepts,
+    // and the replay's final checkpoint.
+    let resolved = fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(resolved.contains("[distributed]"), "{resolved}");
+    let checkpoint = run
+        .join("checkpoints")
+        .join(format!("iter-{:08}", iterations - 1));
+    assert!(checkpoint.join("policy.safetensors").exists());
+    let state: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(checkpoint.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["updates"], iterations - 1);
+    assert!(state["weight_version"].as_u64().unwrap() > 1);
+    assert!(
+        fs::read_dir(run.join("replay")).unwrap().count() > 0,
+        "the replay wrote its final checkpoint"
+    );
+    let eval = fa_ddqn(&[
+        "eval",
+        "--config",
+        CI,
+        "--system",
+        "fa-ddqn",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--out",
+        dir.path().join("eval").to_str().unwrap(),
+    ]);
+    assert!(eval.status.success(), "{}", stderr(&eval));
+}
+
+#[test]
+fn one_actor_cluster_over_grpc_learns_and_broadcasts_weights() {
+    one_actor_cluster_learns_and_broadcasts("grpc");
+}
+
+#[test]
+fn one_actor_cluster_over_shared_memory_learns_and_broadcasts_weights() {
+    one_actor_cluster_learns_and_broadcasts("shm");
+}
+
+/// Roles started one by one on fixed loopback ports, for the fault tests.
+struct Roles {
+    dir: tempfile::TempDir,
+    config: String,
+    replay_addr: String,
+    children: Vec<(String, std::process::Child)>,
+}
+
+impl Roles {
+    /// configs/ci.toml run for `iterations` steps, with its own ports and run directory.
+    fn new(iterations: u64) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let port = || {
+            std::net::TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port()
+        };
+        let (replay, learner) = (port(), port());
+        let mut text = fs::read_to_string(CI).unwrap();
+        text = text.replace(
+            "iterations = 12",
+            &format!("iterations = {iterations}\nthreads = 1"),
+        );
+        text = text.replace(
+            "run_dir = \"runs/ci\"",
+            &format!(
+                "run_dir = {:?}",
+                dir.path().join("run").display().to_string()
+            ),
+        );
+        text.push_str(&format!(
+            "\n[distributed]\nreplay = \"http://127.0.0.1:{replay}\"\nlearner = \"http://127.0.0.1:{learner}\"\n\
+             learner_listen = \"127.0.0.1:{learner}\"\npublish_every = 2\nweight_poll_every = 2\n\
+             reconnect_max_ms = 500\nreconnect_give_up_s = 60\n"
+        ));
+        let config = dir.path().join("roles.toml");
+        fs::write(&config, text).unwrap();
+        Self {
+            config: config.display().to_string(),
+            replay_addr: format!("127.0.0.1:{replay}"),
+            dir,
+            children: Vec::new(),
+        }
+    }
+
+    fn run_dir(&self) -> std::path::PathBuf {
+        self.dir.path().join("run")
+    }
+
+    fn log(&self, name: &str) -> std::path::PathBuf {
+        self.dir.path().join(format!("{name}.log"))
+    }
+
+    /// Starts `fa-ddqn ARGS… --config C` as role `name`, its output in `name.log`.
+    fn spawn(&mut self, name: &str, args: &[&str]) {
+        let log = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.log(name))
+            .unwrap();
+        let child = common::command()
+            .args(args)
+            .args(["--config", &self.config])
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        self.children.push((name.to_owned(), child));
+    }
+
+    fn replay(&mut self, restore: bool) {
+        let checkpoints = self.dir.path().join("replay").display().to_string();
+        let addr = self.replay_addr.clone();
+        let mut args = vec![
+            "replay",
+            "serve",
+            "--listen",
+            &addr,
+            "--checkpoint-dir",
+            &checkpoints,
+        ];
+        if restore {
+            args.extend(["--restore", &checkpoints]);
+        }
+        self.spawn("replay", &args);
+    }
+
+    fn child(&mut self, name: &str) -> &mut std::process::Child {
+        self.children
+            .iter_mut()
+            .rev()
+            .find(|(n, _)| n == name)
+            .map(|(_, c)| c)
+            .unwrap_or_else(|| panic!("no role {name}"))
+    }
+
+    /// Sends `signal` (`TERM` or `KILL`) to the newest `name` and waits for it; its status.
+    fn signal(&mut self, name: &str, signal: &str) -> std::process::ExitStatus {
+        let child = self.child(name);
+        let sent = std::process::Command::new("kill")
+            .args([&format!("-{signal}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        child.wait().unwrap()
+    }
+
+    /// Whether the newest `name` is still running.
+    fn running(&mut self, name: &str) -> bool {
+        self.child(name).try_wait().unwrap().is_none()
+    }
+
+    /// Waits for the newest `name` to exit by itself.
+    fn wait(&mut self, name: &str, timeout: std::time::Duration) -> std::process::ExitStatus {
+        let began = std::time::Instant::now();
+        loop {
+            if let Some(status) = self.child(name).try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                began.elapsed() < timeout,
+                "{name} did not finish\n{}",
+                self.logs()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+
+    /// Polls `done` until it holds, failing with every log after `timeout`.
+    fn wait_for(&self, what: &str, timeout: std::time::Duration, done: impl Fn(&Self) -> bool) {
+        let began = std::time::Instant::now();
+        while !done(self) {
+            assert!(
+                began.elapsed() < timeout,
+                "timed out waiting for {what}\n{}",
+                self.logs()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+
+    fn rows(&self, file: &str) -> Vec<std::collections::HashMap<String, String>> {
+        let path = self.run_dir().join(file);
+        if path.exists() {
+            csv_rows(&path)
+        } else {
+            Vec::new()
+        }
+    }
+
+    fn logs(&self) -> String {
+        let mut all = String::new();
+        for (name, _) in &self.children {
+            all.push_str(&format!(
+                "--- {name} ---\n{}\n",
+                fs::read_to_string(self.log(name)).unwrap_or_default()
+            ));
+        }
+        all
+    }
+}
+
+impl Drop for Roles {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+const PATIENCE: std::time::Duration = std::time::Duration::from_secs(120);
+
+#[test]
+fn a_killed_actor_leaves_learner_and_replay_serving_and_a_new_actor_joins() {
+    let mut roles = Roles::new(24);
+    roles.replay(false);
+    roles.spawn("learner", &["learner"]);
+    roles.spawn("actor-0", &["actor", "--id", "0"]);
+    roles.wait_for("actor-0's steps", PATIENCE, |r| {
+        r.rows("actors/actor-0.csv").len() >= 5
+    });
+    assert!(!roles.signal("actor-0", "KILL").success());
+    // Learner and replay go on serving without it.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    assert!(
+        roles.running("learner") && roles.running("replay"),
+        "{}",
+        roles.logs()
+    );
+    let info = fa_ddqn(&["replay", "inspect", &roles.replay_addr.clone(), "info"]);
+    assert!(info.status.success(), "{}", stderr(&info));
+    let before = roles.rows("actors/actor-0.csv").len() as u64;
+    roles.spawn("actor-1", &["actor", "--id", "1"]);
+    assert!(
+        roles.wait("learner", PATIENCE).success(),
+        "{}",
+        roles.logs()
+    );
+    assert!(
+        roles.wait("actor-1", PATIENCE).success(),
+        "{}",
+        roles.logs()
+    );
+    let joined = roles.rows("actors/actor-1.csv");
+    assert!(!joined.is_empty());
+    // The newcomer continues the cluster's step count (ε, curriculum) and the weights.
+    assert!(
+        column(&joined[0], "cluster_step") >= before - 1,
+        "{:?}",
+        joined[0]
+    );
+    assert!(column(&joined[0], "weight_version") > 1, "{:?}", joined[0]);
+    assert!(roles.signal("replay", "TERM").success());
+}
+
+#[test]
+fn a_restarted_replay_is_restored_and_actor_and_learner_reconnect() {
+    let mut roles = Roles::new(24);
+    roles.replay(false);
+    roles.spawn("learner", &["learner"]);
+    roles.spawn("actor-0", &["actor", "--id", "0"]);
+    roles.wait_for("learning", PATIENCE, |r| r.rows("metrics.csv").len() >= 3);
+    assert!(roles.signal("replay", "TERM").success(), "{}", roles.logs());
+    let stored_at_stop = roles.rows("metrics.csv").len();
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    roles.replay(true);
+    assert!(
+        roles.wait("learner", PATIENCE).success(),
+        "{}",
+        roles.logs()
+    );
+    assert!(
+        roles.wait("actor-0", PATIENCE).success(),
+        "{}",
+        roles.logs()
+    );
+    let learner = roles.rows("metrics.csv");
+    assert_eq!(learner.len(), 24 + 1 - 2, "every update done");
+    assert!(learner.len() > stored_at_stop);
+    // The restored replay kept the items and counters from before the restart.
+    let inserts: Vec<u64> = learner.iter().map(|r| column(r, "inserts")).collect();
+    assert!(inserts.windows(2).all(|w| w[0] <= w[1]), "{inserts:?}");
+    let actor_log = fs::read_to_string(roles.log("actor-0")).unwrap();
+    assert!(actor_log.contains("reconnecting"), "{actor_log}");
+    assert!(roles.signal("replay", "TERM").success());
+}
+
+#[test]
+fn a_learner_restarted_with_resume_continues_from_its_checkpoint_version() {
+    let mut roles = Roles::new(60);
+    roles.replay(false);
+    roles.spawn("learner", &["learner"]);
+    roles.spawn("actor-0", &["actor", "--id", "0"]);
+    let checkpoint = roles.run_dir().join("checkpoints").join("iter-00000010");
+    roles.wait_for("the learner's checkpoint at update 10", PATIENCE, |_| {
+        checkpoint.join("state.json").exists()
+    });
+    assert!(!roles.signal("learner", "KILL").success());
+    let state: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(checkpoint.join("state.json")).unwrap()).unwrap();
+    let version = state["weight_version"].as_u64().unwrap();
+    assert_eq!(state["updates"], 10);
+    roles.spawn("learner", &["learner", "--resume"]);
+    assert!(
+        roles.wait("learner", PATIENCE).success(),
+        "{}",
+        roles.logs()
+    );
+    assert!(
+        roles.wait("actor-0", PATIENCE).success(),
+        "{}",
+        roles.logs()
+    );
+    let log = fs::read_to_string(roles.log("learner")).unwrap();
+    assert!(log.contains("learner resumed"), "{log}");
+    let learner = roles.rows("metrics.csv");
+    let resumed: Vec<_> = learner
+        .iter()
+        .skip_while(|r| column(r, "update") != 11 || column(r, "weight_version") <= version)
+        .collect();
+    assert!(
+        !resumed.is_empty(),
+        "update 11 after the resume, on a newer version than {version}"
+    );
+    assert!(
+        column(resumed[0], "weight_version") == version + 1,
+        "{:?}",
+        resumed[0]
+    );
+    assert_eq!(column(learner.last().unwrap(), "update"), 60 + 1 - 2);
+    // The actor picked up the resumed learner's versions.
+    let actor = roles.rows("actors/actor-0.csv");
+    assert!(column(actor.last().unwrap(), "weight_version") > version);
+    assert!(roles.signal("replay", "TERM").success());
+}
