@@ -37,6 +37,8 @@ enum Command {
     Qmap(commands::qmap::QmapArgs),
     /// Time a training iteration's network work for the Q-network trunks.
     Bench(commands::bench::BenchArgs),
+    /// Env steps/s and learner updates/s: embedded mode vs. local clusters of 1, 2… actors.
+    BenchCluster(commands::bench::BenchClusterArgs),
     /// Render a scene (before and after optional actions) as PNG images.
     Render(commands::render::RenderArgs),
     /// The prioritized replay server: serve it, or inspect a running one.
@@ -72,6 +74,7 @@ fn main() -> Result<()> {
         Command::PerceptionReport(args) => commands::perception::run(&args),
         Command::Qmap(args) => commands::qmap::run(&args),
         Command::Bench(args) => commands::bench::run(&args),
+        Command::BenchCluster(args) => commands::bench::run_cluster(&args),
         Command::Render(args) => commands::render::run(&args),
         Command::Replay(command) => commands::replay::run(command),
         Command::Info => commands::info::run(),

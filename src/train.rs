@@ -300,6 +300,14 @@ pub trait Progress {
     fn finish(&mut self) {}
 }
 
+/// Progress reporting that shows nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn iteration(&mut self, _row: &MetricsRow) {}
+}
+
 /// One row of `metrics.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MetricsRow {

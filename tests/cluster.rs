@@ -317,11 +317,49 @@ impl Drop for Roles {
 
 const PATIENCE: std::time::Duration = std::time::Duration::from_secs(120);
 
+/// A free port on loopback.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The body of `GET /metrics` at `addr`.
+fn scrape(addr: &str) -> String {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream
+        .write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+        .unwrap();
+    let mut text = String::new();
+    stream.read_to_string(&mut text).unwrap();
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    text
+}
+
+/// The value of the sample `name{…}` in a Prometheus text.
+fn sample(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find(|l| l.starts_with(&format!("{name}{{")))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in\n{text}"))
+}
+
 #[test]
 fn a_killed_actor_leaves_learner_and_replay_serving_and_a_new_actor_joins() {
-    let mut roles = Roles::new(24);
+    let mut roles = Roles::new(40);
+    let (learner_metrics, actor_metrics) = (
+        format!("127.0.0.1:{}", free_port()),
+        format!("127.0.0.1:{}", free_port()),
+    );
     roles.replay(false);
-    roles.spawn("learner", &["learner"]);
+    roles.spawn(
+        "learner",
+        &["learner", "--metrics-listen", &learner_metrics],
+    );
     roles.spawn("actor-0", &["actor", "--id", "0"]);
     roles.wait_for("actor-0's steps", PATIENCE, |r| {
         r.rows("actors/actor-0.csv").len() >= 5
@@ -337,7 +375,33 @@ fn a_killed_actor_leaves_learner_and_replay_serving_and_a_new_actor_joins() {
     let info = fa_ddqn(&["replay", "inspect", &roles.replay_addr.clone(), "info"]);
     assert!(info.status.success(), "{}", stderr(&info));
     let before = roles.rows("actors/actor-0.csv").len() as u64;
-    roles.spawn("actor-1", &["actor", "--id", "1"]);
+    roles.spawn(
+        "actor-1",
+        &["actor", "--id", "1", "--metrics-listen", &actor_metrics],
+    );
+    // Both roles export their progress while they run.
+    roles.wait_for("actor-1's steps", PATIENCE, |r| {
+        r.rows("actors/actor-1.csv").len() >= 3
+    });
+    let text = scrape(&actor_metrics);
+    assert!(sample(&text, "fa_ddqn_actor_steps_total") >= 3.0, "{text}");
+    assert!(
+        sample(&text, "fa_ddqn_actor_weight_version") >= 1.0,
+        "{text}"
+    );
+    let text = scrape(&learner_metrics);
+    assert!(
+        sample(&text, "fa_ddqn_learner_updates_total") >= 1.0,
+        "{text}"
+    );
+    assert!(
+        sample(&text, "fa_ddqn_learner_weight_version") > 1.0,
+        "{text}"
+    );
+    assert!(
+        sample(&text, "fa_ddqn_learner_sample_seconds_total") > 0.0,
+        "{text}"
+    );
     assert!(
         roles.wait("learner", PATIENCE).success(),
         "{}",

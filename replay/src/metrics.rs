@@ -1,5 +1,6 @@
 //! Prometheus metrics of the replay tables: a plain-text exposition (format 0.0.4) rendered
-//! from each table's info, served at `GET /metrics` by a minimal HTTP/1.1 responder.
+//! from each table's info, served at `GET /metrics` by a minimal HTTP/1.1 responder that
+//! other roles reuse with their own text ([`serve_text`]).
 
 use std::fmt::Write as _;
 use std::future::Future;
@@ -140,10 +141,23 @@ pub fn render(store: &ReplayStore) -> String {
     out
 }
 
-/// Serves `GET /metrics` on `listener` until `shutdown` completes.
+/// Serves the tables' metrics at `GET /metrics` on `listener` until `shutdown` completes.
 pub async fn serve(
     listener: TcpListener,
     store: Arc<ReplayStore>,
+    shutdown: impl Future<Output = ()>,
+) {
+    serve_text(listener, Arc::new(move || render(&store)), shutdown).await;
+}
+
+/// The text a metrics endpoint answers with, rendered per request.
+pub type RenderMetrics = Arc<dyn Fn() -> String + Send + Sync>;
+
+/// Serves `GET /metrics` with the text `render` gives on `listener` until `shutdown`
+/// completes.
+pub async fn serve_text(
+    listener: TcpListener,
+    render: RenderMetrics,
     shutdown: impl Future<Output = ()>,
 ) {
     if let Ok(addr) = listener.local_addr() {
@@ -155,9 +169,9 @@ pub async fn serve(
             () = &mut shutdown => break,
             accepted = listener.accept() => match accepted {
                 Ok((stream, _)) => {
-                    let store = Arc::clone(&store);
+                    let render = Arc::clone(&render);
                     tokio::spawn(async move {
-                        if let Err(e) = answer(stream, &store).await {
+                        if let Err(e) = answer(stream, &*render).await {
                             debug!(error = %e, "metrics request failed");
                         }
                     });
@@ -168,7 +182,10 @@ pub async fn serve(
     }
 }
 
-async fn answer(mut stream: TcpStream, store: &ReplayStore) -> std::io::Result<()> {
+async fn answer(
+    mut stream: TcpStream,
+    render: &(dyn Fn() -> String + Send + Sync),
+) -> std::io::Result<()> {
     let mut head = Vec::with_capacity(512);
     let mut buf = [0u8; 1024];
     while !head.windows(4).any(|w| w == b"\r\n\r\n") && head.len() < MAX_REQUEST_BYTES {
@@ -181,7 +198,7 @@ async fn answer(mut stream: TcpStream, store: &ReplayStore) -> std::io::Result<(
     let request_line = head.split(|&b| b == b'\r').next().unwrap_or_default();
     let (status, body) =
         if request_line.starts_with(b"GET /metrics ") || request_line == b"GET /metrics" {
-            ("200 OK", render(store))
+            ("200 OK", render())
         } else {
             (
                 "404 Not Found",

@@ -1,8 +1,10 @@
-//! `fa-ddqn bench`: training-iteration times of the Q-network trunks, side by side.
+//! `fa-ddqn bench`: training-iteration times of the Q-network trunks, side by side;
+//! `fa-ddqn bench-cluster`: embedded vs. cluster throughput.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use fa_ddqn::bench::{iteration_times, perception_step_ms};
 use fa_ddqn::config::RunConfig;
+use fa_ddqn::distributed::bench::cluster_throughput;
 use fa_ddqn_models::{QNetConfig, TrunkKind};
 
 use crate::ConfigArgs;
@@ -72,5 +74,55 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             t.select_ms + t.learn_ms
         );
     }
+    Ok(())
+}
+
+/// Flags of `fa-ddqn bench-cluster`.
+#[derive(Debug, clap::Args)]
+pub struct BenchClusterArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Transitions per run.
+    #[arg(long, default_value_t = 120)]
+    iterations: u64,
+    /// Cluster sizes to measure after the embedded mode.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    actors: Vec<u32>,
+    /// Where the runs go (default: a temporary directory, removed afterwards).
+    #[arg(long)]
+    work_dir: Option<std::path::PathBuf>,
+}
+
+/// Runs `fa-ddqn bench-cluster`.
+pub fn run_cluster(args: &BenchClusterArgs) -> Result<()> {
+    let mut config = RunConfig::load(args.config.config.as_deref())?;
+    config.train.system.apply(&mut config);
+    let temporary;
+    let work = match &args.work_dir {
+        Some(dir) => dir.clone(),
+        None => {
+            temporary = tempfile::tempdir().context("cannot create a temporary directory")?;
+            temporary.path().to_path_buf()
+        }
+    };
+    let executable = std::env::current_exe().context("cannot find the fa-ddqn executable")?;
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    println!(
+        "config {}, {cores} cores; libtorch threads: embedded {}, each cluster role {}",
+        args.config
+            .config
+            .as_deref()
+            .map_or("(defaults)".into(), |p| p.display().to_string()),
+        match config.train.threads {
+            0 => tch::get_num_threads().max(1) as usize,
+            n => n,
+        },
+        match config.train.threads {
+            0 => "the cores shared out among learner and actors".to_owned(),
+            n => n.to_string(),
+        }
+    );
+    let report = cluster_throughput(&config, args.iterations, &args.actors, executable, &work)?;
+    print!("{report}");
     Ok(())
 }

@@ -6,7 +6,7 @@ use anyhow::Result;
 use fa_ddqn::config::RunConfig;
 use fa_ddqn::distributed::actor::{ActorSettings, run_actor};
 use fa_ddqn::distributed::config::Transport;
-use fa_ddqn::distributed::learner::run_learner;
+use fa_ddqn::distributed::learner::{LearnerSettings, run_learner};
 use fa_ddqn::train::stop_on_signal;
 
 use super::train::RunArgs;
@@ -25,6 +25,9 @@ pub struct LearnerArgs {
     /// Continue from the run directory's newest learner checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Serve Prometheus metrics at `http://ADDR/metrics`.
+    #[arg(long, env = "FA_DDQN_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
 }
 
 /// Flags of `fa-ddqn actor`.
@@ -47,6 +50,9 @@ pub struct ActorArgs {
     /// How to push transitions (overrides `distributed.transport`).
     #[arg(long)]
     transport: Option<Transport>,
+    /// Serve Prometheus metrics at `http://ADDR/metrics`.
+    #[arg(long, env = "FA_DDQN_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
 }
 
 /// Re-checks `config` after flags changed it.
@@ -66,7 +72,11 @@ pub fn learner(args: &LearnerArgs) -> Result<()> {
     }
     let config = checked(config)?;
     let stop = stop_on_signal()?;
-    let summary = run_learner(&config, args.resume, &stop)?;
+    let settings = LearnerSettings {
+        resume: args.resume,
+        metrics_listen: args.metrics_listen,
+    };
+    let summary = run_learner(&config, &settings, &stop)?;
     println!(
         "learner {} after {} updates, weight version {}; checkpoint {}",
         if summary.interrupted {
@@ -98,6 +108,7 @@ pub fn actor(args: &ActorArgs) -> Result<()> {
     let settings = ActorSettings {
         id: args.id,
         max_steps: args.steps,
+        metrics_listen: args.metrics_listen,
     };
     let s = run_actor(&config, &settings, &stop)?;
     println!(

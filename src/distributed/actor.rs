@@ -11,7 +11,9 @@
 
 use std::fs;
 use std::io::Write as _;
+use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -23,6 +25,7 @@ use fa_ddqn_replay::transition::Transition;
 use tonic::transport::Endpoint;
 
 use super::config::Transport;
+use super::metrics::{self, ActorMetrics};
 use super::remote::RemoteReplay;
 use super::weights::WeightsFetcher;
 use crate::config::RunConfig;
@@ -37,6 +40,8 @@ pub struct ActorSettings {
     /// Stop after this many steps of its own (`None`: when the cluster has done
     /// `train.iterations` steps, or on a signal).
     pub max_steps: Option<u64>,
+    /// Serve Prometheus metrics here.
+    pub metrics_listen: Option<SocketAddr>,
 }
 
 /// What a finished actor did.
@@ -202,6 +207,14 @@ pub fn run_actor(
         std::thread::sleep(backoff.delay(attempt));
         attempt += 1;
     };
+    let stats = Arc::new(ActorMetrics::default());
+    let _metrics = {
+        let (stats, name) = (Arc::clone(&stats), name.clone());
+        metrics::serve(&runtime, settings.metrics_listen, move || {
+            stats.render(&name)
+        })?
+    };
+    stats.weight_version.set(held.version as f64);
     let first_version = held.version;
     tracing::info!(actor = %name, version = held.version, "acting with the learner's weights");
     let mut policy = Policy::q_network(
@@ -255,8 +268,10 @@ pub fn run_actor(
             Some(shm) => shm,
             None => &mut replay,
         };
+        let inserting = Instant::now();
         let priority = sink.initial_priority()?;
         sink.insert(record.transition, priority)?;
+        stats.insert_seconds.add(inserting.elapsed().as_secs_f64());
         writeln!(csv, "{row}")?;
         steps += 1;
         cluster_step += 1;
@@ -264,6 +279,13 @@ pub fn run_actor(
             episodes += 1;
             successes += u64::from(record.grasp_success);
         }
+        let recovered = replay.stats();
+        stats.steps.set(steps as f64);
+        stats.episodes.set(episodes as f64);
+        stats.grasps.set(successes as f64);
+        stats.weight_staleness_steps.add(1.0);
+        stats.replay_reconnects.set(recovered.reconnects as f64);
+        stats.resent.set(recovered.resent as f64);
         if steps.is_multiple_of(d.weight_poll_every) {
             cluster_step = cluster_step.max(replay.info()?.inserts);
             match runtime.block_on(fetcher.fetch_newer(Some(held))) {
@@ -274,6 +296,8 @@ pub fn run_actor(
                             tracing::info!(actor = %name, version = weights.id.version, "a new learner process publishes; following it");
                         }
                         held = weights.id;
+                        stats.weight_version.set(held.version as f64);
+                        stats.weight_staleness_steps.set(0.0);
                     }
                 }
                 Ok(None) => {}

@@ -142,6 +142,13 @@ pub fn run_cluster(
         crate::siamese::load_or_train(&config, &run_dir)?;
         config.siamese.weights = Some(run_dir.join(crate::siamese::WEIGHTS_FILE));
     }
+    // Several libtorch processes on one machine: each spinning on all cores starves the
+    // others (measured with `bench-cluster`), so unless the config fixes a count the cores
+    // are shared out among the learner and the actors.
+    if config.train.threads == 0 {
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        config.train.threads = (cores / (settings.actors as usize + 1)).max(1);
+    }
     let replay_port = free_loopback_port()?;
     let learner_port = free_loopback_port()?;
     let d = &mut config.distributed;

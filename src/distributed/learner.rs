@@ -11,6 +11,7 @@
 
 use std::fs;
 use std::io::Write as _;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
+use super::metrics::{self, LearnerMetrics};
 use super::remote::RemoteReplay;
 use super::weights::{PublishedWeights, WeightBoard, WeightsService};
 use crate::config::RunConfig;
@@ -63,8 +65,22 @@ pub fn planned_updates(config: &RunConfig) -> u64 {
 
 const METRICS_HEADER: &str = "update,loss,mean_q,mean_target,priorities_updated,weight_version,inserts,replay_size,sample_ms,learn_ms,elapsed_s";
 
+/// Settings of the learner process.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LearnerSettings {
+    /// Continue from the run directory's newest learner checkpoint.
+    pub resume: bool,
+    /// Serve Prometheus metrics here.
+    pub metrics_listen: Option<SocketAddr>,
+}
+
 /// Runs the learner role until its updates are done or `stop` is raised.
-pub fn run_learner(config: &RunConfig, resume: bool, stop: &AtomicBool) -> Result<LearnerSummary> {
+pub fn run_learner(
+    config: &RunConfig,
+    settings: &LearnerSettings,
+    stop: &AtomicBool,
+) -> Result<LearnerSummary> {
+    let resume = settings.resume;
     let t = &config.train;
     let d = &config.distributed;
     let system = t.system;
@@ -139,6 +155,11 @@ pub fn run_learner(config: &RunConfig, resume: bool, stop: &AtomicBool) -> Resul
             ),
     );
     tracing::info!(addr = %bound, "learner weight service listening");
+    let stats = Arc::new(LearnerMetrics::default());
+    let _metrics = {
+        let stats = Arc::clone(&stats);
+        metrics::serve(&runtime, settings.metrics_listen, move || stats.render())?
+    };
 
     let publish = |learner: &fa_ddqn_learner::Learner, version: u64| -> Result<()> {
         let bytes = learner.online().to_bytes()?;
@@ -147,6 +168,7 @@ pub fn run_learner(config: &RunConfig, resume: bool, stop: &AtomicBool) -> Resul
             updates: learner.updates(),
             bytes: Bytes::from(bytes),
         });
+        stats.weight_version.set(version as f64);
         tracing::debug!(version, updates = learner.updates(), "weights published");
         Ok(())
     };
@@ -209,8 +231,10 @@ pub fn run_learner(config: &RunConfig, resume: bool, stop: &AtomicBool) -> Resul
             info = replay.info()?;
             let usable = (info.inserts + 1).saturating_sub(t.learning_starts as u64);
             allowed = usable.min(t.iterations) * t.updates_per_step as u64;
+            stats.replay_items.set(info.size as f64);
             if learner.updates() >= allowed || (info.size as usize) < t.learning_starts {
                 std::thread::sleep(Duration::from_millis(20));
+                stats.wait_seconds.add(0.02);
                 continue;
             }
         }
@@ -227,6 +251,14 @@ pub fn run_learner(config: &RunConfig, resume: bool, stop: &AtomicBool) -> Resul
         let unknown = replay.update_priorities(&step.priorities)?;
         let priorities_updated = step.priorities.len().saturating_sub(unknown.len());
         let updates = learner.updates();
+        stats.updates.set(updates as f64);
+        stats.loss.set(step.loss);
+        stats.mean_q.set(step.mean_q);
+        stats.sample_seconds.add(sample_ms / 1e3);
+        stats.learn_seconds.add(learn_ms / 1e3);
+        stats
+            .replay_reconnects
+            .set(replay.stats().reconnects as f64);
         if updates.is_multiple_of(d.publish_every) {
             version += 1;
             publish(&learner, version)?;

@@ -6,11 +6,15 @@
 //! - [`remote`]: the replay server over gRPC behind the embedded mode's interfaces.
 //! - [`weights`]: the learner's `Weights` service and the actors' fetcher.
 //! - [`learner`], [`actor`]: the two roles' loops.
+//! - [`metrics`]: the roles' Prometheus endpoints.
 //! - [`cluster`]: the local multi-process cluster.
+//! - [`bench`](mod@bench): embedded vs. cluster throughput.
 
 pub mod actor;
+pub mod bench;
 pub mod cluster;
 pub mod config;
 pub mod learner;
+pub mod metrics;
 pub mod remote;
 pub mod weights;
