@@ -250,7 +250,10 @@ pub fn run_actor(
             scenes =
                 SceneSource::Generator(t.curriculum.generator(cluster_step, rollout.episodes()));
         }
-        let epsilon = t.epsilon.at(cluster_step);
+        let epsilon = match &d.apex_epsilon {
+            Some(apex) => apex.for_actor(settings.id),
+            None => t.epsilon.at(cluster_step),
+        };
         let record = rollout.step(&policy, epsilon, &scenes)?;
         let tr = &record.transition;
         let row = format!(

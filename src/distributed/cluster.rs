@@ -152,6 +152,9 @@ pub fn run_cluster(
     let replay_port = free_loopback_port()?;
     let learner_port = free_loopback_port()?;
     let d = &mut config.distributed;
+    if let Some(apex) = &mut d.apex_epsilon {
+        apex.actors = settings.actors;
+    }
     d.replay = format!("http://127.0.0.1:{replay_port}");
     d.learner = format!("http://127.0.0.1:{learner_port}");
     d.learner_listen = SocketAddr::from(([127, 0, 0, 1], learner_port));

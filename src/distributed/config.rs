@@ -16,6 +16,31 @@ pub enum Transport {
     Shm,
 }
 
+/// Ape-X's per-actor exploration: actor `i` of `N` acts with the constant
+/// `ε_i = base^(1 + alpha · i / (N − 1))` instead of the decaying schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApexEpsilon {
+    /// ε of actor 0 (Ape-X: 0.4).
+    pub base: f64,
+    /// Spread exponent (Ape-X: 7).
+    pub alpha: f64,
+    /// Actors in the cluster (`train --actors N` fills it in).
+    pub actors: u32,
+}
+
+impl ApexEpsilon {
+    /// ε of actor `id`.
+    pub fn for_actor(&self, id: u32) -> f64 {
+        let spread = if self.actors > 1 {
+            f64::from(id.min(self.actors - 1)) / f64::from(self.actors - 1)
+        } else {
+            0.0
+        };
+        self.base.powf(1.0 + self.alpha * spread)
+    }
+}
+
 /// The `[distributed]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -42,6 +67,9 @@ pub struct DistributedConfig {
     pub reconnect_max_ms: u64,
     /// Give up on a peer that has been unreachable this long (0: never).
     pub reconnect_give_up_s: u64,
+    /// Ape-X's constant per-actor ε (unset: every actor follows `train.epsilon` at the
+    /// cluster's step count).
+    pub apex_epsilon: Option<ApexEpsilon>,
 }
 
 impl Default for DistributedConfig {
@@ -58,6 +86,7 @@ impl Default for DistributedConfig {
             reconnect_initial_ms: 100,
             reconnect_max_ms: 5000,
             reconnect_give_up_s: 120,
+            apex_epsilon: None,
         }
     }
 }
@@ -86,6 +115,22 @@ impl DistributedConfig {
             "distributed.weight_chunk_bytes must be at least 1024, got {}",
             self.weight_chunk_bytes
         );
+        if let Some(e) = &self.apex_epsilon {
+            ensure!(
+                e.base > 0.0 && e.base <= 1.0,
+                "distributed.apex_epsilon.base must be in (0, 1], got {}",
+                e.base
+            );
+            ensure!(
+                e.alpha >= 0.0 && e.alpha.is_finite(),
+                "distributed.apex_epsilon.alpha must be ≥ 0, got {}",
+                e.alpha
+            );
+            ensure!(
+                e.actors >= 1,
+                "distributed.apex_epsilon.actors must be at least 1"
+            );
+        }
         for (field, addr) in [
             ("distributed.replay", &self.replay),
             ("distributed.learner", &self.learner),
@@ -141,6 +186,20 @@ mod tests {
         assert_eq!(b.delay(5), Duration::from_millis(3200));
         assert_eq!(b.delay(6), Duration::from_millis(5000));
         assert_eq!(b.delay(40), Duration::from_millis(5000));
+    }
+
+    #[test]
+    fn apex_epsilons_spread_from_base_to_base_to_the_one_plus_alpha() {
+        let e = ApexEpsilon {
+            base: 0.4,
+            alpha: 7.0,
+            actors: 8,
+        };
+        assert!((e.for_actor(0) - 0.4).abs() < 1e-12);
+        assert!((e.for_actor(7) - 0.4f64.powi(8)).abs() < 1e-12);
+        assert!(e.for_actor(3) < e.for_actor(2));
+        let single = ApexEpsilon { actors: 1, ..e };
+        assert!((single.for_actor(0) - 0.4).abs() < 1e-12);
     }
 
     #[test]
