@@ -7,7 +7,7 @@ use fa_ddqn_actor::RewardConfig;
 use fa_ddqn_learner::LearnerConfig;
 use fa_ddqn_models::{DescentFootprint, QNetConfig};
 use fa_ddqn_perception::PerceptionConfig;
-use fa_ddqn_replay::ReplayConfig;
+use fa_ddqn_replay::{ReplayConfig, TransitionShape};
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
@@ -111,6 +111,15 @@ impl RunConfig {
             along_px: g.finger_thickness_m / px,
             across_px: g.finger_width_m / px,
         })
+    }
+
+    /// The transitions' shape: the first replay table's (the default table).
+    pub fn transition_shape(&self) -> TransitionShape {
+        self.replay
+            .tables
+            .first()
+            .map(|table| table.shape)
+            .unwrap_or_default()
     }
 
     /// Writes the resolved config (every value, defaults included) to `path`.

@@ -439,19 +439,8 @@ pub fn train(
 
     let mut start = 0;
     if let Some(dir) = &resume_from {
-        let state: RunState = serde_json::from_str(
-            &fs::read_to_string(dir.join("state.json"))
-                .with_context(|| format!("cannot read `{}`", dir.join("state.json").display()))?,
-        )
-        .with_context(|| format!("corrupt `{}`", dir.join("state.json").display()))?;
-        ensure!(
-            state.system == system,
-            "--resume: the checkpoint is of system `{}`, the config trains `{system}`",
-            state.system
-        );
-        learner
-            .restore(dir)
-            .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))?;
+        let state: RunState = read_checkpoint_state(dir, "an embedded run's checkpoint state")?;
+        restore_learner(&mut learner, dir, state.system, system)?;
         Checkpointer::restore(&store, &dir.join("replay"))
             .with_context(|| format!("cannot restore the replay from `{}`", dir.display()))?;
         rollout.set_rng(state.rng()?);
@@ -467,17 +456,7 @@ pub fn train(
         config.descent_footprint(),
     );
 
-    let metrics_path = run_dir.join("metrics.csv");
-    let mut metrics = fs::OpenOptions::new()
-        .create(true)
-        .append(resume)
-        .write(true)
-        .truncate(!resume)
-        .open(&metrics_path)
-        .with_context(|| format!("cannot open `{}`", metrics_path.display()))?;
-    if !resume || metrics.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        writeln!(metrics, "{CSV_HEADER}")?;
-    }
+    let mut metrics = open_metrics(run_dir, resume, CSV_HEADER)?;
 
     let began = Instant::now();
     let mut episodes_done = 0u64;
@@ -640,6 +619,51 @@ pub(crate) fn write_checkpoint(
     prune(&root, keep)?;
     tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
     Ok(done)
+}
+
+/// Opens the run's `metrics.csv`: appended to when resuming, else started anew; `header`
+/// is written first into an empty file.
+pub(crate) fn open_metrics(run_dir: &Path, resume: bool, header: &str) -> Result<fs::File> {
+    let path = run_dir.join("metrics.csv");
+    let mut file = fs::OpenOptions::new()
+        .create(true)
+        .append(resume)
+        .write(true)
+        .truncate(!resume)
+        .open(&path)
+        .with_context(|| format!("cannot open `{}`", path.display()))?;
+    if file.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+        writeln!(file, "{header}")?;
+    }
+    Ok(file)
+}
+
+/// Reads the `state.json` of checkpoint `dir`, which must be `what` (named in the error).
+pub(crate) fn read_checkpoint_state<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    what: &str,
+) -> Result<T> {
+    let path = dir.join("state.json");
+    let text =
+        fs::read_to_string(&path).with_context(|| format!("cannot read `{}`", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("`{}` is not {what}", path.display()))
+}
+
+/// Restores `learner` from checkpoint `dir`, written for `checkpoint_system`, into a run of
+/// `system`.
+pub(crate) fn restore_learner(
+    learner: &mut Learner,
+    dir: &Path,
+    checkpoint_system: System,
+    system: System,
+) -> Result<()> {
+    ensure!(
+        checkpoint_system == system,
+        "--resume: the checkpoint is of system `{checkpoint_system}`, the config trains `{system}`"
+    );
+    learner
+        .restore(dir)
+        .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))
 }
 
 /// Creates the run directory, fixes libtorch's thread count and seed, and writes the

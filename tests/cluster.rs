@@ -272,6 +272,21 @@ impl Roles {
         }
     }
 
+    /// Waits for the newest `name` to exit by itself, successfully.
+    fn finishes(&mut self, name: &str) {
+        let status = self.wait(name, PATIENCE);
+        assert!(status.success(), "{name} exited {status}\n{}", self.logs());
+    }
+
+    /// Starts the replay server, the learner (with `learner_flags`) and actor 0.
+    fn start(&mut self, learner_flags: &[&str]) {
+        self.replay(false);
+        let mut learner = vec!["learner"];
+        learner.extend_from_slice(learner_flags);
+        self.spawn("learner", &learner);
+        self.spawn("actor-0", &["actor", "--id", "0"]);
+    }
+
     /// Polls `done` until it holds, failing with every log after `timeout`.
     fn wait_for(&self, what: &str, timeout: std::time::Duration, done: impl Fn(&Self) -> bool) {
         let began = std::time::Instant::now();
@@ -355,12 +370,7 @@ fn a_killed_actor_leaves_learner_and_replay_serving_and_a_new_actor_joins() {
         format!("127.0.0.1:{}", free_port()),
         format!("127.0.0.1:{}", free_port()),
     );
-    roles.replay(false);
-    roles.spawn(
-        "learner",
-        &["learner", "--metrics-listen", &learner_metrics],
-    );
-    roles.spawn("actor-0", &["actor", "--id", "0"]);
+    roles.start(&["--metrics-listen", &learner_metrics]);
     roles.wait_for("actor-0's steps", PATIENCE, |r| {
         r.rows("actors/actor-0.csv").len() >= 5
     });
@@ -402,16 +412,8 @@ fn a_killed_actor_leaves_learner_and_replay_serving_and_a_new_actor_joins() {
         sample(&text, "fa_ddqn_learner_sample_seconds_total") > 0.0,
         "{text}"
     );
-    assert!(
-        roles.wait("learner", PATIENCE).success(),
-        "{}",
-        roles.logs()
-    );
-    assert!(
-        roles.wait("actor-1", PATIENCE).success(),
-        "{}",
-        roles.logs()
-    );
+    roles.finishes("learner");
+    roles.finishes("actor-1");
     let joined = roles.rows("actors/actor-1.csv");
     assert!(!joined.is_empty());
     // The newcomer continues the cluster's step count (ε, curriculum) and the weights.
@@ -427,24 +429,14 @@ fn a_killed_actor_leaves_learner_and_replay_serving_and_a_new_actor_joins() {
 #[test]
 fn a_restarted_replay_is_restored_and_actor_and_learner_reconnect() {
     let mut roles = Roles::new(24);
-    roles.replay(false);
-    roles.spawn("learner", &["learner"]);
-    roles.spawn("actor-0", &["actor", "--id", "0"]);
+    roles.start(&[]);
     roles.wait_for("learning", PATIENCE, |r| r.rows("metrics.csv").len() >= 3);
     assert!(roles.signal("replay", "TERM").success(), "{}", roles.logs());
     let stored_at_stop = roles.rows("metrics.csv").len();
     std::thread::sleep(std::time::Duration::from_millis(800));
     roles.replay(true);
-    assert!(
-        roles.wait("learner", PATIENCE).success(),
-        "{}",
-        roles.logs()
-    );
-    assert!(
-        roles.wait("actor-0", PATIENCE).success(),
-        "{}",
-        roles.logs()
-    );
+    roles.finishes("learner");
+    roles.finishes("actor-0");
     let learner = roles.rows("metrics.csv");
     assert_eq!(learner.len(), 24 + 1 - 2, "every update done");
     assert!(learner.len() > stored_at_stop);
@@ -459,9 +451,7 @@ fn a_restarted_replay_is_restored_and_actor_and_learner_reconnect() {
 #[test]
 fn a_learner_restarted_with_resume_continues_from_its_checkpoint_version() {
     let mut roles = Roles::new(60);
-    roles.replay(false);
-    roles.spawn("learner", &["learner"]);
-    roles.spawn("actor-0", &["actor", "--id", "0"]);
+    roles.start(&[]);
     let checkpoint = roles.run_dir().join("checkpoints").join("iter-00000010");
     roles.wait_for("the learner's checkpoint at update 10", PATIENCE, |_| {
         checkpoint.join("state.json").exists()
@@ -472,16 +462,8 @@ fn a_learner_restarted_with_resume_continues_from_its_checkpoint_version() {
     let version = state["weight_version"].as_u64().unwrap();
     assert_eq!(state["updates"], 10);
     roles.spawn("learner", &["learner", "--resume"]);
-    assert!(
-        roles.wait("learner", PATIENCE).success(),
-        "{}",
-        roles.logs()
-    );
-    assert!(
-        roles.wait("actor-0", PATIENCE).success(),
-        "{}",
-        roles.logs()
-    );
+    roles.finishes("learner");
+    roles.finishes("actor-0");
     let log = fs::read_to_string(roles.log("learner")).unwrap();
     assert!(log.contains("learner resumed"), "{log}");
     let learner = roles.rows("metrics.csv");

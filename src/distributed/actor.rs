@@ -21,7 +21,6 @@ use anyhow::{Context, Result, bail};
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::QNetwork;
 use fa_ddqn_replay::shm::ShmPublisher;
-use fa_ddqn_replay::transition::Transition;
 use tonic::transport::Endpoint;
 
 use super::config::Transport;
@@ -29,7 +28,7 @@ use super::metrics::{self, ActorMetrics};
 use super::remote::RemoteReplay;
 use super::weights::WeightsFetcher;
 use crate::config::RunConfig;
-use crate::experience::{ExperienceError, TransitionSink};
+use crate::experience::TransitionSink;
 use crate::train::geometry;
 
 /// Settings of one actor process.
@@ -57,30 +56,6 @@ pub struct ActorSummary {
     pub versions: (u64, u64),
     /// Whether it stopped early on request.
     pub interrupted: bool,
-}
-
-/// Transitions over iceoryx2, with the gRPC client for the control plane (priorities,
-/// the step count).
-struct ShmSink {
-    publisher: ShmPublisher,
-    control: RemoteReplay,
-    actor: String,
-}
-
-impl TransitionSink for ShmSink {
-    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError> {
-        self.publisher
-            .publish(&transition, priority, &self.actor)
-            .map_err(|e| ExperienceError::Protocol {
-                endpoint: "iceoryx2".into(),
-                message: e.to_string(),
-            })?;
-        Ok(0)
-    }
-
-    fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
-        self.control.initial_priority()
-    }
 }
 
 /// The seed of actor `id`'s episodes and exploration.
@@ -125,22 +100,8 @@ pub fn run_actor(
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let shape = config
-        .replay
-        .tables
-        .first()
-        .map(|table| table.shape)
-        .unwrap_or_default();
-    let mut replay = RemoteReplay::connect(
-        runtime.handle().clone(),
-        &d.replay,
-        "",
-        shape,
-        d.backoff(),
-        Duration::from_millis(d.sample_timeout_ms),
-        config.replay.max_message_bytes,
-    )?;
-    let mut shm = match d.transport {
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
+    let shm = match d.transport {
         Transport::Grpc => None,
         Transport::Shm => {
             let table = config
@@ -149,27 +110,18 @@ pub fn run_actor(
                 .first()
                 .map(|t| t.name.clone())
                 .unwrap_or_default();
-            let publisher = ShmPublisher::new(
-                &table,
-                shape.height,
-                shape.width,
-                Duration::from_millis(config.replay.insert_timeout_ms),
+            let shape = config.transition_shape();
+            Some(
+                ShmPublisher::new(
+                    &table,
+                    shape.height,
+                    shape.width,
+                    Duration::from_millis(config.replay.insert_timeout_ms),
+                )
+                .context(
+                    "cannot open the iceoryx2 publisher (is the replay serving with --shm?)",
+                )?,
             )
-            .context("cannot open the iceoryx2 publisher (is the replay serving with --shm?)")?;
-            let control = RemoteReplay::connect(
-                runtime.handle().clone(),
-                &d.replay,
-                "",
-                shape,
-                d.backoff(),
-                Duration::from_millis(d.sample_timeout_ms),
-                config.replay.max_message_bytes,
-            )?;
-            Some(ShmSink {
-                publisher,
-                control,
-                actor: name.clone(),
-            })
         }
     };
 
@@ -267,13 +219,16 @@ pub fn run_actor(
             u8::from(record.grasp_success),
             began.elapsed().as_secs_f64()
         );
-        let sink: &mut dyn TransitionSink = match shm.as_mut() {
-            Some(shm) => shm,
-            None => &mut replay,
-        };
         let inserting = Instant::now();
-        let priority = sink.initial_priority()?;
-        sink.insert(record.transition, priority)?;
+        let priority = replay.initial_priority()?;
+        match &shm {
+            Some(publisher) => publisher
+                .publish(&record.transition, priority, &name)
+                .context("cannot push the transition over shared memory")?,
+            None => {
+                replay.insert(record.transition, priority)?;
+            }
+        }
         stats.insert_seconds.add(inserting.elapsed().as_secs_f64());
         writeln!(csv, "{row}")?;
         steps += 1;

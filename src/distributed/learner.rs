@@ -9,7 +9,6 @@
 //! transition inserted (cluster-wide) once the replay holds `train.learning_starts`, and stops
 //! after the updates that `train.iterations` transitions allow.
 
-use std::fs;
 use std::io::Write as _;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -30,7 +29,10 @@ use super::weights::{PublishedWeights, WeightBoard, WeightsService};
 use crate::config::RunConfig;
 use crate::experience::ExperienceSource;
 use crate::systems::System;
-use crate::train::{build_learner, latest_checkpoint, prepare_run_dir, write_checkpoint};
+use crate::train::{
+    build_learner, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
+    restore_learner, write_checkpoint,
+};
 
 /// What a learner checkpoint's `state.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -104,20 +106,8 @@ pub fn run_learner(
     let mut learner = build_learner(config, device)?;
     let mut version = 0;
     if let Some(dir) = &resume_from {
-        let path = dir.join("state.json");
-        let state: LearnerState = serde_json::from_str(
-            &fs::read_to_string(&path)
-                .with_context(|| format!("cannot read `{}`", path.display()))?,
-        )
-        .with_context(|| format!("`{}` is not a learner checkpoint's state", path.display()))?;
-        ensure!(
-            state.system == system,
-            "--resume: the checkpoint is of system `{}`, the config trains `{system}`",
-            state.system
-        );
-        learner
-            .restore(dir)
-            .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))?;
+        let state: LearnerState = read_checkpoint_state(dir, "a learner checkpoint's state")?;
+        restore_learner(&mut learner, dir, state.system, system)?;
         version = state.weight_version;
         tracing::info!(checkpoint = %dir.display(), updates = state.updates, version, "learner resumed");
     }
@@ -175,33 +165,9 @@ pub fn run_learner(
     version += 1;
     publish(&learner, version)?;
 
-    let shape = config
-        .replay
-        .tables
-        .first()
-        .map(|table| table.shape)
-        .unwrap_or_default();
-    let mut replay = RemoteReplay::connect(
-        runtime.handle().clone(),
-        &d.replay,
-        "",
-        shape,
-        d.backoff(),
-        Duration::from_millis(d.sample_timeout_ms),
-        config.replay.max_message_bytes,
-    )?;
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
 
-    let metrics_path = run_dir.join("metrics.csv");
-    let mut metrics = fs::OpenOptions::new()
-        .create(true)
-        .append(resume)
-        .write(true)
-        .truncate(!resume)
-        .open(&metrics_path)
-        .with_context(|| format!("cannot open `{}`", metrics_path.display()))?;
-    if metrics.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        writeln!(metrics, "{METRICS_HEADER}")?;
-    }
+    let mut metrics = open_metrics(run_dir, resume, METRICS_HEADER)?;
 
     let planned = planned_updates(config);
     let checkpoint = |learner: &fa_ddqn_learner::Learner, version: u64| {

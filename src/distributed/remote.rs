@@ -21,6 +21,7 @@ use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Status, Streaming};
 
 use super::config::Backoff;
+use crate::config::RunConfig;
 use crate::experience::{ExperienceError, ExperienceSource, TransitionSink};
 
 /// Messages the insert stream holds before `insert` waits (backpressure).
@@ -97,6 +98,20 @@ impl RemoteReplay {
         Ok(replay)
     }
 
+    /// The server of `config`'s `[distributed]` section, for its first table's shape.
+    pub fn for_run(runtime: Handle, config: &RunConfig) -> Result<Self, ExperienceError> {
+        let d = &config.distributed;
+        Self::connect(
+            runtime,
+            &d.replay,
+            "",
+            config.transition_shape(),
+            d.backoff(),
+            Duration::from_millis(d.sample_timeout_ms),
+            config.replay.max_message_bytes,
+        )
+    }
+
     /// Recovery counters so far.
     pub fn stats(&self) -> RemoteStats {
         self.stats
@@ -145,19 +160,31 @@ impl RemoteReplay {
         F: FnMut(ReplayClient<Channel>) -> Fut,
         Fut: Future<Output = Result<T, Status>>,
     {
+        self.retry(what, |replay| {
+            let client = replay.client()?;
+            replay.runtime.block_on(call(client))
+        })
+        .map(|(value, _)| value)
+    }
+
+    /// Runs `attempt` until it succeeds, fails for good, or the server has been away past
+    /// the give-up time; a transient failure drops the connection, waits and tries again.
+    /// Returns the value and how many attempts failed before it.
+    fn retry<T>(
+        &mut self,
+        what: &str,
+        mut attempt: impl FnMut(&mut Self) -> Result<T, Status>,
+    ) -> Result<(T, u32), ExperienceError> {
         let began = Instant::now();
-        let mut attempt = 0u32;
+        let mut failures = 0u32;
         loop {
-            let result = self
-                .client()
-                .and_then(|client| self.runtime.block_on(call(client)));
-            match result {
+            match attempt(self) {
                 Ok(value) => {
-                    if attempt > 0 {
+                    if failures > 0 {
                         self.stats.reconnects += 1;
-                        tracing::info!(endpoint = %self.endpoint, what, attempts = attempt + 1, "replay server reachable again");
+                        tracing::info!(endpoint = %self.endpoint, what, attempts = failures + 1, "replay server reachable again");
                     }
-                    return Ok(value);
+                    return Ok((value, failures));
                 }
                 Err(status) if is_transient(&status) => {
                     self.client = None;
@@ -169,12 +196,13 @@ impl RemoteReplay {
                             last: status.to_string(),
                         });
                     }
-                    let delay = self.backoff.delay(attempt);
+                    let delay = self.backoff.delay(failures);
                     tracing::warn!(endpoint = %self.endpoint, what, status = %status.message(), retry_in_ms = delay.as_millis() as u64, "replay server call failed; reconnecting");
                     std::thread::sleep(delay);
-                    attempt += 1;
+                    failures += 1;
                 }
                 Err(status) => {
+                    self.inserts = None;
                     return Err(ExperienceError::Refused {
                         endpoint: self.endpoint.clone(),
                         status,
@@ -215,42 +243,11 @@ impl TransitionSink for RemoteReplay {
             transition: Some(transition.to_proto()),
             priority,
         };
-        let began = Instant::now();
-        let mut attempt = 0u32;
-        loop {
-            match self.insert_once(request.clone()) {
-                Ok(key) => {
-                    if attempt > 0 {
-                        self.stats.reconnects += 1;
-                        self.stats.resent += 1;
-                    }
-                    self.max_priority = self.max_priority.max(priority);
-                    return Ok(key);
-                }
-                Err(status) if is_transient(&status) => {
-                    self.client = None;
-                    self.inserts = None;
-                    if self.backoff.give_up.is_some_and(|g| began.elapsed() >= g) {
-                        return Err(ExperienceError::Unreachable {
-                            endpoint: self.endpoint.clone(),
-                            waited: began.elapsed(),
-                            last: status.to_string(),
-                        });
-                    }
-                    let delay = self.backoff.delay(attempt);
-                    tracing::warn!(endpoint = %self.endpoint, status = %status.message(), retry_in_ms = delay.as_millis() as u64, "insert failed; reconnecting to resend it");
-                    std::thread::sleep(delay);
-                    attempt += 1;
-                }
-                Err(status) => {
-                    self.inserts = None;
-                    return Err(ExperienceError::Refused {
-                        endpoint: self.endpoint.clone(),
-                        status,
-                    });
-                }
-            }
-        }
+        let (key, failures) = self.retry("insert", |replay| replay.insert_once(request.clone()))?;
+        // A transition whose ack never came went out again on the new connection.
+        self.stats.resent += u64::from(failures > 0);
+        self.max_priority = self.max_priority.max(priority);
+        Ok(key)
     }
 
     fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
