@@ -139,7 +139,14 @@ pub fn run_actor(
     let mut attempt = 0;
     let mut held = loop {
         if stop.load(Ordering::SeqCst) {
-            bail!("stopped before the learner published weights");
+            tracing::info!(actor = %name, "stopped before the learner published weights");
+            return Ok(ActorSummary {
+                steps: 0,
+                episodes: 0,
+                successes: 0,
+                versions: (0, 0),
+                interrupted: true,
+            });
         }
         match runtime.block_on(fetcher.fetch_newer(None)) {
             Ok(Some(weights)) => {

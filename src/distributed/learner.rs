@@ -7,7 +7,9 @@
 //!
 //! Pace: like the embedded loop, the learner does `train.updates_per_step` updates per
 //! transition inserted (cluster-wide) once the replay holds `train.learning_starts`, and stops
-//! after the updates that `train.iterations` transitions allow.
+//! after the updates that `train.iterations` transitions allow. The next batch is sampled
+//! in the background while the current one is learned (prefetching), so its priorities may
+//! miss the current update's, as in Ape-X.
 
 use std::io::Write as _;
 use std::net::SocketAddr;
@@ -211,6 +213,9 @@ pub fn run_learner(
             Err(e) => return Err(e.into()),
         };
         let sample_ms = sampling.elapsed().as_secs_f64() * 1e3;
+        if learner.updates() + 1 < allowed.min(planned) {
+            replay.prefetch(config.learner.batch_size);
+        }
         let learning = Instant::now();
         let step = learner.learn(&batch)?;
         let learn_ms = learning.elapsed().as_secs_f64() * 1e3;

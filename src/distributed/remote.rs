@@ -38,6 +38,9 @@ pub struct RemoteStats {
     pub resent: u64,
 }
 
+/// A `Sample` call running in the background.
+type PendingSample = tokio::task::JoinHandle<Result<pb::SampleResponse, Status>>;
+
 /// An open `Insert` stream.
 struct InsertStream {
     requests: mpsc::Sender<pb::InsertRequest>,
@@ -55,6 +58,7 @@ pub struct RemoteReplay {
     max_message_bytes: usize,
     client: Option<ReplayClient<Channel>>,
     inserts: Option<InsertStream>,
+    prefetched: Option<(usize, PendingSample)>,
     max_priority: f64,
     inserts_since_refresh: u32,
     stats: RemoteStats,
@@ -90,6 +94,7 @@ impl RemoteReplay {
             max_message_bytes,
             client: None,
             inserts: None,
+            prefetched: None,
             max_priority: 0.0,
             inserts_since_refresh: MAX_PRIORITY_REFRESH,
             stats: RemoteStats::default(),
@@ -110,6 +115,45 @@ impl RemoteReplay {
             Duration::from_millis(d.sample_timeout_ms),
             config.replay.max_message_bytes,
         )
+    }
+
+    /// Starts sampling a batch of `size` in the background, so that the next
+    /// [`sample`](ExperienceSource::sample) of that size finds it ready (the learner asks for
+    /// batch t + 1 while it learns on batch t). Without a connection it does nothing.
+    pub fn prefetch(&mut self, size: usize) {
+        let Some(mut client) = self.client.clone() else {
+            return;
+        };
+        let request = self.sample_request(size);
+        let call = self
+            .runtime
+            .spawn(async move { Ok(client.sample(request).await?.into_inner()) });
+        self.prefetched = Some((size, call));
+    }
+
+    fn sample_request(&self, size: usize) -> pb::SampleRequest {
+        pb::SampleRequest {
+            table: self.table.clone(),
+            batch_size: size as u32,
+            timeout_ms: self.sample_timeout.as_millis().min(u128::from(u32::MAX)) as u32,
+        }
+    }
+
+    /// Validates a `Sample` answer.
+    fn items(&self, response: pb::SampleResponse) -> Result<Vec<SampledItem>, ExperienceError> {
+        response
+            .items
+            .into_iter()
+            .enumerate()
+            .map(|(i, item)| {
+                SampledItem::from_proto(&format!("items[{i}]"), item, &self.shape).map_err(|e| {
+                    ExperienceError::Protocol {
+                        endpoint: self.endpoint.clone(),
+                        message: e.to_string(),
+                    }
+                })
+            })
+            .collect()
     }
 
     /// Recovery counters so far.
@@ -270,29 +314,22 @@ impl ExperienceSource for RemoteReplay {
     }
 
     fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError> {
-        let request = pb::SampleRequest {
-            table: self.table.clone(),
-            batch_size: size as u32,
-            timeout_ms: self.sample_timeout.as_millis().min(u128::from(u32::MAX)) as u32,
-        };
+        if let Some((prefetched_size, call)) = self.prefetched.take() {
+            match self.runtime.block_on(call) {
+                Ok(Ok(response)) if prefetched_size == size => return self.items(response),
+                // A batch of another size, or a call that failed: sample again below,
+                // with the retries a direct call gets.
+                Ok(Ok(_)) => {}
+                Ok(Err(status)) => tracing::debug!(%status, "prefetched sample failed"),
+                Err(e) => tracing::debug!(error = %e, "prefetched sample task failed"),
+            }
+        }
+        let request = self.sample_request(size);
         let response = self.with_retries("sample", move |mut client| {
             let request = request.clone();
             async move { Ok(client.sample(request).await?.into_inner()) }
         })?;
-        let shape = self.shape;
-        response
-            .items
-            .into_iter()
-            .enumerate()
-            .map(|(i, item)| {
-                SampledItem::from_proto(&format!("items[{i}]"), item, &shape).map_err(|e| {
-                    ExperienceError::Protocol {
-                        endpoint: self.endpoint.clone(),
-                        message: e.to_string(),
-                    }
-                })
-            })
-            .collect()
+        self.items(response)
     }
 
     fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ExperienceError> {
