@@ -7,7 +7,7 @@ use fa_ddqn_actor::RewardConfig;
 use fa_ddqn_learner::LearnerConfig;
 use fa_ddqn_models::{DescentFootprint, QNetConfig};
 use fa_ddqn_perception::PerceptionConfig;
-use fa_ddqn_replay::{ReplayConfig, TransitionShape};
+use fa_ddqn_replay::{ReplayConfig, TableConfig, TransitionShape};
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
@@ -113,11 +113,14 @@ impl RunConfig {
         })
     }
 
-    /// The transitions' shape: the first replay table's (the default table).
+    /// The replay's default table: its first (the server's when a request names none).
+    pub fn default_table(&self) -> Option<&TableConfig> {
+        self.replay.tables.first()
+    }
+
+    /// The transitions' shape: the default table's.
     pub fn transition_shape(&self) -> TransitionShape {
-        self.replay
-            .tables
-            .first()
+        self.default_table()
             .map(|table| table.shape)
             .unwrap_or_default()
     }

@@ -154,14 +154,7 @@ impl Roles {
     /// configs/ci.toml run for `iterations` steps, with its own ports and run directory.
     fn new(iterations: u64) -> Self {
         let dir = tempfile::tempdir().unwrap();
-        let port = || {
-            std::net::TcpListener::bind("127.0.0.1:0")
-                .unwrap()
-                .local_addr()
-                .unwrap()
-                .port()
-        };
-        let (replay, learner) = (port(), port());
+        let (replay, learner) = (free_port(), free_port());
         let mut text = fs::read_to_string(CI).unwrap();
         text = text.replace(
             "iterations = 12",

@@ -105,9 +105,7 @@ pub fn run_actor(
         Transport::Grpc => None,
         Transport::Shm => {
             let table = config
-                .replay
-                .tables
-                .first()
+                .default_table()
                 .map(|t| t.name.clone())
                 .unwrap_or_default();
             let shape = config.transition_shape();

@@ -138,7 +138,7 @@ pub fn run_learner(
         tonic::transport::Server::builder()
             .add_service(health_service)
             .add_service(reflection)
-            .add_service(WeightsService::new(Arc::clone(&board)).into_server())
+            .add_service(WeightsServer::new(WeightsService::new(Arc::clone(&board))))
             .serve_with_incoming_shutdown(
                 tokio_stream::wrappers::TcpListenerStream::new(listener),
                 async {
@@ -201,8 +201,9 @@ pub fn run_learner(
             allowed = usable.min(t.iterations) * t.updates_per_step as u64;
             stats.replay_items.set(info.size as f64);
             if learner.updates() >= allowed || (info.size as usize) < t.learning_starts {
+                let waiting = Instant::now();
                 std::thread::sleep(Duration::from_millis(20));
-                stats.wait_seconds.add(0.02);
+                stats.wait_seconds.add(waiting.elapsed().as_secs_f64());
                 continue;
             }
         }

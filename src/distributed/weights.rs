@@ -7,7 +7,7 @@ use std::sync::{Arc, RwLock};
 use bytes::Bytes;
 use fa_ddqn_proto::learner::v1 as pb;
 use pb::weights_client::WeightsClient;
-use pb::weights_server::{Weights, WeightsServer};
+use pb::weights_server::Weights;
 use tokio_stream::{Stream, StreamExt};
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
@@ -92,11 +92,6 @@ impl WeightsService {
     /// Serves `board`.
     pub fn new(board: Arc<WeightBoard>) -> Self {
         Self { board }
-    }
-
-    /// The tonic server, with message limits that fit one chunk.
-    pub fn into_server(self) -> WeightsServer<Self> {
-        WeightsServer::new(self)
     }
 }
 
