@@ -8,6 +8,9 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use fa_ddqn_actor::StepRecord;
+use fa_ddqn_learner::LearnerConfig;
+use serde::{Deserialize, Serialize};
 use tonic::Status;
 
 use fa_ddqn_replay::table::{SampledItem, Table};
@@ -55,6 +58,41 @@ impl ExperienceError {
             Self::Replay(ReplayError::RateLimited { .. }) => true,
             Self::Refused { status, .. } => status.code() == tonic::Code::DeadlineExceeded,
             _ => false,
+        }
+    }
+}
+
+/// How an actor sets the priority of a transition it pushes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialPriority {
+    /// The replay's largest priority so far (prioritized replay's rule): every new
+    /// transition is sampled soon.
+    #[default]
+    ReplayMax,
+    /// |δ| + `learner.priority_epsilon`, with δ the one-step TD error under the actor's own
+    /// network (Ape-X): Q(s, a) and max Q(s', ·) over valid actions, no target network.
+    /// Costs the actor one forward pass per step on the next state, which the next choice
+    /// reuses.
+    LocalTd,
+}
+
+impl InitialPriority {
+    /// The priority of `record`'s transition: its local TD error where asked for and
+    /// `record` carries the values (a rollout with
+    /// [`estimate_values`](fa_ddqn_actor::Rollout::estimate_values)), otherwise the sink's.
+    pub fn of(
+        self,
+        record: &StepRecord,
+        learner: &LearnerConfig,
+        sink: &mut dyn TransitionSink,
+    ) -> Result<f64, ExperienceError> {
+        match (self, &record.values) {
+            (Self::LocalTd, Some(values)) => Ok(values
+                .td_error(record.transition.reward, learner.gamma)
+                .abs()
+                + learner.priority_epsilon),
+            _ => sink.initial_priority(),
         }
     }
 }

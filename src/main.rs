@@ -44,6 +44,10 @@ enum Command {
     /// The prioritized replay server: serve it, or inspect a running one.
     #[command(subcommand)]
     Replay(commands::replay::ReplayCommand),
+    /// Check a config file and print it with every default filled in.
+    Config(ConfigArgs),
+    /// Ask a server's gRPC health service whether it serves (exit 0 only if it does).
+    Health(commands::health::HealthArgs),
     /// Print the build, libtorch and accelerator information.
     Info,
 }
@@ -77,6 +81,8 @@ fn main() -> Result<()> {
         Command::BenchCluster(args) => commands::bench::run_cluster(&args),
         Command::Render(args) => commands::render::run(&args),
         Command::Replay(command) => commands::replay::run(command),
+        Command::Config(args) => commands::config::run(&args),
+        Command::Health(args) => commands::health::run(&args),
         Command::Info => commands::info::run(),
     }
 }

@@ -32,7 +32,7 @@ use serde::{Deserialize, Serialize};
 use tch::Device;
 
 use crate::config::RunConfig;
-use crate::experience::{ExperienceSource, LocalReplay, TransitionSink};
+use crate::experience::{ExperienceSource, InitialPriority, LocalReplay, TransitionSink};
 use crate::systems::System;
 
 /// The three-phase curriculum (Section V-A.3).
@@ -175,6 +175,8 @@ pub struct TrainConfig {
     /// Leave out actions whose finger would come down on an object (the simulator refuses
     /// them, so they change nothing) when acting and when bootstrapping.
     pub mask_refused_actions: bool,
+    /// How the actor sets a new transition's priority: `replay-max` or `local-td`.
+    pub initial_priority: InitialPriority,
 }
 
 impl Default for TrainConfig {
@@ -194,6 +196,7 @@ impl Default for TrainConfig {
             threads: 0,
             run_dir: PathBuf::from("runs/fa-ddqn"),
             mask_refused_actions: true,
+            initial_priority: InitialPriority::ReplayMax,
         }
     }
 }
@@ -430,7 +433,8 @@ pub fn train(
     let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
     let mut learner = build_learner(config, device)?;
     let mut policy_net = QNetwork::new(&config.model, &geometry(config), device)?;
-    let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0");
+    let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0")
+        .estimate_values(t.initial_priority == InitialPriority::LocalTd);
     let store = Arc::new(ReplayStore::new(&config.replay)?);
     let mut replay = LocalReplay::new(
         Arc::clone(&store),
@@ -485,7 +489,9 @@ pub fn train(
             record.transition.step,
             record.transition.reward,
         );
-        let priority = replay.initial_priority()?;
+        let priority = t
+            .initial_priority
+            .of(&record, &config.learner, &mut replay)?;
         replay.insert(record.transition, priority)?;
         let mut loss = None;
         let mut mean_q = None;
@@ -503,6 +509,7 @@ pub fn train(
             && let Some(net) = policy.network_mut()
         {
             copy_variables(learner.online().var_store(), net.var_store_mut())?;
+            rollout.weights_changed();
         }
         if record.end.is_some() {
             episodes_done += 1;

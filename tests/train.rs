@@ -676,3 +676,61 @@ fn train_siamese_writes_weights_and_the_similarity_matrix() {
         int(&read_toml(Path::new(CI)), "siamese", "train_per_class")
     );
 }
+
+/// (priority, reward) of every item of the newest checkpoint's replay, oldest first.
+fn replay_priorities(run: &Path) -> Vec<(f64, f32)> {
+    let newest = checkpoints(run).pop().unwrap();
+    let store = fa_ddqn_replay::ReplayStore::new(&Default::default()).unwrap();
+    fa_ddqn_replay::Checkpointer::restore(
+        &store,
+        &run.join("checkpoints").join(newest).join("replay"),
+    )
+    .unwrap();
+    let table = store.tables().next().unwrap();
+    table
+        .list(fa_ddqn_replay::table::ItemOrder::Insertion, 1000)
+        .into_iter()
+        .map(|item| {
+            assert_eq!(item.times_sampled, 0, "nothing learns in this run");
+            let (_, transition) = table.get(item.key).unwrap();
+            (item.priority, transition.reward)
+        })
+        .collect()
+}
+
+#[test]
+fn local_td_priorities_are_the_actors_td_errors_where_replay_max_gives_the_max() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut priorities = Vec::new();
+    for rule in ["replay-max", "local-td"] {
+        let mut config = read_toml(Path::new(CI));
+        let train_section = config["train"].as_table_mut().unwrap();
+        train_section.insert("initial_priority".into(), rule.into());
+        train_section.insert("iterations".into(), 6.into());
+        // No learning: the replay keeps exactly the priorities the actor gave.
+        train_section.insert("learning_starts".into(), 1000.into());
+        let file = dir.path().join(format!("{rule}.toml"));
+        fs::write(&file, toml::to_string(&config).unwrap()).unwrap();
+        let run = dir.path().join(rule);
+        let output = fa_ddqn(&["train", "--config", path(&file), "--run-dir", path(&run)]);
+        assert!(output.status.success(), "{rule}: {}", stderr(&output));
+        let written = read_toml(&run.join("config.toml"));
+        assert_eq!(written["train"]["initial_priority"].as_str(), Some(rule));
+        priorities.push(replay_priorities(&run));
+    }
+    let (max_rule, local) = (&priorities[0], &priorities[1]);
+    assert_eq!(max_rule.len(), 6);
+    assert!(
+        max_rule.iter().all(|&(p, _)| p == 1.0),
+        "replay-max with no updates gives every item the initial maximum 1: {max_rule:?}"
+    );
+    // A fresh network's Q-head is initialised to zero, so Q(s, a) = max Q(s', ·) = 0 and
+    // |δ| + ε = |r| + learner.priority_epsilon, per transition.
+    assert_eq!(local.len(), 6);
+    for &(p, r) in local {
+        assert!(
+            (p - (f64::from(r.abs()) + 1e-3)).abs() < 1e-6,
+            "priority {p} for reward {r}: {local:?}"
+        );
+    }
+}

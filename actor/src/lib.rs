@@ -16,4 +16,4 @@ pub mod siamese_data;
 pub use error::ActorError;
 pub use perceiver::{Perceived, Perceiver};
 pub use policy::{Choice, Policy};
-pub use rollout::{RewardConfig, Rollout, SceneSource, StepRecord};
+pub use rollout::{RewardConfig, Rollout, SceneSource, StepRecord, StepValues};

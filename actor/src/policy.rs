@@ -104,23 +104,27 @@ impl Policy {
         epsilon: f64,
         rng: &mut impl Rng,
     ) -> Result<Choice, ActorError> {
+        self.choose_with_maps(perceived, None, epsilon, rng)
+    }
+
+    /// [`Policy::choose`] with `perceived`'s Q-maps already computed by this policy's network
+    /// (`None`: computed here when the choice is greedy). The random draws are the same
+    /// either way.
+    pub fn choose_with_maps(
+        &self,
+        perceived: &Perceived,
+        maps: Option<&Tensor>,
+        epsilon: f64,
+        rng: &mut impl Rng,
+    ) -> Result<Choice, ActorError> {
         let side = perceived.stored.width as usize;
         let pixels = side * side;
         let (net, rotations) = match &self.chooser {
             Chooser::Network(net) => (Some(net), net.rotations()),
             Chooser::Random { rotations } => (None, *rotations),
         };
-        let angles: Vec<f32> = match net {
-            Some(net) => net.geometry().angles_deg.clone(),
-            None => vec![0.0; rotations],
-        };
         // valid[r · pixels + p]: pixel p at rotation r.
-        let valid = valid_actions(
-            &perceived.stored,
-            self.mask,
-            &angles,
-            self.footprint.as_ref(),
-        );
+        let valid = self.valid_pixels(perceived, rotations);
         let explore = net.is_none() || rng.random_bool(epsilon.clamp(0.0, 1.0));
         if explore || !valid.contains(&true) {
             let choices: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
@@ -148,16 +152,17 @@ impl Policy {
         };
         let cell = net.config().qmap_downsample;
         let grid = net.qmap_side();
-        let maps = self
-            .q_maps(perceived)?
-            .ok_or_else(|| ActorError::config("policy", "a greedy choice needs a network"))?;
-        let grid_valid: Vec<u8> = masks_to_grid(&valid, side, cell)
-            .into_iter()
-            .map(u8::from)
-            .collect();
-        let grid_valid = Tensor::from_slice(&grid_valid)
-            .reshape([1, rotations as i64, grid as i64, grid as i64])
-            .to_kind(Kind::Bool);
+        let computed;
+        let maps = match maps {
+            Some(maps) => maps,
+            None => {
+                computed = self.q_maps(perceived)?.ok_or_else(|| {
+                    ActorError::config("policy", "a greedy choice needs a network")
+                })?;
+                &computed
+            }
+        };
+        let grid_valid = grid_mask(&valid, side, cell, rotations, grid);
         let Some((rotation, best_cell)) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0] else {
             return Err(ActorError::config(
                 "policy",
@@ -177,6 +182,62 @@ impl Policy {
             q: Some(q),
         })
     }
+
+    /// The value in `maps` (`[R, A, A]`, this policy's network) of the Q-map cell that holds
+    /// `action`; `None` for a policy without a network.
+    pub fn value_of(&self, maps: &Tensor, action: GridAction) -> Option<f32> {
+        let net = self.network()?;
+        let cell = net.config().qmap_downsample;
+        Some(maps.double_value(&[
+            i64::from(action.rotation),
+            (action.row as usize / cell) as i64,
+            (action.col as usize / cell) as i64,
+        ]) as f32)
+    }
+
+    /// The largest value in `maps` (`[R, A, A]` of `perceived`) over the actions this policy
+    /// may take there, the bootstrap value of eq. 4; `None` without a network or a valid
+    /// action.
+    pub fn best_value(&self, perceived: &Perceived, maps: &Tensor) -> Option<f32> {
+        let net = self.network()?;
+        let side = perceived.stored.width as usize;
+        let rotations = net.rotations();
+        let cell = net.config().qmap_downsample;
+        let grid = net.qmap_side();
+        let valid = self.valid_pixels(perceived, rotations);
+        let grid_valid = grid_mask(&valid, side, cell, rotations, grid);
+        let (rotation, best_cell) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0]?;
+        Some(maps.double_value(&[
+            rotation as i64,
+            (best_cell / grid) as i64,
+            (best_cell % grid) as i64,
+        ]) as f32)
+    }
+
+    /// Valid pixels per rotation, `valid[r · pixels + p]`.
+    fn valid_pixels(&self, perceived: &Perceived, rotations: usize) -> Vec<bool> {
+        let angles: Vec<f32> = match self.network() {
+            Some(net) => net.geometry().angles_deg.clone(),
+            None => vec![0.0; rotations],
+        };
+        valid_actions(
+            &perceived.stored,
+            self.mask,
+            &angles,
+            self.footprint.as_ref(),
+        )
+    }
+}
+
+/// Valid pixels (`valid[r · side² + p]`) as a `[1, R, grid, grid]` mask of Q-map cells.
+fn grid_mask(valid: &[bool], side: usize, cell: usize, rotations: usize, grid: usize) -> Tensor {
+    let grid_valid: Vec<u8> = masks_to_grid(valid, side, cell)
+        .into_iter()
+        .map(u8::from)
+        .collect();
+    Tensor::from_slice(&grid_valid)
+        .reshape([1, rotations as i64, grid as i64, grid as i64])
+        .to_kind(Kind::Bool)
 }
 
 fn grid_action(pixel: usize, side: usize, rotation: usize) -> GridAction {

@@ -6,6 +6,7 @@ use fa_ddqn_sim::{Action, Env, EpisodeEnd, SceneGenerator, SceneSpec, SimConfig}
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tch::Tensor;
 use tracing::debug;
 
 use crate::error::ActorError;
@@ -78,6 +79,29 @@ pub struct StepRecord {
     pub grasp_success: bool,
     /// Set on the episode's last step.
     pub end: Option<EpisodeEnd>,
+    /// The acting network's values of this step, when the rollout estimates them
+    /// ([`Rollout::estimate_values`]) and the policy has a network.
+    pub values: Option<StepValues>,
+}
+
+/// The acting network's own view of one transition: what it expected of the action taken
+/// and what it expects of the next state. Enough for a locally computed TD error, the
+/// initial priority of Ape-X's actors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepValues {
+    /// Q(s, a) of the executed action.
+    pub taken: f32,
+    /// max over valid a' of Q(s', a'); `None` when s' is terminal or has no valid action.
+    pub next: Option<f32>,
+}
+
+impl StepValues {
+    /// The one-step TD error r + γ·max Q(s', ·) − Q(s, a) (the bootstrap term left out
+    /// where `next` is `None`).
+    pub fn td_error(&self, reward: f32, gamma: f64) -> f64 {
+        let bootstrap = self.next.map_or(0.0, |v| gamma * f64::from(v));
+        f64::from(reward) + bootstrap - f64::from(self.taken)
+    }
 }
 
 /// One actor's running episode.
@@ -89,6 +113,10 @@ pub struct Rollout {
     name: String,
     episode: u64,
     current: Option<(Env, Perceived)>,
+    estimate_values: bool,
+    /// The policy's Q-maps of the current perception, computed for the last step's
+    /// [`StepValues::next`] and reused by the next choice.
+    current_maps: Option<Tensor>,
 }
 
 impl std::fmt::Debug for Rollout {
@@ -118,7 +146,22 @@ impl Rollout {
             name: name.to_string(),
             episode: 0,
             current: None,
+            estimate_values: false,
+            current_maps: None,
         }
+    }
+
+    /// Makes every step also report the acting network's [`StepValues`] (one more forward
+    /// pass on the next state per step, whose Q-maps the next choice then reuses).
+    pub fn estimate_values(mut self, on: bool) -> Self {
+        self.estimate_values = on;
+        self
+    }
+
+    /// Forgets Q-maps computed with the policy's previous weights; call it after loading
+    /// new weights into the policy's network.
+    pub fn weights_changed(&mut self) {
+        self.current_maps = None;
     }
 
     /// Episodes started so far.
@@ -149,6 +192,7 @@ impl Rollout {
     /// Abandons the running episode; the next step starts a new one.
     pub fn abandon_episode(&mut self) {
         self.current = None;
+        self.current_maps = None;
     }
 
     /// Starts an episode from `scenes` with seed `seed` and returns its first perception.
@@ -160,6 +204,7 @@ impl Rollout {
         let env = scenes.env(&self.sim, seed)?;
         let perceived = self.perceiver.reset(&env.observe())?;
         self.episode += 1;
+        self.current_maps = None;
         let (_, perceived) = self.current.insert((env, perceived));
         Ok(perceived)
     }
@@ -183,7 +228,12 @@ impl Rollout {
         let Some((mut env, before)) = self.current.take() else {
             return Err(ActorError::config("rollout", "no episode is running"));
         };
-        let choice = policy.choose(&before, epsilon, &mut self.rng)?;
+        let maps = match (self.estimate_values, self.current_maps.take()) {
+            (false, _) => None,
+            (true, Some(maps)) => Some(maps),
+            (true, None) => policy.q_maps(&before)?,
+        };
+        let choice = policy.choose_with_maps(&before, maps.as_ref(), epsilon, &mut self.rng)?;
         let a = choice.action;
         let angle = self.sim.rotations.angle_deg(a.rotation as usize);
         let action = Action::from_pixel(&self.sim.workspace, a.row as usize, a.col as usize, angle)
@@ -214,6 +264,25 @@ impl Rollout {
             end = ?outcome.end,
             "actor step"
         );
+        let values = match maps {
+            Some(maps) => {
+                let taken = policy.value_of(&maps, a).unwrap_or(0.0);
+                let next = if terminal {
+                    None
+                } else {
+                    let next_maps = policy.q_maps(&after)?;
+                    let next = next_maps
+                        .as_ref()
+                        .and_then(|m| policy.best_value(&after, m));
+                    if outcome.end.is_none() {
+                        self.current_maps = next_maps;
+                    }
+                    next
+                };
+                Some(StepValues { taken, next })
+            }
+            None => None,
+        };
         let transition = Transition {
             state: before.stored,
             action: a,
@@ -232,6 +301,7 @@ impl Rollout {
             choice,
             grasp_success: outcome.grasp_success,
             end: outcome.end,
+            values,
         })
     }
 }

@@ -1,11 +1,15 @@
 //! Actor parts with real physics and a really trained Siamese net: the zero-shot target
-//! swap, episodes of the Random baseline, and transition bookkeeping.
+//! swap, episodes of the Random baseline, transition bookkeeping, and the network values a
+//! rollout reports for locally computed priorities.
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
 
 use fa_ddqn_actor::siamese_data::{self, target_reference};
 use fa_ddqn_actor::{Perceiver, Policy, RewardConfig, Rollout, SceneSource};
-use fa_ddqn_models::{SiameseConfig, SiameseNet, TargetSimilarity};
+use fa_ddqn_models::input::{ActionMask, InputChannels};
+use fa_ddqn_models::{
+    QNetConfig, QNetGeometry, QNetwork, SiameseConfig, SiameseNet, TargetSimilarity,
+};
 use fa_ddqn_perception::{PerceptionConfig, crop_side};
 use fa_ddqn_sim::{Env, Role, SceneGenerator, SimConfig};
 use rand::SeedableRng;
@@ -122,4 +126,92 @@ fn random_baseline_episodes_act_on_the_target_and_chain_their_transitions() {
         ended >= 2,
         "24 steps of at most 8 per episode end at least two episodes"
     );
+}
+
+/// A freshly initialised small Q-network policy over the simulator's rotations.
+fn network_policy(sim: &SimConfig, seed: i64) -> Policy {
+    tch::manual_seed(seed);
+    let config = QNetConfig {
+        qmap_downsample: 8,
+        input_downsample: 4,
+        ..QNetConfig::default()
+    };
+    let geometry = QNetGeometry {
+        heightmap: sim.workspace.resolution_px,
+        angles_deg: sim.rotations.angles_deg(),
+    };
+    let net = QNetwork::new(&config, &geometry, Device::Cpu).unwrap();
+    Policy::q_network(net, InputChannels::Full, ActionMask::Occupancy, None)
+}
+
+#[test]
+fn step_values_reuse_the_next_states_maps_and_follow_new_weights() {
+    let sim = SimConfig::default();
+    let perception = PerceptionConfig::default();
+    // The values' bookkeeping does not depend on how good S is: an untrained Siamese net.
+    let siamese = SiameseNet::new(
+        &SiameseConfig::default(),
+        crop_side(&perception),
+        Device::Cpu,
+    )
+    .unwrap();
+    let reference = target_reference(&sim, &perception, SceneGenerator::Phase1, 0).unwrap();
+    let similarity = TargetSimilarity::new(siamese, &reference).unwrap();
+    let perceiver = Perceiver::new(&perception, &sim, similarity).unwrap();
+    let mut rollout = Rollout::new(&sim, perceiver, &RewardConfig::default(), 5, "actor-test")
+        .estimate_values(true);
+    let mut policy = network_policy(&sim, 1);
+    let scenes = SceneSource::Generator(SceneGenerator::Phase1);
+    let mut expected_next: Option<f32> = None;
+    let (mut greedy_checked, mut bootstrapped) = (0, 0);
+    for step in 0..12 {
+        // Alternate exploring and greedy steps: both report values.
+        let epsilon = if step % 3 == 2 { 1.0 } else { 0.0 };
+        let record = rollout.step(&policy, epsilon, &scenes).unwrap();
+        let values = record.values.expect("a network policy reports values");
+        if let (Some(q), Some(expected)) = (record.choice.q, expected_next.take()) {
+            assert_eq!(q, expected, "the greedy choice uses the cached maps of s'");
+            greedy_checked += 1;
+        }
+        if let Some(q) = record.choice.q {
+            assert_eq!(values.taken, q, "Q(s, a) is the chosen cell's value");
+        }
+        if record.transition.terminal {
+            assert_eq!(values.next, None, "no bootstrap from a terminal state");
+        } else {
+            assert!(
+                values.next.is_some(),
+                "an occupied next state has valid actions"
+            );
+            bootstrapped += 1;
+        }
+        let y = values.td_error(record.transition.reward, 0.9);
+        let bootstrap = values.next.map_or(0.0, |v| 0.9 * f64::from(v));
+        let want = f64::from(record.transition.reward) + bootstrap - f64::from(values.taken);
+        assert!((y - want).abs() < 1e-9);
+        if let Some((_, perceived)) = rollout.current() {
+            // A fresh evaluation of the new state agrees with the cached one.
+            let maps = policy.q_maps(perceived).unwrap().unwrap();
+            let fresh = policy.best_value(perceived, &maps).unwrap();
+            assert!((fresh - values.next.unwrap()).abs() < 1e-5);
+            expected_next = values.next;
+        }
+    }
+    assert!(
+        greedy_checked >= 2,
+        "greedy steps checked: {greedy_checked}"
+    );
+    assert!(bootstrapped >= 2);
+
+    // New weights: the cached maps are dropped and the next choice uses the new network.
+    while rollout.current().is_none() {
+        rollout.step(&policy, 1.0, &scenes).unwrap();
+    }
+    policy = network_policy(&sim, 2);
+    rollout.weights_changed();
+    let (_, perceived) = rollout.current().unwrap();
+    let maps = policy.q_maps(perceived).unwrap().unwrap();
+    let want = policy.best_value(perceived, &maps).unwrap();
+    let record = rollout.step(&policy, 0.0, &scenes).unwrap();
+    assert!((record.choice.q.unwrap() - want).abs() < 1e-5);
 }

@@ -1,7 +1,9 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod config;
 pub mod eval;
+pub mod health;
 pub mod info;
 pub mod perception;
 pub mod qmap;

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::{Checkpointer, ReplayServerHandle, ReplayStore};
+use fa_ddqn_replay::{CheckpointError, Checkpointer, ReplayServerHandle, ReplayStore};
 use pb::replay_client::ReplayClient;
 use tracing::{info, warn};
 
@@ -51,8 +51,12 @@ pub struct ServeArgs {
     #[arg(long, env = "FA_DDQN_REPLAY_CHECKPOINT_DIR")]
     checkpoint_dir: Option<PathBuf>,
     /// Restore from this checkpoint, or from the newest good one under this directory.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume_if_present")]
     restore: Option<PathBuf>,
+    /// Restore from the newest good checkpoint under --checkpoint-dir if there is one, else
+    /// start empty (for a container that restarts in place).
+    #[arg(long, requires = "checkpoint_dir", env = "FA_DDQN_RESUME_IF_PRESENT")]
+    resume_if_present: bool,
     /// Seconds between periodic checkpoints (overrides the config; 0: off).
     #[arg(long)]
     checkpoint_interval_s: Option<u64>,
@@ -146,13 +150,26 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .validate()
         .context("invalid replay settings")?;
     let store = Arc::new(ReplayStore::new(&config.replay)?);
-    if let Some(path) = &args.restore {
-        let report = Checkpointer::restore(&store, path)
-            .with_context(|| format!("cannot restore from `{}`", path.display()))?;
-        for refused in &report.refused {
-            warn!(error = %refused, "refused a checkpoint");
+    let restore_from = match (&args.restore, args.resume_if_present) {
+        (Some(path), _) => Some((path, false)),
+        (None, true) => args.checkpoint_dir.as_ref().map(|dir| (dir, true)),
+        (None, false) => None,
+    };
+    if let Some((path, if_present)) = restore_from {
+        match Checkpointer::restore(&store, path) {
+            Ok(report) => {
+                for refused in &report.refused {
+                    warn!(error = %refused, "refused a checkpoint");
+                }
+                info!(path = %report.path.display(), items = report.items, "restored");
+            }
+            Err(CheckpointError::NotFound(_)) if if_present => {
+                info!(dir = %path.display(), "no checkpoint yet: starting empty");
+            }
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot restore from `{}`", path.display()));
+            }
         }
-        info!(path = %report.path.display(), items = report.items, "restored");
     }
     let checkpointer = args
         .checkpoint_dir
@@ -228,11 +245,7 @@ fn refused(status: tonic::Status) -> anyhow::Error {
 }
 
 async fn inspect(args: InspectArgs) -> Result<()> {
-    let url = if args.addr.contains("://") {
-        args.addr.clone()
-    } else {
-        format!("http://{}", args.addr)
-    };
+    let url = super::health::url_of(&args.addr);
     let mut client = ReplayClient::connect(url.clone())
         .await
         .with_context(|| format!("cannot connect to the replay server at {url}"))?

@@ -6,7 +6,7 @@ use anyhow::Result;
 use fa_ddqn::config::RunConfig;
 use fa_ddqn::distributed::actor::{ActorSettings, run_actor};
 use fa_ddqn::distributed::config::Transport;
-use fa_ddqn::distributed::learner::{LearnerSettings, run_learner};
+use fa_ddqn::distributed::learner::{LearnerSettings, Resume, run_learner};
 use fa_ddqn::train::stop_on_signal;
 
 use super::train::RunArgs;
@@ -22,9 +22,13 @@ pub struct LearnerArgs {
     /// Where to serve the weight service (overrides `distributed.learner_listen`).
     #[arg(long, env = "FA_DDQN_LEARNER_LISTEN")]
     listen: Option<SocketAddr>,
-    /// Continue from the run directory's newest learner checkpoint.
-    #[arg(long)]
+    /// Continue from the run directory's newest learner checkpoint (fail if it has none).
+    #[arg(long, conflicts_with = "resume_if_present")]
     resume: bool,
+    /// Continue from the newest learner checkpoint if the run directory has one, else start
+    /// fresh (for a container that restarts in place).
+    #[arg(long, env = "FA_DDQN_RESUME_IF_PRESENT")]
+    resume_if_present: bool,
     /// Serve Prometheus metrics at `http://ADDR/metrics`.
     #[arg(long, env = "FA_DDQN_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
@@ -35,8 +39,9 @@ pub struct LearnerArgs {
 pub struct ActorArgs {
     #[command(flatten)]
     run: RunArgs,
-    /// The actor's index (names it and offsets its seed).
-    #[arg(long, default_value_t = 0, env = "FA_DDQN_ACTOR_ID")]
+    /// The actor's index (names it and offsets its seed), or `auto`: a number derived from
+    /// the host name, distinct for each container of a scaled compose service or replica.
+    #[arg(long, default_value = "0", value_parser = parse_actor_id, env = "FA_DDQN_ACTOR_ID")]
     id: u32,
     /// Stop after this many steps (default: when the cluster has done `train.iterations`).
     #[arg(long)]
@@ -48,11 +53,35 @@ pub struct ActorArgs {
     #[arg(long, env = "FA_DDQN_LEARNER")]
     learner: Option<String>,
     /// How to push transitions (overrides `distributed.transport`).
-    #[arg(long)]
+    #[arg(long, env = "FA_DDQN_TRANSPORT")]
     transport: Option<Transport>,
     /// Serve Prometheus metrics at `http://ADDR/metrics`.
     #[arg(long, env = "FA_DDQN_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
+}
+
+/// An actor id: a number, or `auto` for one derived from the host name.
+fn parse_actor_id(text: &str) -> Result<u32, String> {
+    if text == "auto" {
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .ok()
+            .or_else(|| std::env::var("HOSTNAME").ok())
+            .map(|h| h.trim().to_string())
+            .filter(|h| !h.is_empty())
+            .ok_or("--id auto: cannot read the host name; give a number")?;
+        return Ok(actor_id_of_host(&host));
+    }
+    text.parse()
+        .map_err(|_| format!("`{text}` is neither a non-negative number nor `auto`"))
+}
+
+/// A stable id in 0..1 000 000 from a host name (FNV-1a): short enough for names and labels,
+/// wide enough that a few hundred actors rarely collide.
+fn actor_id_of_host(host: &str) -> u32 {
+    let hash = host.bytes().fold(0xcbf2_9ce4_8422_2325_u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    (hash % 1_000_000) as u32
 }
 
 /// Re-checks `config` after flags changed it.
@@ -73,7 +102,11 @@ pub fn learner(args: &LearnerArgs) -> Result<()> {
     let config = checked(config)?;
     let stop = stop_on_signal()?;
     let settings = LearnerSettings {
-        resume: args.resume,
+        resume: match (args.resume, args.resume_if_present) {
+            (true, _) => Resume::Required,
+            (false, true) => Resume::IfPresent,
+            (false, false) => Resume::Fresh,
+        },
         metrics_listen: args.metrics_listen,
     };
     let summary = run_learner(&config, &settings, &stop)?;
@@ -122,4 +155,22 @@ pub fn actor(args: &ActorArgs) -> Result<()> {
         s.versions.1
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actor_ids_are_numbers_or_derived_from_the_host_name() {
+        assert_eq!(parse_actor_id("7"), Ok(7));
+        assert!(parse_actor_id("-1").unwrap_err().contains("`-1`"));
+        let auto = parse_actor_id("auto").unwrap();
+        assert!(auto < 1_000_000);
+        assert_eq!(parse_actor_id("auto").unwrap(), auto, "stable on one host");
+        assert_ne!(
+            actor_id_of_host("3f2a9c1b7d0e"),
+            actor_id_of_host("8c41d2e9a6b5")
+        );
+    }
 }

@@ -1,6 +1,7 @@
 //! `fa-ddqn actor`: runs episodes (sim → perception → ε-greedy policy → Shovel-and-Grasp),
-//! pushes every transition with an initial priority (the replay's current maximum, as in
-//! Ape-X) to the replay server, and keeps its policy fresh by asking the learner for a newer
+//! pushes every transition with an initial priority (`train.initial_priority`: the replay's
+//! current maximum, or the TD error under the actor's own network as in Ape-X) to the
+//! replay server, and keeps its policy fresh by asking the learner for a newer
 //! weight version every `distributed.weight_poll_every` steps.
 //!
 //! The exploration schedule and the curriculum follow the cluster's step count (the
@@ -28,7 +29,7 @@ use super::metrics::{self, ActorMetrics};
 use super::remote::RemoteReplay;
 use super::weights::WeightsFetcher;
 use crate::config::RunConfig;
-use crate::experience::TransitionSink;
+use crate::experience::{InitialPriority, TransitionSink};
 use crate::train::geometry;
 
 /// Settings of one actor process.
@@ -93,7 +94,8 @@ pub fn run_actor(
         &config.reward,
         actor_seed(t.seed, settings.id),
         &name,
-    );
+    )
+    .estimate_values(t.initial_priority == InitialPriority::LocalTd);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -225,7 +227,9 @@ pub fn run_actor(
             began.elapsed().as_secs_f64()
         );
         let inserting = Instant::now();
-        let priority = replay.initial_priority()?;
+        let priority = t
+            .initial_priority
+            .of(&record, &config.learner, &mut replay)?;
         match &shm {
             Some(publisher) => publisher
                 .publish(&record.transition, priority, &name)
@@ -255,6 +259,7 @@ pub fn run_actor(
                 Ok(Some(weights)) => {
                     if let Some(net) = policy.network_mut() {
                         net.load_bytes(&weights.bytes, &origin)?;
+                        rollout.weights_changed();
                         if weights.id.incarnation != held.incarnation {
                             tracing::info!(actor = %name, version = weights.id.version, "a new learner process publishes; following it");
                         }

@@ -69,11 +69,24 @@ pub fn planned_updates(config: &RunConfig) -> u64 {
 
 const METRICS_HEADER: &str = "update,loss,mean_q,mean_target,priorities_updated,weight_version,inserts,replay_size,sample_ms,learn_ms,elapsed_s";
 
+/// Whether a learner continues from a checkpoint of its run directory.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Resume {
+    /// Start from fresh weights.
+    #[default]
+    Fresh,
+    /// Continue from the newest complete checkpoint; fail when there is none (`--resume`).
+    Required,
+    /// Continue from the newest complete checkpoint when there is one, else start fresh
+    /// (`--resume-if-present`: what a container restarted in place wants).
+    IfPresent,
+}
+
 /// Settings of the learner process.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LearnerSettings {
-    /// Continue from the run directory's newest learner checkpoint.
-    pub resume: bool,
+    /// Whether to continue from the run directory's newest learner checkpoint.
+    pub resume: Resume,
     /// Serve Prometheus metrics here.
     pub metrics_listen: Option<SocketAddr>,
 }
@@ -84,7 +97,6 @@ pub fn run_learner(
     settings: &LearnerSettings,
     stop: &AtomicBool,
 ) -> Result<LearnerSummary> {
-    let resume = settings.resume;
     let t = &config.train;
     let d = &config.distributed;
     let system = t.system;
@@ -93,17 +105,20 @@ pub fn run_learner(
         "system `{system}` has nothing to learn; evaluate it with `fa-ddqn eval --system {system}`"
     );
     let run_dir = &t.run_dir;
-    let resume_from = if resume {
-        Some(latest_checkpoint(run_dir)?.with_context(|| {
+    let resume_from = match settings.resume {
+        Resume::Fresh => None,
+        Resume::Required => Some(latest_checkpoint(run_dir)?.with_context(|| {
             format!(
                 "--resume: `{}` holds no complete checkpoint",
                 run_dir.join("checkpoints").display()
             )
-        })?)
-    } else {
-        None
+        })?),
+        Resume::IfPresent => latest_checkpoint(run_dir)?,
     };
+    let resume = resume_from.is_some();
     prepare_run_dir(config)?;
+    // The actors load the run's Siamese weights: make sure they are there before serving.
+    crate::siamese::load_or_train(config, run_dir)?;
     let device = t.device.device()?;
     let mut learner = build_learner(config, device)?;
     let mut version = 0;

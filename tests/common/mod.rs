@@ -1,5 +1,5 @@
 //! Helpers shared by the end-to-end tests of the `fa-ddqn` binary (`tests/cli.rs`,
-//! `tests/train.rs`, `tests/cluster.rs`).
+//! `tests/train.rs`, `tests/cluster.rs`, `tests/compose.rs`).
 
 // Each test binary uses a subset of these helpers.
 #![allow(dead_code)]
@@ -36,4 +36,39 @@ pub fn png_size(path: &Path) -> (u32, u32, png::ColorType) {
         .unwrap_or_else(|e| panic!("{} is not a PNG: {e}", path.display()));
     let info = reader.info();
     (info.width, info.height, info.color_type)
+}
+
+/// The body of `GET /metrics` at `addr`, which must answer.
+pub fn scrape(addr: &str) -> String {
+    try_scrape(addr).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The body of `GET /metrics` at `addr`, or why there is none (not listening yet, not 200).
+pub fn try_scrape(addr: &str) -> Result<String, String> {
+    use std::io::{Read, Write};
+    let mut stream =
+        std::net::TcpStream::connect(addr).map_err(|e| format!("cannot connect to {addr}: {e}"))?;
+    stream
+        .write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+        .and_then(|()| {
+            let mut text = String::new();
+            stream.read_to_string(&mut text).map(|_| text)
+        })
+        .map_err(|e| format!("{addr}: {e}"))
+        .and_then(|text| {
+            if text.starts_with("HTTP/1.1 200") {
+                Ok(text)
+            } else {
+                Err(format!("{addr} answered:\n{text}"))
+            }
+        })
+}
+
+/// The value of the sample `name{…}` in a Prometheus text.
+pub fn sample(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find(|l| l.starts_with(&format!("{name}{{")))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in\n{text}"))
 }

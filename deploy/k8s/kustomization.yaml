@@ -1,0 +1,19 @@
+# The training cluster on Kubernetes: `kubectl apply -k deploy/k8s` (or `kustomize build`).
+# Same image, flags and config as deploy/compose.yaml. Scale actors with
+# `kubectl -n fa-ddqn scale deployment/actor --replicas=N`; a GPU learner: deploy/k8s/gpu.
+apiVersion: kustomize.config.k8s.io/v1beta1
+kind: Kustomization
+namespace: fa-ddqn
+labels:
+  - pairs:
+      app.kubernetes.io/part-of: fa-ddqn
+resources:
+  - namespace.yaml
+  - ../config
+  - runs.yaml
+  - replay.yaml
+  - learner.yaml
+  - actor.yaml
+images:
+  - name: fa-ddqn
+    newTag: latest

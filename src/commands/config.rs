@@ -1,0 +1,17 @@
+//! `fa-ddqn config`: checks a config file and prints it resolved (every key, defaults filled
+//! in), as the run directory's `config.toml` would hold it.
+
+use anyhow::{Context, Result};
+use fa_ddqn::config::RunConfig;
+
+use crate::ConfigArgs;
+
+/// Runs the command.
+pub fn run(args: &ConfigArgs) -> Result<()> {
+    let config = RunConfig::load(args.config.as_deref())?;
+    print!(
+        "{}",
+        toml::to_string(&config).context("cannot serialise the config")?
+    );
+    Ok(())
+}
