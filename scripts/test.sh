@@ -13,7 +13,9 @@ cd "$root"
 source .deps/env.sh
 cargo test --workspace --locked "$@"
 echo "::: Python tests (tests/python) against target/debug/fa-ddqn"
-cargo build --locked --bin fa-ddqn --quiet
+# The binary the integration tests run (a no-op after a full `cargo test --workspace`; a
+# plain `cargo build` would unify features differently and rebuild most dependencies).
+cargo test --workspace --locked --no-run --quiet
 FA_DDQN_BIN="$root/target/debug/fa-ddqn" .deps/py/bin/python -m unittest discover -s tests/python -v
 
 docker_tests=${FA_DDQN_DOCKER_TESTS:-auto}

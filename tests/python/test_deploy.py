@@ -116,6 +116,41 @@ class DeployTest(unittest.TestCase):
                     source = entry.split("=", 1)[-1]
                     self.assertTrue((path.parent / source).is_file(), f"{path}: {source}")
 
+    def test_names_the_manifests_use_resolve(self):
+        """What kustomize would wire up: ConfigMaps, claims, Service selectors, the
+        StatefulSet's governing Service."""
+        generated = {
+            g["name"]
+            for g in yaml.safe_load((DEPLOY / "config" / "kustomization.yaml").read_text())[
+                "configMapGenerator"
+            ]
+        }
+        resources = k8s_resources()
+        claims = {d["metadata"]["name"] for d in resources if d["kind"] == "PersistentVolumeClaim"}
+        for role in ROLES:
+            spec = workload(role)["spec"]
+            with self.subTest(role=role):
+                self.assertEqual(spec["selector"]["matchLabels"], spec["template"]["metadata"]["labels"])
+                for volume in spec["template"]["spec"].get("volumes", []):
+                    if "configMap" in volume:
+                        self.assertIn(volume["configMap"]["name"], generated)
+                    if "persistentVolumeClaim" in volume:
+                        self.assertIn(volume["persistentVolumeClaim"]["claimName"], claims)
+        for service in (d for d in resources if d["kind"] == "Service"):
+            with self.subTest(service=service["metadata"]["name"]):
+                selector = service["spec"]["selector"]
+                matched = [
+                    role
+                    for role in ROLES
+                    if selector.items() <= workload(role)["spec"]["template"]["metadata"]["labels"].items()
+                ]
+                self.assertEqual(len(matched), 1, selector)
+                named_ports = {p["name"] for p in container(matched[0])["ports"]}
+                for port in service["spec"]["ports"]:
+                    self.assertIn(port["targetPort"], named_ports)
+        governing = by_kind("Service", workload("replay")["spec"]["serviceName"])
+        self.assertEqual(governing["spec"]["clusterIP"], "None")
+
     def test_compose_and_kubernetes_run_the_same_image_arguments(self):
         services = compose()["services"]
         for role in ROLES:
