@@ -21,6 +21,7 @@ spec:
       containers:
         - name: actor
           image: fa-ddqn
+          imagePullPolicy: IfNotPresent
           args:
             - actor
             - --id=auto

@@ -14,6 +14,9 @@ resources:
   - replay.yaml
   - learner.yaml
   - actor.yaml
+# The image of deploy/build-images.sh. Push it to your registry and name it here
+# (newName: registry.example.com/fa-ddqn), or load it into a local cluster (kind load,
+# minikube image load): the pods pull only when the node lacks it (IfNotPresent).
 images:
   - name: fa-ddqn
     newTag: latest

@@ -41,6 +41,7 @@ spec:
       containers:
         - name: learner
           image: fa-ddqn
+          imagePullPolicy: IfNotPresent
           args:
             - learner
             - --resume-if-present

@@ -54,6 +54,7 @@ spec:
       containers:
         - name: replay
           image: fa-ddqn
+          imagePullPolicy: IfNotPresent
           args:
             - replay
             - serve
