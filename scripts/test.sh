@@ -23,7 +23,9 @@ if [ $# -gt 0 ] || [ "$docker_tests" = 0 ]; then
   echo "::: docker compose cluster test skipped (arguments given or FA_DDQN_DOCKER_TESTS=0)"
 elif docker info >/dev/null 2>&1; then
   echo "::: docker compose cluster (tests/compose.rs, --ignored: needs Docker)"
-  cargo test --workspace --locked --test compose -- --ignored --test-threads=1
+  # The whole workspace with a name filter, not `--test compose`: the same feature set as
+  # above, so nothing is rebuilt.
+  cargo test --workspace --locked -- --ignored --test-threads=1 compose_cluster
 elif [ "$docker_tests" = 1 ]; then
   echo "error: FA_DDQN_DOCKER_TESTS=1 but no Docker Engine answers (docker info)" >&2
   exit 1
