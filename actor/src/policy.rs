@@ -162,18 +162,12 @@ impl Policy {
                 &computed
             }
         };
-        let grid_valid = grid_mask(&valid, side, cell, rotations, grid);
-        let Some((rotation, best_cell)) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0] else {
+        let Some((rotation, best_cell, q)) = best_valid_cell(&valid, side, net, maps) else {
             return Err(ActorError::config(
                 "policy",
                 "no valid cell although pixels are valid",
             ));
         };
-        let q = maps.double_value(&[
-            rotation as i64,
-            (best_cell / grid) as i64,
-            (best_cell % grid) as i64,
-        ]) as f32;
         let rotation_valid = &valid[rotation * pixels..(rotation + 1) * pixels];
         let pixel = pixel_in_cell(best_cell, grid, cell, side, rotation_valid);
         Ok(Choice {
@@ -200,18 +194,9 @@ impl Policy {
     /// action.
     pub fn best_value(&self, perceived: &Perceived, maps: &Tensor) -> Option<f32> {
         let net = self.network()?;
+        let valid = self.valid_pixels(perceived, net.rotations());
         let side = perceived.stored.width as usize;
-        let rotations = net.rotations();
-        let cell = net.config().qmap_downsample;
-        let grid = net.qmap_side();
-        let valid = self.valid_pixels(perceived, rotations);
-        let grid_valid = grid_mask(&valid, side, cell, rotations, grid);
-        let (rotation, best_cell) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0]?;
-        Some(maps.double_value(&[
-            rotation as i64,
-            (best_cell / grid) as i64,
-            (best_cell % grid) as i64,
-        ]) as f32)
+        best_valid_cell(&valid, side, net, maps).map(|(_, _, value)| value)
     }
 
     /// Valid pixels per rotation, `valid[r · pixels + p]`.
@@ -229,15 +214,25 @@ impl Policy {
     }
 }
 
-/// Valid pixels (`valid[r · side² + p]`) as a `[1, R, grid, grid]` mask of Q-map cells.
-fn grid_mask(valid: &[bool], side: usize, cell: usize, rotations: usize, grid: usize) -> Tensor {
-    let grid_valid: Vec<u8> = masks_to_grid(valid, side, cell)
+/// The best Q-map cell of `maps` (`[R, A, A]` of `net`) among those holding a valid pixel
+/// (`valid[r · side² + p]`): its rotation, flat cell index and value.
+fn best_valid_cell(
+    valid: &[bool],
+    side: usize,
+    net: &QNetwork,
+    maps: &Tensor,
+) -> Option<(usize, usize, f32)> {
+    let (rotations, grid) = (net.rotations() as i64, net.qmap_side());
+    let grid_valid: Vec<u8> = masks_to_grid(valid, side, net.config().qmap_downsample)
         .into_iter()
         .map(u8::from)
         .collect();
-    Tensor::from_slice(&grid_valid)
-        .reshape([1, rotations as i64, grid as i64, grid as i64])
-        .to_kind(Kind::Bool)
+    let grid_valid = Tensor::from_slice(&grid_valid)
+        .reshape([1, rotations, grid as i64, grid as i64])
+        .to_kind(Kind::Bool);
+    let (rotation, cell) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0]?;
+    let value = maps.double_value(&[rotation as i64, (cell / grid) as i64, (cell % grid) as i64]);
+    Some((rotation, cell, value as f32))
 }
 
 fn grid_action(pixel: usize, side: usize, rotation: usize) -> GridAction {
