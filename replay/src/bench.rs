@@ -1,6 +1,8 @@
 //! Throughput figures of the replay paths, measured side by side in one run: sum-tree
-//! sample+update, gRPC insert and sample on loopback, iceoryx2 insert, and a plain memcpy of
-//! the same bytes as the limit (`fa-ddqn replay bench`).
+//! sample+update, gRPC insert and sample on loopback, iceoryx2 insert, and memcpy of the
+//! same bytes as the limit (`fa-ddqn replay bench`). Inserts are timed into a full table
+//! (each one evicts the oldest item), the state a replay server spends its life in; the
+//! limit they are compared with copies into a full FIFO ring of the same size.
 
 use std::fmt;
 use std::sync::Arc;
@@ -35,7 +37,7 @@ pub struct BenchSettings {
 impl Default for BenchSettings {
     fn default() -> Self {
         Self {
-            transitions: 400,
+            transitions: 1000,
             tree_ops: 2_000_000,
             side: 224,
             batch: 8,
@@ -59,7 +61,7 @@ pub struct Figure {
 pub struct BenchReport {
     /// Bytes of one transition's payloads.
     pub transition_bytes: usize,
-    /// The figures, memcpy last.
+    /// The figures, the memcpy baseline last.
     pub figures: Vec<Figure>,
 }
 
@@ -68,7 +70,7 @@ impl fmt::Display for BenchReport {
         let memcpy = self
             .figures
             .iter()
-            .find(|x| x.name == MEMCPY)
+            .find(|x| x.name == MEMCPY_RING)
             .and_then(|x| x.mb_per_s);
         writeln!(f, "transition payload: {} bytes", self.transition_bytes)?;
         writeln!(
@@ -81,7 +83,7 @@ impl fmt::Display for BenchReport {
                 .mb_per_s
                 .map_or_else(|| "-".to_owned(), |m| format!("{m:.0}"));
             let ratio = match (x.mb_per_s, memcpy) {
-                (Some(m), Some(c)) if x.name != MEMCPY => format!("{:.1} %", 100.0 * m / c),
+                (Some(m), Some(c)) if x.name != MEMCPY_RING => format!("{:.1} %", 100.0 * m / c),
                 _ => "-".to_owned(),
             };
             writeln!(
@@ -94,7 +96,9 @@ impl fmt::Display for BenchReport {
     }
 }
 
-const MEMCPY: &str = "memcpy into fresh buffers";
+/// The baseline the other byte rates are compared with.
+const MEMCPY_RING: &str = "memcpy into a full FIFO ring";
+const MEMCPY_REUSED: &str = "memcpy into one reused buffer";
 
 fn transition(side: u32, seed: u32) -> Transition {
     let n = (side * side) as usize;
@@ -125,10 +129,17 @@ fn payload_bytes(t: &Transition) -> usize {
     t.state.payload_bytes() + t.next_state.payload_bytes()
 }
 
+/// Items the benchmark tables hold.
+const TABLE_CAPACITY: usize = 256;
+/// Inserts before the timed ones: the table fills, then every item is replaced once, so the
+/// timed inserts each evict one and the allocator hands back memory that evictions freed —
+/// the state a long-running replay server is in.
+const WARM_UP_INSERTS: usize = 2 * TABLE_CAPACITY;
+
 fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
     TableConfig {
         name: name.to_owned(),
-        capacity: 256,
+        capacity: TABLE_CAPACITY,
         shape: TransitionShape {
             height: settings.side,
             width: settings.side,
@@ -168,30 +179,67 @@ fn bench_sum_tree(ops: usize) -> Figure {
     figure("sum tree sample + update", ops, None, started.elapsed())
 }
 
-/// Copies the payloads into fresh buffers, as a copying receive path must: the bound for
-/// any transport that hands the table its own copy of the bytes.
-fn bench_memcpy(t: &Transition, count: usize) -> Figure {
-    let sections = [&t.state, &t.next_state]
-        .into_iter()
-        .flat_map(|o| {
-            [
-                &o.rgb,
-                &o.depth_f16,
-                &o.similarity,
-                &o.fixture,
-                &o.occupancy,
-            ]
-        })
-        .collect::<Vec<_>>();
+/// An observation's payload sections in wire order.
+fn sections(t: &Transition) -> [&[u8]; 10] {
+    let [a, b] = [&t.state, &t.next_state];
+    [
+        &a.rgb,
+        &a.depth_f16,
+        &a.similarity,
+        &a.fixture,
+        &a.occupancy,
+        &b.rgb,
+        &b.depth_f16,
+        &b.similarity,
+        &b.fixture,
+        &b.occupancy,
+    ]
+}
+
+/// Copies one transition's payloads into one new buffer, as a copying receive path must.
+fn copy_transition(t: &Transition) -> Vec<u8> {
+    let mut copy = Vec::with_capacity(payload_bytes(t));
+    for section in sections(t) {
+        copy.extend_from_slice(section);
+    }
+    copy
+}
+
+/// Copies the payloads into a buffer that is dropped at once, so the allocator hands the
+/// same, cache-warm memory back every time: the bound of copying alone.
+fn bench_memcpy_reused(t: &Transition, count: usize) -> Figure {
     let started = Instant::now();
     for _ in 0..count {
-        let copies: Vec<bytes::Bytes> = sections
-            .iter()
-            .map(|s| bytes::Bytes::copy_from_slice(s))
-            .collect();
-        std::hint::black_box(copies);
+        std::hint::black_box(copy_transition(t));
     }
-    figure(MEMCPY, count, Some(payload_bytes(t)), started.elapsed())
+    figure(
+        MEMCPY_REUSED,
+        count,
+        Some(payload_bytes(t)),
+        started.elapsed(),
+    )
+}
+
+/// Copies the payloads into new buffers kept in a full FIFO ring of [`TABLE_CAPACITY`]
+/// transitions, each copy evicting the oldest, after the same warm-up as the tables: the
+/// memory pattern of a full table, and so the bound for any transport that stores its own
+/// copy.
+fn bench_memcpy_ring(t: &Transition, count: usize) -> Figure {
+    let mut ring = std::collections::VecDeque::with_capacity(TABLE_CAPACITY);
+    for _ in 0..WARM_UP_INSERTS {
+        if ring.len() == TABLE_CAPACITY {
+            ring.pop_front();
+        }
+        ring.push_back(copy_transition(t));
+    }
+    let started = Instant::now();
+    for _ in 0..count {
+        ring.pop_front();
+        ring.push_back(copy_transition(t));
+    }
+    let elapsed = started.elapsed();
+    std::hint::black_box(&ring);
+    figure(MEMCPY_RING, count, Some(payload_bytes(t)), elapsed)
 }
 
 async fn bench_grpc(
@@ -226,24 +274,18 @@ async fn bench_grpc(
             .max_decoding_message_size(256 << 20)
             .max_encoding_message_size(256 << 20);
         let wire = t.to_proto();
-        let requests: Vec<pb::InsertRequest> = (0..settings.transitions)
-            .map(|_| pb::InsertRequest {
-                table: String::new(),
-                transition: Some(wire.clone()),
-                priority: 1.0,
-            })
-            .collect();
+        let requests = |count: usize| -> Vec<pb::InsertRequest> {
+            (0..count)
+                .map(|_| pb::InsertRequest {
+                    table: String::new(),
+                    transition: Some(wire.clone()),
+                    priority: 1.0,
+                })
+                .collect()
+        };
+        insert_stream(&mut client, requests(WARM_UP_INSERTS)).await?;
         let started = Instant::now();
-        let mut acks = client
-            .insert(tokio_stream::iter(requests))
-            .await
-            .map_err(status)?
-            .into_inner();
-        let mut acked = 0;
-        while let Some(ack) = acks.next().await {
-            ack.map_err(status)?;
-            acked += 1;
-        }
+        let acked = insert_stream(&mut client, requests(settings.transitions)).await?;
         let insert = figure(
             "gRPC insert (stream, loopback)",
             acked,
@@ -283,6 +325,24 @@ async fn bench_grpc(
     result
 }
 
+/// Sends `requests` over one Insert stream; the number of acks.
+async fn insert_stream(
+    client: &mut ReplayClient<tonic::transport::Channel>,
+    requests: Vec<pb::InsertRequest>,
+) -> Result<usize, ServeError> {
+    let mut acks = client
+        .insert(tokio_stream::iter(requests))
+        .await
+        .map_err(status)?
+        .into_inner();
+    let mut acked = 0;
+    while let Some(ack) = acks.next().await {
+        ack.map_err(status)?;
+        acked += 1;
+    }
+    Ok(acked)
+}
+
 fn status(s: tonic::Status) -> ServeError {
     ServeError::Bench(s.to_string())
 }
@@ -296,11 +356,10 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
     let count = settings.transitions;
     let bytes = payload_bytes(t);
     let (side, t) = (settings.side, t.clone());
-    let started = Instant::now();
     let (done, wait_done) = std::sync::mpsc::channel::<()>();
     let publisher = std::thread::spawn(move || -> Result<(), crate::shm::ShmError> {
         let publisher = ShmPublisher::new(&name, side, side, Duration::from_secs(10))?;
-        for _ in 0..count {
+        for _ in 0..WARM_UP_INSERTS + count {
             publisher.publish(&t, 1.0, "bench")?;
         }
         let _ = wait_done.recv();
@@ -308,12 +367,21 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
     });
     // The publisher only finishes early on an error; otherwise it waits for `done`.
     let deadline = Instant::now() + Duration::from_secs(120);
-    while table.info().inserts < count as u64
-        && Instant::now() < deadline
-        && !publisher.is_finished()
-    {
-        std::thread::sleep(Duration::from_micros(200));
-    }
+    // The ingest thread's own counter: reading the table's would take its lock.
+    let inserted = || {
+        ingest
+            .stats()
+            .inserted
+            .load(std::sync::atomic::Ordering::Relaxed)
+    };
+    let wait_for = |inserts: usize| {
+        while inserted() < inserts as u64 && Instant::now() < deadline && !publisher.is_finished() {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    };
+    wait_for(WARM_UP_INSERTS);
+    let (started, warmed_up) = (Instant::now(), inserted() as usize);
+    wait_for(WARM_UP_INSERTS + count);
     let elapsed = started.elapsed();
     let _ = done.send(());
     match publisher.join() {
@@ -321,7 +389,7 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
         Err(_) => return Err(ServeError::Bench("the publisher thread panicked".into())),
     }
     ingest.stop()?;
-    let inserted = table.info().inserts as usize;
+    let inserted = table.info().inserts as usize - warmed_up;
     Ok(figure(
         "iceoryx2 insert (same host)",
         inserted,
@@ -331,7 +399,7 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
 }
 
 /// Runs every measurement once, in this order: sum tree, gRPC insert and sample, iceoryx2
-/// insert, memcpy.
+/// insert, memcpy into a reused buffer, memcpy into a full ring.
 pub async fn run(settings: &BenchSettings) -> Result<BenchReport, ServeError> {
     let t = transition(settings.side, 0);
     let tree = bench_sum_tree(settings.tree_ops);
@@ -342,9 +410,10 @@ pub async fn run(settings: &BenchSettings) -> Result<BenchReport, ServeError> {
             .await
             .map_err(|e| ServeError::Bench(e.to_string()))??
     };
-    let memcpy = bench_memcpy(&t, settings.transitions.max(1000));
+    let ring = bench_memcpy_ring(&t, settings.transitions);
+    let reused = bench_memcpy_reused(&t, settings.transitions);
     Ok(BenchReport {
         transition_bytes: payload_bytes(&t),
-        figures: vec![tree, grpc_insert, grpc_sample, shm, memcpy],
+        figures: vec![tree, grpc_insert, grpc_sample, shm, reused, ring],
     })
 }

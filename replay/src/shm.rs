@@ -31,6 +31,10 @@ const SUBSCRIBER_BUFFER: usize = 16;
 const RESEND_WAIT: Duration = Duration::from_micros(200);
 /// How often the ingest thread checks for shutdown while idle.
 const IDLE_WAIT: Duration = Duration::from_micros(50);
+/// Empty polls that only yield the core before the ingest thread sleeps: a publisher that
+/// is copying its next transition is usually back within them, and a sleep would add its
+/// wake-up latency to every transition.
+const SPIN_POLLS: u32 = 64;
 
 /// The fixed-size header of one shared-memory transition.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
@@ -224,8 +228,9 @@ impl ShmPublisher {
     }
 }
 
-/// Decodes one received sample into a wire transition (copying out of shared memory), so
-/// that [`Transition::from_proto`] applies the same validation as for gRPC.
+/// Decodes one received sample into a wire transition (copying out of shared memory once,
+/// into one buffer whose sections the observations share), so that
+/// [`Transition::from_proto`] applies the same validation as for gRPC.
 fn decode(header: &ShmHeader, payload: &[u8]) -> Result<(pb::Transition, f64), InvalidField> {
     if header.format_version != SHM_FORMAT_VERSION {
         return Err(InvalidField::new(
@@ -249,9 +254,11 @@ fn decode(header: &ShmHeader, payload: &[u8]) -> Result<(pb::Transition, f64), I
         ));
     }
     let n = header.height as usize * header.width as usize;
+    // One copy into one buffer; the sections are views of it.
+    let buffer = Bytes::copy_from_slice(payload);
     let mut at = 0;
     let mut take = |len: usize| {
-        let bytes = Bytes::copy_from_slice(&payload[at..at + len]);
+        let bytes = buffer.slice(at..at + len);
         at += len;
         bytes
     };
@@ -398,11 +405,20 @@ fn ingest_loop(
         }
     };
     info!(service = %service_name(table.name()), "shared-memory ingest ready");
+    let mut empty_polls = 0u32;
     while !stop.load(Ordering::Relaxed) {
         let sample = match subscriber.receive() {
-            Ok(Some(sample)) => sample,
+            Ok(Some(sample)) => {
+                empty_polls = 0;
+                sample
+            }
             Ok(None) => {
-                std::thread::sleep(IDLE_WAIT);
+                empty_polls = empty_polls.saturating_add(1);
+                if empty_polls <= SPIN_POLLS {
+                    std::thread::yield_now();
+                } else {
+                    std::thread::sleep(IDLE_WAIT);
+                }
                 continue;
             }
             Err(e) => return Err(iceoryx("receive")(&e)),

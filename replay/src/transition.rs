@@ -204,10 +204,7 @@ impl Observation {
                 ));
             }
         }
-        // An f16 is NaN or infinite exactly when its five exponent bits are all set; testing
-        // the bits directly keeps this scan vectorisable.
-        let non_finite = |b: &[u8]| u16::from_le_bytes([b[0], b[1]]) & 0x7C00 == 0x7C00;
-        if let Some(i) = o.depth_f16.chunks_exact(2).position(non_finite) {
+        if let Some(i) = first_non_finite_f16(&o.depth_f16) {
             return Err(InvalidField::new(
                 format!("{field}.depth_f16"),
                 format!("pixel {i} is not finite"),
@@ -235,6 +232,42 @@ impl Observation {
             occupancy: self.occupancy.clone(),
         }
     }
+}
+
+/// The index of the first NaN or infinite value among little-endian f16s, if any.
+///
+/// An f16 is NaN or infinite exactly when its five exponent bits are all set. The scan reads
+/// four values per 64-bit word and tests blocks of words without an early exit (which the
+/// compiler vectorises); only a block that holds one is searched value by value.
+fn first_non_finite_f16(bytes: &[u8]) -> Option<usize> {
+    const BLOCK_BYTES: usize = 128;
+    const EXPONENTS: u64 = 0x7C00_7C00_7C00_7C00;
+    const LANE_LOW: u64 = 0x0001_0001_0001_0001;
+    const LANE_HIGH: u64 = 0x8000_8000_8000_8000;
+    // Zero lanes of `rest` are values with every exponent bit set; `rest` never has a
+    // lane's top bit set, so the classic has-a-zero-lane test is exact.
+    let word_has_one = |word: &[u8]| {
+        let mut lanes = [0u8; 8];
+        lanes.copy_from_slice(word);
+        let rest = (u64::from_le_bytes(lanes) & EXPONENTS) ^ EXPONENTS;
+        rest.wrapping_sub(LANE_LOW) & !rest & LANE_HIGH != 0
+    };
+    let non_finite = |v: &[u8]| u16::from_le_bytes([v[0], v[1]]) & 0x7C00 == 0x7C00;
+    let block_has_one = |block: &[u8]| {
+        let words = block.chunks_exact(8);
+        let tail = words.remainder();
+        words.fold(false, |any, w| any | word_has_one(w)) || tail.chunks_exact(2).any(non_finite)
+    };
+    bytes
+        .chunks(BLOCK_BYTES)
+        .enumerate()
+        .find(|(_, block)| block_has_one(block))
+        .and_then(|(b, block)| {
+            block
+                .chunks_exact(2)
+                .position(non_finite)
+                .map(|i| b * BLOCK_BYTES / 2 + i)
+        })
 }
 
 impl Transition {
@@ -406,5 +439,29 @@ mod tests {
                 .field,
             "transition"
         );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_first_non_finite_depth_is_found_wherever_it_lies(
+            bits in proptest::collection::vec(proptest::prelude::any::<u16>(), 0..400),
+            bad in proptest::collection::vec((0usize..400, 0usize..3), 0..4),
+        ) {
+            // Any finite value (negative, subnormal, the largest) first: clear an exponent
+            // bit of the non-finite ones.
+            let mut values: Vec<half::f16> = bits
+                .iter()
+                .map(|&b| half::f16::from_bits(if b & 0x7C00 == 0x7C00 { b & !0x0400 } else { b }))
+                .collect();
+            let len = values.len();
+            for (i, kind) in bad {
+                if i < len {
+                    values[i] = [half::f16::NAN, half::f16::INFINITY, half::f16::NEG_INFINITY][kind];
+                }
+            }
+            let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+            let expected = values.iter().position(|v| !v.is_finite());
+            proptest::prop_assert_eq!(first_non_finite_f16(&bytes), expected);
+        }
     }
 }

@@ -29,7 +29,7 @@ pub enum ReplayCommand {
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// Transitions per insert measurement.
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 1000)]
     transitions: usize,
     /// Heightmap side of the transitions.
     #[arg(long, default_value_t = 224)]
