@@ -183,20 +183,29 @@ fn write_matrix_png(matrix: &[Vec<f64>], path: &Path) -> Result<()> {
 
 /// The Siamese model of a run: `[siamese].weights` when set, else the run directory's
 /// `siamese.safetensors`, trained there first when missing.
+///
+/// Processes of one run that start together (a learner and its actors) take turns through
+/// an advisory lock on `siamese.safetensors.lock`: the first trains and writes the weights,
+/// the others wait for it and then load the same file. The operating system drops the lock
+/// of a process that dies, so a crashed trainer never blocks the others.
 pub fn load_or_train(config: &RunConfig, run_dir: &Path) -> Result<TargetSimilarity> {
     let path = match &config.siamese.weights {
         Some(path) => path.clone(),
         None => {
             let path = run_dir.join(WEIGHTS_FILE);
             if !path.exists() {
-                tracing::info!(path = %path.display(), "no Siamese weights yet: training them (fa-ddqn train-siamese)");
-                let (model, report) = train_siamese(config, run_dir)?;
-                tracing::info!(
-                    same_class = report.same_class_mean(),
-                    cross_class = report.cross_class_mean(),
-                    "Siamese net trained"
-                );
-                return Ok(model);
+                let _turn = lock_run_file(run_dir, &format!("{WEIGHTS_FILE}.lock"))?;
+                // Another process may have trained them while this one waited.
+                if !path.exists() {
+                    tracing::info!(path = %path.display(), "no Siamese weights yet: training them (fa-ddqn train-siamese)");
+                    let (model, report) = train_siamese(config, run_dir)?;
+                    tracing::info!(
+                        same_class = report.same_class_mean(),
+                        cross_class = report.cross_class_mean(),
+                        "Siamese net trained"
+                    );
+                    return Ok(model);
+                }
             }
             path
         }
@@ -204,9 +213,49 @@ pub fn load_or_train(config: &RunConfig, run_dir: &Path) -> Result<TargetSimilar
     load_siamese(config, &path)
 }
 
+/// Waits for and takes an exclusive advisory lock on `run_dir/name` (created if missing);
+/// the lock is released when the returned file is dropped.
+fn lock_run_file(run_dir: &Path, name: &str) -> Result<std::fs::File> {
+    std::fs::create_dir_all(run_dir)
+        .with_context(|| format!("cannot create `{}`", run_dir.display()))?;
+    let path = run_dir.join(name);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("cannot open `{}`", path.display()))?;
+    file.lock()
+        .with_context(|| format!("cannot lock `{}`", path.display()))?;
+    Ok(file)
+}
+
 /// Loads Siamese weights from `path` into a net built from `config`'s `[siamese.net]`.
 pub fn load_siamese(config: &RunConfig, path: &Path) -> Result<TargetSimilarity> {
     let side = crop_side(&config.perception);
     TargetSimilarity::load(path, &config.siamese.net, side, Device::Cpu)
         .with_context(|| format!("cannot load the Siamese weights `{}`", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_process_at_a_time_holds_the_run_files_lock() {
+        let dir = tempfile::tempdir().unwrap();
+        let run_dir = dir.path().join("run");
+        let held = lock_run_file(&run_dir, "weights.lock").unwrap();
+        // A second open file description of the same file, as another process would have.
+        let other = std::fs::OpenOptions::new()
+            .write(true)
+            .open(run_dir.join("weights.lock"))
+            .unwrap();
+        assert!(
+            matches!(other.try_lock(), Err(std::fs::TryLockError::WouldBlock)),
+            "the lock must exclude a second holder"
+        );
+        drop(held);
+        other.try_lock().expect("free once the first holder is gone");
+    }
 }
