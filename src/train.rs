@@ -624,7 +624,7 @@ pub(crate) fn write_checkpoint(
     }
     fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
     prune(&root, keep)?;
-    tracing::info!(checkpoint = %done.display(), iteration, "checkpoint written");
+    tracing::info!(checkpoint = %done.display(), "checkpoint written");
     Ok(done)
 }
 

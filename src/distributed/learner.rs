@@ -249,6 +249,10 @@ pub fn run_learner(
         if updates.is_multiple_of(d.publish_every) {
             version += 1;
             publish(&learner, version)?;
+            // A learner that keeps up never runs out of allowance: look at the replay here
+            // too, so that the gauge and the metrics rows follow its size.
+            info = replay.info()?;
+            stats.replay_items.set(info.size as f64);
         }
         writeln!(
             metrics,
