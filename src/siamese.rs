@@ -256,6 +256,8 @@ mod tests {
             "the lock must exclude a second holder"
         );
         drop(held);
-        other.try_lock().expect("free once the first holder is gone");
+        other
+            .try_lock()
+            .expect("free once the first holder is gone");
     }
 }

@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio_stream::StreamExt;
 
-use crate::shm::{ShmIngest, ShmPublisher};
+use crate::shm::{ShmIngest, ShmPublisher, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 use crate::sum_tree::SumTree;
 use crate::table::{Table, TableConfig};
@@ -352,13 +352,14 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
     let table = Arc::new(
         Table::new(table_config(&name, settings)).map_err(|e| ServeError::Bench(e.to_string()))?,
     );
-    let ingest = ShmIngest::start(Arc::clone(&table), Duration::from_secs(10))?;
+    let service = service_name(0, &name);
+    let ingest = ShmIngest::start(Arc::clone(&table), &service, Duration::from_secs(10))?;
     let count = settings.transitions;
     let bytes = payload_bytes(t);
     let (side, t) = (settings.side, t.clone());
     let (done, wait_done) = std::sync::mpsc::channel::<()>();
     let publisher = std::thread::spawn(move || -> Result<(), crate::shm::ShmError> {
-        let publisher = ShmPublisher::new(&name, side, side, Duration::from_secs(10))?;
+        let publisher = ShmPublisher::new(&service, side, side, Duration::from_secs(10))?;
         for _ in 0..WARM_UP_INSERTS + count {
             publisher.publish(&t, 1.0, "bench")?;
         }

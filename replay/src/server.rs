@@ -16,7 +16,7 @@ use tracing::{error, info};
 
 use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
-use crate::shm::ShmIngest;
+use crate::shm::{ShmIngest, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 
 /// HTTP/2 flow-control windows sized for transitions of about 0.7 MB.
@@ -38,6 +38,9 @@ pub enum ServeError {
     /// The transport failed.
     #[error("gRPC transport: {0}")]
     Transport(#[from] tonic::transport::Error),
+    /// The listening socket's address could not be read.
+    #[error("listening socket: {0}")]
+    Listener(#[from] std::io::Error),
 }
 
 /// A replay server ready to run: tables, settings and where checkpoints go.
@@ -101,9 +104,10 @@ impl ReplayServerHandle {
 
         let ingests = if config.shm_ingest {
             let timeout = Duration::from_millis(config.insert_timeout_ms);
+            let port = listener.local_addr()?.port();
             store
                 .tables()
-                .map(|t| ShmIngest::start(Arc::clone(t), timeout))
+                .map(|t| ShmIngest::start(Arc::clone(t), &service_name(port, t.name()), timeout))
                 .collect::<Result<Vec<_>, _>>()?
         } else {
             Vec::new()

@@ -100,9 +100,11 @@ fn iceoryx(operation: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> ShmE
     }
 }
 
-/// The iceoryx2 service name of a table's ingest.
-pub fn service_name(table: &str) -> String {
-    format!("fa-ddqn/replay/{table}")
+/// The iceoryx2 service name of `table`'s ingest at the replay server whose gRPC port is
+/// `port`: replay servers on one host listen on different ports, so two runs' transitions
+/// never mix.
+pub fn service_name(port: u16, table: &str) -> String {
+    format!("fa-ddqn/replay/{port}/{table}")
 }
 
 fn payload_len(height: u32, width: u32) -> usize {
@@ -113,9 +115,8 @@ fn payload_len(height: u32, width: u32) -> usize {
 type Port =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ShmHeader>;
 
-fn open_service(node: &Node<ipc::Service>, table: &str) -> Result<Port, ShmError> {
-    let name: ServiceName = service_name(table)
-        .as_str()
+fn open_service(node: &Node<ipc::Service>, service: &str) -> Result<Port, ShmError> {
+    let name: ServiceName = service
         .try_into()
         .map_err(|e| iceoryx("service name")(&e))?;
     node.service_builder(&name)
@@ -147,11 +148,17 @@ pub struct ShmPublisher {
 }
 
 impl ShmPublisher {
-    /// A publisher for `table`, sized for `height × width` observations; a transition that
-    /// no receiver takes within `timeout` is reported as not delivered.
-    pub fn new(table: &str, height: u32, width: u32, timeout: Duration) -> Result<Self, ShmError> {
+    /// A publisher on `service` (see [`service_name`]), sized for `height × width`
+    /// observations; a transition that no receiver takes within `timeout` is reported as
+    /// not delivered.
+    pub fn new(
+        service: &str,
+        height: u32,
+        width: u32,
+        timeout: Duration,
+    ) -> Result<Self, ShmError> {
         let node = node()?;
-        let service = open_service(&node, table)?;
+        let service = open_service(&node, service)?;
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(payload_len(height, width))
@@ -313,9 +320,15 @@ pub struct ShmIngest {
 }
 
 impl ShmIngest {
-    /// Starts receiving into `table`; inserts wait up to `insert_timeout` for the rate
-    /// limiter (while they wait, publishers feel the backpressure).
-    pub fn start(table: Arc<Table>, insert_timeout: Duration) -> Result<Self, ShmError> {
+    /// Starts receiving `service` (see [`service_name`]) into `table`; inserts wait up to
+    /// `insert_timeout` for the rate limiter (while they wait, publishers feel the
+    /// backpressure).
+    pub fn start(
+        table: Arc<Table>,
+        service: &str,
+        insert_timeout: Duration,
+    ) -> Result<Self, ShmError> {
+        let service = service.to_owned();
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(IngestStats::default());
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
@@ -323,7 +336,9 @@ impl ShmIngest {
             let (stop, stats) = (Arc::clone(&stop), Arc::clone(&stats));
             std::thread::Builder::new()
                 .name(format!("shm-ingest-{}", table.name()))
-                .spawn(move || ingest_loop(&table, insert_timeout, &stop, &stats, &ready_tx))
+                .spawn(move || {
+                    ingest_loop(&table, &service, insert_timeout, &stop, &stats, &ready_tx)
+                })
                 .map_err(|e| ShmError::Iceoryx {
                     operation: "spawn ingest thread",
                     message: e.to_string(),
@@ -376,6 +391,7 @@ impl Drop for ShmIngest {
 
 fn ingest_loop(
     table: &Table,
+    service_name: &str,
     insert_timeout: Duration,
     stop: &AtomicBool,
     stats: &IngestStats,
@@ -383,7 +399,7 @@ fn ingest_loop(
 ) -> Result<(), ShmError> {
     let setup = || -> Result<_, ShmError> {
         let node = node()?;
-        let service = open_service(&node, table.name())?;
+        let service = open_service(&node, service_name)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(SUBSCRIBER_BUFFER)
@@ -404,7 +420,7 @@ fn ingest_loop(
             return Err(e);
         }
     };
-    info!(service = %service_name(table.name()), "shared-memory ingest ready");
+    info!(service = service_name, "shared-memory ingest ready");
     let mut empty_polls = 0u32;
     while !stop.load(Ordering::Relaxed) {
         let sample = match subscriber.receive() {

@@ -23,7 +23,7 @@ pub struct ReplayConfig {
     /// Complete checkpoints kept; older ones are deleted after a new one is written.
     pub keep_checkpoints: usize,
     /// Also receive transitions from same-host actors over iceoryx2 shared memory (one
-    /// service per table, `fa-ddqn/replay/<table>`).
+    /// service per table, `fa-ddqn/replay/<grpc port>/<table>`).
     pub shm_ingest: bool,
 }
 

@@ -627,11 +627,16 @@ async fn a_server_with_shm_ingest_receives_same_host_transitions() {
     cfg.shm_ingest = true;
     let server = TestServer::start(cfg, None, false).await;
     let mut client = server.client().await;
+    let port = server.addr.port();
     let (done, wait_done) = std::sync::mpsc::channel::<()>();
     let publisher = std::thread::spawn(move || {
-        let publisher =
-            fa_ddqn_replay::shm::ShmPublisher::new(&name, 8, 6, std::time::Duration::from_secs(10))
-                .unwrap();
+        let publisher = fa_ddqn_replay::shm::ShmPublisher::new(
+            &fa_ddqn_replay::shm::service_name(port, &name),
+            8,
+            6,
+            std::time::Duration::from_secs(10),
+        )
+        .unwrap();
         for i in 0..5 {
             publisher
                 .publish(&common::transition(i), 2.0, "shm")

@@ -9,7 +9,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use common::{table_config, transition};
-use fa_ddqn_replay::shm::{ShmIngest, ShmPublisher};
+use fa_ddqn_replay::shm::{ShmIngest, ShmPublisher, service_name};
 use fa_ddqn_replay::{GridAction, ItemOrder, Observation, Table, TableConfig, Transition};
 
 /// A table whose name (and so iceoryx2 service) no other test or process uses.
@@ -35,11 +35,11 @@ fn wait_for(what: &str, done: impl Fn() -> bool) {
 #[test]
 fn transitions_published_in_shared_memory_arrive_intact() {
     let table = unique_table("intact");
-    let ingest = ShmIngest::start(Arc::clone(&table), Duration::from_secs(5)).unwrap();
-    let name = table.name().to_owned();
+    let service = service_name(1, table.name());
+    let ingest = ShmIngest::start(Arc::clone(&table), &service, Duration::from_secs(5)).unwrap();
     let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
     let publisher = std::thread::spawn(move || {
-        let publisher = ShmPublisher::new(&name, 8, 6, Duration::from_secs(10)).unwrap();
+        let publisher = ShmPublisher::new(&service, 8, 6, Duration::from_secs(10)).unwrap();
         // More than the subscriber buffers (16): the publisher must wait for the ingest.
         for i in 0..50 {
             publisher
@@ -67,8 +67,9 @@ fn transitions_published_in_shared_memory_arrive_intact() {
 #[test]
 fn invalid_shared_memory_transitions_are_rejected_and_nothing_is_lost() {
     let table = unique_table("invalid");
-    let ingest = ShmIngest::start(Arc::clone(&table), Duration::from_secs(5)).unwrap();
-    let publisher = ShmPublisher::new(table.name(), 8, 6, Duration::from_secs(10)).unwrap();
+    let service = service_name(1, table.name());
+    let ingest = ShmIngest::start(Arc::clone(&table), &service, Duration::from_secs(5)).unwrap();
+    let publisher = ShmPublisher::new(&service, 8, 6, Duration::from_secs(10)).unwrap();
     publisher.publish(&transition(0), 1.0, "a").unwrap();
     // 4x4 observations where the table expects 8x6.
     let n = 16;
@@ -114,8 +115,47 @@ fn invalid_shared_memory_transitions_are_rejected_and_nothing_is_lost() {
 
 #[test]
 fn a_publisher_without_a_receiver_reports_the_transition_undelivered() {
-    let name = format!("test-nobody-{}", std::process::id());
+    let name = service_name(1, &format!("test-nobody-{}", std::process::id()));
     let publisher = ShmPublisher::new(&name, 8, 6, Duration::from_millis(50)).unwrap();
     let err = publisher.publish(&transition(0), 1.0, "a").unwrap_err();
     assert!(err.to_string().contains("no receiver"), "{err}");
+}
+
+#[test]
+fn replay_servers_on_other_ports_do_not_receive_each_others_transitions() {
+    // Two servers of one table name on one host, as two runs would have.
+    let here = unique_table("ports");
+    let there = unique_table("ports");
+    let ingest_here = ShmIngest::start(
+        Arc::clone(&here),
+        &service_name(50051, here.name()),
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    let ingest_there = ShmIngest::start(
+        Arc::clone(&there),
+        &service_name(50052, there.name()),
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    let publisher = ShmPublisher::new(
+        &service_name(50051, here.name()),
+        8,
+        6,
+        Duration::from_secs(10),
+    )
+    .unwrap();
+    for i in 0..5 {
+        publisher.publish(&transition(i), 1.0, "a").unwrap();
+    }
+    wait_for("5 inserts", || here.info().size == 5);
+    // Give a wrongly connected receiver time to show itself.
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(
+        there.info().size,
+        0,
+        "the other server received transitions"
+    );
+    ingest_here.stop().unwrap();
+    ingest_there.stop().unwrap();
 }

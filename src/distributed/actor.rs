@@ -110,10 +110,22 @@ pub fn run_actor(
                 .default_table()
                 .map(|t| t.name.clone())
                 .unwrap_or_default();
+            // The replay server names its service after the gRPC port it listens on.
+            let port = d
+                .replay
+                .parse::<tonic::transport::Uri>()
+                .ok()
+                .and_then(|uri| uri.port_u16())
+                .with_context(|| {
+                    format!(
+                        "the shared-memory transport needs the replay address with its port, got `{}`",
+                        d.replay
+                    )
+                })?;
             let shape = config.transition_shape();
             Some(
                 ShmPublisher::new(
-                    &table,
+                    &fa_ddqn_replay::shm::service_name(port, &table),
                     shape.height,
                     shape.width,
                     Duration::from_millis(config.replay.insert_timeout_ms),
