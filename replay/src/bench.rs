@@ -179,27 +179,15 @@ fn bench_sum_tree(ops: usize) -> Figure {
     figure("sum tree sample + update", ops, None, started.elapsed())
 }
 
-/// An observation's payload sections in wire order.
-fn sections(t: &Transition) -> [&[u8]; 10] {
-    let [a, b] = [&t.state, &t.next_state];
-    [
-        &a.rgb,
-        &a.depth_f16,
-        &a.similarity,
-        &a.fixture,
-        &a.occupancy,
-        &b.rgb,
-        &b.depth_f16,
-        &b.similarity,
-        &b.fixture,
-        &b.occupancy,
-    ]
-}
-
 /// Copies one transition's payloads into one new buffer, as a copying receive path must.
 fn copy_transition(t: &Transition) -> Vec<u8> {
     let mut copy = Vec::with_capacity(payload_bytes(t));
-    for section in sections(t) {
+    for section in t
+        .state
+        .sections()
+        .into_iter()
+        .chain(t.next_state.sections())
+    {
         copy.extend_from_slice(section);
     }
     copy

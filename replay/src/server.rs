@@ -102,20 +102,20 @@ impl ReplayServerHandle {
             })
         });
 
+        let addr = listener.local_addr()?;
         let ingests = if config.shm_ingest {
             let timeout = Duration::from_millis(config.insert_timeout_ms);
-            let port = listener.local_addr()?.port();
             store
                 .tables()
-                .map(|t| ShmIngest::start(Arc::clone(t), &service_name(port, t.name()), timeout))
+                .map(|t| {
+                    ShmIngest::start(Arc::clone(t), &service_name(addr.port(), t.name()), timeout)
+                })
                 .collect::<Result<Vec<_>, _>>()?
         } else {
             Vec::new()
         };
 
-        if let Ok(addr) = listener.local_addr() {
-            info!(%addr, tables = store.tables().count(), "replay server listening");
-        }
+        info!(%addr, tables = store.tables().count(), "replay server listening");
         let closing_store = Arc::clone(&store);
         let closing_health = health.clone();
         // Large messages need small HTTP/2 control frames answered at once: Nagle's

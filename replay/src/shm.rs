@@ -19,7 +19,7 @@ use tracing::{debug, info, warn};
 
 use crate::error::InvalidField;
 use crate::table::Table;
-use crate::transition::{Observation, Transition};
+use crate::transition::Transition;
 
 /// Version of the header layout; a receiver rejects other versions.
 pub const SHM_FORMAT_VERSION: u32 = 1;
@@ -189,7 +189,7 @@ impl ShmPublisher {
             );
         }
         let (s, t) = (&transition.state, &transition.next_state);
-        let sections: Vec<&Bytes> = sections(s).into_iter().chain(sections(t)).collect();
+        let sections: Vec<&Bytes> = s.sections().into_iter().chain(t.sections()).collect();
         let len: usize = sections.iter().map(|b| b.len()).sum();
         let mut header = ShmHeader {
             format_version: SHM_FORMAT_VERSION,
@@ -461,15 +461,4 @@ fn ingest_loop(
         }
     }
     Ok(())
-}
-
-/// An observation's payloads in slice order.
-fn sections(o: &Observation) -> [&Bytes; 5] {
-    [
-        &o.rgb,
-        &o.depth_f16,
-        &o.similarity,
-        &o.fixture,
-        &o.occupancy,
-    ]
 }

@@ -162,13 +162,21 @@ impl Observation {
             .is_some_and(|b| b & (1 << (i % 8)) != 0)
     }
 
+    /// The payloads in wire order (`rgb`, `depth_f16`, `similarity`, `fixture`,
+    /// `occupancy`), as the shared-memory slice lays them out.
+    pub fn sections(&self) -> [&Bytes; 5] {
+        [
+            &self.rgb,
+            &self.depth_f16,
+            &self.similarity,
+            &self.fixture,
+            &self.occupancy,
+        ]
+    }
+
     /// Bytes held by the payloads.
     pub fn payload_bytes(&self) -> usize {
-        self.rgb.len()
-            + self.depth_f16.len()
-            + self.similarity.len()
-            + self.fixture.len()
-            + self.occupancy.len()
+        self.sections().iter().map(|s| s.len()).sum()
     }
 
     fn from_proto(

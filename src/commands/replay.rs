@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
+use fa_ddqn_replay::bench::BenchSettings;
 use fa_ddqn_replay::{CheckpointError, Checkpointer, ReplayServerHandle, ReplayStore};
 use pb::replay_client::ReplayClient;
 use tracing::{info, warn};
@@ -29,13 +30,13 @@ pub enum ReplayCommand {
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// Transitions per insert measurement.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = BenchSettings::default().transitions)]
     transitions: usize,
     /// Heightmap side of the transitions.
-    #[arg(long, default_value_t = 224)]
+    #[arg(long, default_value_t = BenchSettings::default().side)]
     side: u32,
     /// Sum-tree sample+update operations.
-    #[arg(long, default_value_t = 2_000_000)]
+    #[arg(long, default_value_t = BenchSettings::default().tree_ops)]
     tree_ops: usize,
 }
 
@@ -123,7 +124,7 @@ pub fn run(command: ReplayCommand) -> Result<()> {
         ReplayCommand::Serve(args) => runtime.block_on(serve(args)),
         ReplayCommand::Inspect(args) => runtime.block_on(inspect(args)),
         ReplayCommand::Bench(args) => {
-            let settings = fa_ddqn_replay::bench::BenchSettings {
+            let settings = BenchSettings {
                 transitions: args.transitions,
                 tree_ops: args.tree_ops,
                 side: args.side,
