@@ -1,9 +1,18 @@
 #!/usr/bin/env bash
-# Reproduces the README's learning figures on a CPU: trains the learning systems of Table I
-# with configs/cpu.toml (4000 iterations each), then evaluates them beside Random with the
-# Table I protocol. Usage: scripts/table1.sh [OUT_DIR] (default runs/table1).
-# FA_DDQN_TABLE1_SYSTEMS picks the systems (default "fa-ddqn to-dqn"; the README's ablation
-# rows add fa-dqn and fa-ddqn-zero); FA_DDQN_TABLE1_CONFIG the config file.
+# Reproduces the README's Table I on a CPU: trains the learning systems with configs/cpu.toml
+# (4000 iterations each, one libtorch thread per run, FA_DDQN_TABLE1_JOBS runs at a time),
+# each with every seed of its list, then evaluates all of them beside Random in one `eval`
+# run (one row per seed and a mean ± SD row per system).
+#
+# Usage: scripts/table1.sh [OUT_DIR]   (default runs/table1)
+#   FA_DDQN_TABLE1_SYSTEMS  systems trained with FA_DDQN_TABLE1_SEEDS (default "fa-ddqn to-dqn")
+#   FA_DDQN_TABLE1_SEEDS    their training seeds (default "0 1 2")
+#   FA_DDQN_TABLE1_ABLATIONS systems trained with the first seed only
+#                           (default "fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum")
+#   FA_DDQN_TABLE1_JOBS     trainings at a time (default 2: one per core)
+#   FA_DDQN_TABLE1_CONFIG   the config file (default configs/cpu.toml)
+# A training whose run directory already holds its final checkpoint is not run again, and an
+# interrupted one continues (--resume), so the script can be stopped and started again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
@@ -11,13 +20,47 @@ source .deps/env.sh
 bin=${FA_DDQN_BIN:-target/release/fa-ddqn}
 out=${1:-runs/table1}
 config=${FA_DDQN_TABLE1_CONFIG:-configs/cpu.toml}
+jobs=${FA_DDQN_TABLE1_JOBS:-2}
 read -r -a systems <<< "${FA_DDQN_TABLE1_SYSTEMS:-fa-ddqn to-dqn}"
-args=(--system random)
+read -r -a seeds <<< "${FA_DDQN_TABLE1_SEEDS:-0 1 2}"
+read -r -a ablations <<< "${FA_DDQN_TABLE1_ABLATIONS-fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum}"
+iterations=$("$bin" config --config "$config" | sed -n '/^\[train\]/,/^\[/s/^iterations = //p' | head -1)
+mkdir -p "$out"
+
+runs=()
 for system in "${systems[@]}"; do
-  "$bin" train --config "$config" --system "$system" --run-dir "$out/$system"
+  for seed in "${seeds[@]}"; do runs+=("$system:$seed"); done
 done
-for system in "${systems[@]}"; do
-  last=$(find "$out/$system/checkpoints" -maxdepth 1 -name 'iter-*' | sort | tail -1)
-  args+=(--system "$system" --checkpoint "$last")
+for system in "${ablations[@]}"; do runs+=("$system:${seeds[0]}"); done
+
+final_checkpoint() { printf '%s/checkpoints/iter-%08d' "$1" "$iterations"; }
+
+train_one() {
+  local system=${1%%:*} seed=${1##*:}
+  local dir="$out/$system-s$seed"
+  if [ -f "$(final_checkpoint "$dir")/state.json" ]; then
+    echo "[table1] $system seed $seed: done already"
+    return
+  fi
+  local resume=()
+  if compgen -G "$dir/checkpoints/iter-*/state.json" >/dev/null; then resume=(--resume); fi
+  echo "[table1] training $system seed $seed into $dir"
+  local began=$SECONDS
+  "$bin" train --config "$config" --system "$system" --seed "$seed" \
+    --threads 1 --run-dir "$dir" "${resume[@]}" >"$dir.log" 2>&1
+  echo "[table1] $system seed $seed: $((SECONDS - began)) s"
+}
+
+for run in "${runs[@]}"; do
+  while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n; done
+  mkdir -p "$out"
+  train_one "$run" &
+done
+wait
+
+args=(--system random)
+for run in "${runs[@]}"; do
+  system=${run%%:*} seed=${run##*:}
+  args+=(--system "$system" --checkpoint "$(final_checkpoint "$out/$system-s$seed")")
 done
 "$bin" eval --config "$config" "${args[@]}" --out "$out/eval"

@@ -64,6 +64,7 @@ impl RunConfig {
         config.perception.validate().with_context(context)?;
         config.siamese.net.validate().with_context(context)?;
         config.learner.validate().with_context(context)?;
+        config.reward.validate().with_context(context)?;
         config.train.validate().with_context(context)?;
         config.eval.validate().with_context(context)?;
         config.distributed.validate().with_context(context)?;
@@ -128,7 +129,10 @@ impl RunConfig {
     /// Writes the resolved config (every value, defaults included) to `path`.
     pub fn write_resolved(&self, path: &Path) -> Result<()> {
         let text = toml::to_string(self).context("cannot serialise the config")?;
-        std::fs::write(path, text)
+        // Atomically: the roles of a local cluster read the run's config.toml while the
+        // learner writes its own resolved copy there (a reader once saw it truncated, and
+        // ran on the defaults).
+        fa_ddqn_models::weights::write_atomic(path, text.as_bytes())
             .with_context(|| format!("cannot write resolved config `{}`", path.display()))
     }
 }

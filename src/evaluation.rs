@@ -173,7 +173,11 @@ pub fn evaluate(
             config.descent_footprint(),
         )
     } else {
-        Policy::random(config.sim.rotations.count())
+        let footprint = match system {
+            System::RandomUnmasked => None,
+            _ => config.descent_footprint(),
+        };
+        Policy::random(config.sim.rotations.angles_deg(), footprint)
     };
     let similarity = siamese_for(config, checkpoint.or(siamese_near))?;
     let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
@@ -183,7 +187,9 @@ pub fn evaluate(
         &config.reward,
         config.eval.seed,
         "eval",
-    );
+    )
+    .discount(config.learner.gamma)
+    .avoid_repeats(config.train.avoid_repeats);
     let mut results = Vec::new();
     for set in sets {
         let mut trials = Vec::new();
@@ -209,7 +215,24 @@ pub fn evaluate(
     })
 }
 
-/// Table I as markdown: mean ± std of the grasp success per set.
+/// The training seed of the run a checkpoint belongs to: `train.seed` of the first
+/// `config.toml` among the checkpoint's ancestors (every run writes one).
+pub fn training_seed(checkpoint: &Path) -> Option<u64> {
+    checkpoint
+        .ancestors()
+        .skip(1)
+        .map(|dir| dir.join("config.toml"))
+        .find(|p| p.exists())
+        .and_then(|p| std::fs::read_to_string(p).ok())
+        .and_then(|text| text.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("train")?.get("seed")?.as_integer())
+        .and_then(|s| u64::try_from(s).ok())
+}
+
+/// Table I as markdown: mean ± std over trials of the grasp success per set, one row per
+/// evaluated policy. A system evaluated with several checkpoints (training seeds) gets one
+/// row per seed and then a row with the mean ± standard deviation over its seeds (each
+/// seed's mean over its trials; the sample standard deviation, n − 1).
 pub fn markdown(results: &[SystemResult]) -> String {
     let Some(first) = results.first() else {
         return String::new();
@@ -218,17 +241,69 @@ pub fn markdown(results: &[SystemResult]) -> String {
     for (name, _) in &first.sets {
         let _ = write!(out, " {name} (%) |");
     }
-    out.push_str("\n|---|");
-    out.push_str(&"---|".repeat(first.sets.len()));
-    for r in results {
-        let _ = write!(out, "\n| {} |", r.system.title());
+    out.push_str(" mean steps |\n|---|");
+    out.push_str(&"---|".repeat(first.sets.len() + 1));
+    let count = |system: System| results.iter().filter(|r| r.system == system).count();
+    let mut done: Vec<System> = Vec::new();
+    for (i, r) in results.iter().enumerate() {
+        let several = count(r.system) > 1;
+        let label = match (several, r.checkpoint.as_deref().and_then(training_seed)) {
+            (true, Some(seed)) => format!("{} (seed {seed})", r.system.title()),
+            (true, None) => format!("{} (#{})", r.system.title(), i + 1),
+            (false, _) => r.system.title().to_string(),
+        };
+        let _ = write!(out, "\n| {label} |");
         for (_, trials) in &r.sets {
             let (mean, std) = success_summary(trials);
             let _ = write!(out, " {mean:.1} ± {std:.1} |");
         }
+        let _ = write!(out, " {:.1} |", first_set_steps(r));
+        let last_of_system = !results[i + 1..].iter().any(|o| o.system == r.system);
+        if several && last_of_system && !done.contains(&r.system) {
+            done.push(r.system);
+            let runs: Vec<&SystemResult> =
+                results.iter().filter(|o| o.system == r.system).collect();
+            let _ = write!(
+                out,
+                "\n| **{}, mean ± SD over {} seeds** |",
+                r.system.title(),
+                runs.len()
+            );
+            for set in 0..r.sets.len() {
+                let means: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|o| o.sets.get(set))
+                    .map(|(_, trials)| success_summary(trials).0)
+                    .collect();
+                let (mean, sd) = mean_sd(&means);
+                let _ = write!(out, " **{mean:.1} ± {sd:.1}** |");
+            }
+            let steps: Vec<f64> = runs.iter().map(|o| first_set_steps(o)).collect();
+            let _ = write!(out, " {:.1} |", mean_sd(&steps).0);
+        }
     }
     out.push('\n');
     out
+}
+
+/// Mean steps per episode on a result's first set (the known fixtures in Table I).
+fn first_set_steps(r: &SystemResult) -> f64 {
+    let Some((_, trials)) = r.sets.first() else {
+        return 0.0;
+    };
+    let n = trials.len().max(1) as f64;
+    trials.iter().map(|t| t.mean_steps).sum::<f64>() / n
+}
+
+/// Mean and sample standard deviation (n − 1; 0 for a single value).
+fn mean_sd(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    if values.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, var.sqrt())
 }
 
 /// One CSV row per trial.
@@ -257,4 +332,61 @@ pub fn csv(results: &[SystemResult]) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(system: System, checkpoint: Option<PathBuf>, known: &[usize]) -> SystemResult {
+        let trials = known
+            .iter()
+            .enumerate()
+            .map(|(trial, &successes)| TrialResult {
+                trial,
+                episodes: 50,
+                successes,
+                mean_steps: 4.0,
+            })
+            .collect();
+        SystemResult {
+            system,
+            checkpoint,
+            sets: vec![("Known Fixture".into(), trials)],
+        }
+    }
+
+    #[test]
+    fn a_system_with_several_seeds_gets_a_row_per_seed_and_a_mean_over_seeds() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut checkpoints = Vec::new();
+        for seed in [3, 4] {
+            let run = dir.path().join(format!("run-{seed}"));
+            let ckpt = run.join("checkpoints/iter-00000010");
+            std::fs::create_dir_all(&ckpt).unwrap();
+            std::fs::write(run.join("config.toml"), format!("[train]\nseed = {seed}\n")).unwrap();
+            checkpoints.push(ckpt);
+        }
+        let table = markdown(&[
+            result(System::Random, None, &[10, 10]),
+            result(System::FaDdqn, Some(checkpoints[0].clone()), &[20, 30]),
+            result(System::FaDdqn, Some(checkpoints[1].clone()), &[40, 40]),
+        ]);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 6, "{table}");
+        assert!(lines[2].starts_with("| Random | 20.0 ± 0.0 |"), "{table}");
+        assert!(
+            lines[3].starts_with("| FA-DDQN (seed 3) | 50.0 ± 10.0 |"),
+            "{table}"
+        );
+        assert!(
+            lines[4].starts_with("| FA-DDQN (seed 4) | 80.0 ± 0.0 |"),
+            "{table}"
+        );
+        // Seed means 50 and 80: mean 65, sample SD √450 = 21.2.
+        assert!(
+            lines[5].starts_with("| **FA-DDQN, mean ± SD over 2 seeds** | **65.0 ± 21.2** |"),
+            "{table}"
+        );
+    }
 }

@@ -6,7 +6,9 @@
 //! depends on it.
 
 pub mod bench;
+pub mod ceiling;
 pub mod config;
+pub mod curves;
 pub mod distributed;
 pub mod evaluation;
 pub mod experience;

@@ -35,6 +35,11 @@ enum Command {
     PerceptionReport(commands::perception::PerceptionReportArgs),
     /// Write the input channels and Q-maps of one scene as PNGs (like the paper's Fig. 6).
     Qmap(commands::qmap::QmapArgs),
+    /// The supervised ceiling check: label actions by simulating them, fit the Q-network to
+    /// the labels, report held-out greedy success per phase and trunk.
+    Ceiling(commands::ceiling::CeilingArgs),
+    /// Draw a run's learning curves (learning-curves.png) from its metrics.csv.
+    Curves(commands::curves::CurvesArgs),
     /// Time a training iteration's network work for the Q-network trunks.
     Bench(commands::bench::BenchArgs),
     /// Env steps/s and learner updates/s: embedded mode vs. local clusters of 1, 2… actors.
@@ -77,6 +82,8 @@ fn main() -> Result<()> {
         Command::TrainSiamese(args) => commands::siamese::run(&args),
         Command::PerceptionReport(args) => commands::perception::run(&args),
         Command::Qmap(args) => commands::qmap::run(&args),
+        Command::Ceiling(args) => commands::ceiling::run(&args),
+        Command::Curves(args) => commands::curves::run(&args),
         Command::Bench(args) => commands::bench::run(&args),
         Command::BenchCluster(args) => commands::bench::run_cluster(&args),
         Command::Render(args) => commands::render::run(&args),

@@ -23,13 +23,18 @@ pub enum System {
     FaDdqnNoCurriculum,
     /// TO-DQN: RGB-D input, Q-map masked to the target object, DQN with a target network.
     ToDqn,
-    /// A random pixel of the target mask and a random rotation; nothing to train.
+    /// A random pixel of the target mask and a random rotation, leaving out the actions the
+    /// simulator would refuse (as the learned systems do); nothing to train.
     Random,
+    /// The Random baseline without the refusal mask (what `random` was before): it wastes
+    /// steps on actions the simulator refuses.
+    RandomUnmasked,
 }
 
 impl System {
     /// Every system, in Table I's order.
-    pub const ALL: [System; 6] = [
+    pub const ALL: [System; 7] = [
+        Self::RandomUnmasked,
         Self::Random,
         Self::ToDqn,
         Self::FaDqn,
@@ -47,6 +52,7 @@ impl System {
             Self::FaDdqnNoCurriculum => "fa-ddqn-no-curriculum",
             Self::ToDqn => "to-dqn",
             Self::Random => "random",
+            Self::RandomUnmasked => "random-unmasked",
         }
     }
 
@@ -59,12 +65,13 @@ impl System {
             Self::FaDdqnNoCurriculum => "FA-DDQN-no-curriculum",
             Self::ToDqn => "TO-DQN",
             Self::Random => "Random",
+            Self::RandomUnmasked => "Random (no refusal mask)",
         }
     }
 
     /// Whether the system has a network to train.
     pub fn learns(self) -> bool {
-        self != Self::Random
+        !matches!(self, Self::Random | Self::RandomUnmasked)
     }
 
     /// The input channels its network sees.
@@ -78,7 +85,7 @@ impl System {
     /// The pixels it may act on (and that carry the masked loss).
     pub fn action_mask(self) -> ActionMask {
         match self {
-            Self::ToDqn | Self::Random => ActionMask::TargetObject,
+            Self::ToDqn | Self::Random | Self::RandomUnmasked => ActionMask::TargetObject,
             _ => ActionMask::Occupancy,
         }
     }

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail, ensure};
-use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_actor::{AvoidRepeats, Exploration, Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_learner::Learner;
 use fa_ddqn_models::weights::copy_variables;
 use fa_ddqn_models::{QNetGeometry, QNetwork};
@@ -177,6 +177,12 @@ pub struct TrainConfig {
     pub mask_refused_actions: bool,
     /// How the actor sets a new transition's priority: `replay-max` or `local-td`.
     pub initial_priority: InitialPriority,
+    /// How an exploring step draws its action: `uniform-valid` (every valid pixel and
+    /// rotation alike) or `per-object` (an object first, so walls do not take most of them).
+    pub exploration: Exploration,
+    /// Which actions the actor leaves out after they changed nothing: `off`, `refused`
+    /// (refused by the simulator) or `no-effect` (also those that moved nothing).
+    pub avoid_repeats: AvoidRepeats,
 }
 
 impl Default for TrainConfig {
@@ -197,6 +203,8 @@ impl Default for TrainConfig {
             run_dir: PathBuf::from("runs/fa-ddqn"),
             mask_refused_actions: true,
             initial_priority: InitialPriority::ReplayMax,
+            exploration: Exploration::UniformValid,
+            avoid_repeats: AvoidRepeats::Refused,
         }
     }
 }
@@ -332,8 +340,18 @@ pub struct MetricsRow {
     pub end: String,
     /// Whether the target was grasped.
     pub grasp_success: bool,
+    /// Why the step earned its reward: `grasp`, `likelihood`, `target-lost` or `none`.
+    pub reward_cause: &'static str,
+    /// The ground-truth role of the object acted on (`target`, `fixture`, `decoy`,
+    /// `clutter`), `refused`, or `none` (touched nothing): a diagnostic the policy never sees.
+    pub acted_on: &'static str,
+    /// The acting network's Q-value of a greedy action (empty for a random one): compare
+    /// it with the return the episode then earned.
+    pub q_chosen: Option<f64>,
     /// Learning loss (empty before learning starts).
     pub loss: Option<f64>,
+    /// Global gradient norm of the last update, before clipping.
+    pub grad_norm: Option<f64>,
     /// Mean Q(s, a) of the batch.
     pub mean_q: Option<f64>,
     /// Replay size.
@@ -344,13 +362,13 @@ pub struct MetricsRow {
     pub elapsed_s: f64,
 }
 
-const CSV_HEADER: &str = "iteration,scenes,epsilon,episode,step,reward,explored,end,grasp_success,loss,mean_q,replay_size,recent_success,elapsed_s";
+const CSV_HEADER: &str = "iteration,scenes,epsilon,episode,step,reward,explored,end,grasp_success,reward_cause,acted_on,q_chosen,loss,grad_norm,mean_q,replay_size,recent_success,elapsed_s";
 
 impl MetricsRow {
     fn csv(&self) -> String {
         let opt = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
         format!(
-            "{},{},{:.5},{},{},{},{},{},{},{},{},{},{:.3},{:.2}",
+            "{},{},{:.5},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.2}",
             self.iteration,
             self.scenes,
             self.epsilon,
@@ -360,7 +378,11 @@ impl MetricsRow {
             self.explored,
             self.end,
             self.grasp_success,
+            self.reward_cause,
+            self.acted_on,
+            opt(self.q_chosen),
             opt(self.loss),
+            opt(self.grad_norm),
             opt(self.mean_q),
             self.replay_size,
             self.recent_success,
@@ -434,7 +456,9 @@ pub fn train(
     let mut learner = build_learner(config, device)?;
     let mut policy_net = QNetwork::new(&config.model, &geometry(config), device)?;
     let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0")
-        .estimate_values(t.initial_priority == InitialPriority::LocalTd);
+        .estimate_values(t.initial_priority == InitialPriority::LocalTd)
+        .discount(config.learner.gamma)
+        .avoid_repeats(t.avoid_repeats);
     let store = Arc::new(ReplayStore::new(&config.replay)?);
     let mut replay = LocalReplay::new(
         Arc::clone(&store),
@@ -458,7 +482,8 @@ pub fn train(
         system.channels(),
         system.action_mask(),
         config.descent_footprint(),
-    );
+    )
+    .with_exploration(t.exploration);
 
     let mut metrics = open_metrics(run_dir, resume, CSV_HEADER)?;
 
@@ -495,6 +520,7 @@ pub fn train(
         replay.insert(record.transition, priority)?;
         let mut loss = None;
         let mut mean_q = None;
+        let mut grad_norm = None;
         let replay_size = replay.stored()?;
         if replay_size >= t.learning_starts {
             for _ in 0..t.updates_per_step {
@@ -503,6 +529,7 @@ pub fn train(
                 replay.update_priorities(&step.priorities)?;
                 loss = Some(step.loss);
                 mean_q = Some(step.mean_q);
+                grad_norm = Some(step.grad_norm);
             }
         }
         if (iteration + 1) % t.weight_sync_every == 0
@@ -535,7 +562,11 @@ pub fn train(
                 .map(|e: EpisodeEnd| e.to_string())
                 .unwrap_or_default(),
             grasp_success: record.grasp_success,
+            reward_cause: record.reward_cause.name(),
+            acted_on: acted_on_label(record.refused, record.acted_on),
+            q_chosen: record.choice.q.map(f64::from),
             loss,
+            grad_norm,
             mean_q,
             replay_size,
             recent_success: if recent.is_empty() {
@@ -551,10 +582,12 @@ pub fn train(
         if t.checkpoint_every > 0 && iteration % t.checkpoint_every == 0 && iteration < t.iterations
         {
             checkpoints.write(iteration, &learner, &replay, &rollout)?;
+            write_curves(run_dir, config.learner.gamma);
         }
     }
     metrics.flush()?;
     let last_checkpoint = checkpoints.write(iteration, &learner, &replay, &rollout)?;
+    write_curves(run_dir, config.learner.gamma);
     progress.finish();
     Ok(TrainSummary {
         run_dir: run_dir.clone(),
@@ -564,6 +597,38 @@ pub fn train(
         checkpoint: last_checkpoint,
         interrupted,
     })
+}
+
+/// The run's learning curves: `learning-curves.png` from its `metrics.csv` (100-iteration
+/// windows). A failure is logged, not fatal: the curves are a view of the metrics.
+pub(crate) fn write_curves(run_dir: &Path, gamma: f64) {
+    let (csv, png) = (
+        run_dir.join("metrics.csv"),
+        run_dir.join("learning-curves.png"),
+    );
+    if let Err(e) = crate::curves::write_learning_curves(&csv, &png, gamma, 100) {
+        tracing::warn!(error = %format!("{e:#}"), "cannot draw the learning curves");
+    }
+}
+
+/// The `acted_on` column of a step.
+pub(crate) fn acted_on_name(record: &fa_ddqn_actor::StepRecord) -> &'static str {
+    acted_on_label(record.refused, record.acted_on)
+}
+
+/// [`acted_on_name`] from its parts.
+fn acted_on_label(refused: bool, acted_on: Option<fa_ddqn_sim::Role>) -> &'static str {
+    use fa_ddqn_sim::Role;
+    if refused {
+        return "refused";
+    }
+    match acted_on {
+        Some(Role::Target) => "target",
+        Some(Role::Fixture) => "fixture",
+        Some(Role::Decoy) => "decoy",
+        Some(Role::Clutter) => "clutter",
+        None => "none",
+    }
 }
 
 /// Where and how a run writes its checkpoints.

@@ -227,6 +227,28 @@ fn train_writes_the_run_directory_with_pruned_checkpoints() {
 
     let rows = metrics(run);
     assert_eq!(iterations(&rows), (0..12).collect::<Vec<_>>());
+    // The diagnostics columns: why each step was rewarded and what the finger acted on.
+    let header = fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = header.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    for row in &rows {
+        assert!(
+            ["grasp", "likelihood", "target-lost", "none"]
+                .contains(&row[col("reward_cause")].as_str()),
+            "{row:?}"
+        );
+        assert!(
+            ["target", "fixture", "decoy", "clutter", "refused", "none"]
+                .contains(&row[col("acted_on")].as_str()),
+            "{row:?}"
+        );
+    }
+    let curves = fs::read(run.join("learning-curves.png")).unwrap();
+    assert_eq!(
+        &curves[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "learning-curves.png is not a PNG"
+    );
 
     assert_eq!(
         checkpoints(run),
@@ -733,4 +755,82 @@ fn local_td_priorities_are_the_actors_td_errors_where_replay_max_gives_the_max()
             "priority {p} for reward {r}: {local:?}"
         );
     }
+}
+
+#[test]
+fn ceiling_labels_actions_fits_a_trunk_and_reports_every_phase() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ceiling");
+    let output = command()
+        .args(["ceiling", "--config", CI, "--states", "2", "--heldout", "2"])
+        .args([
+            "--actions",
+            "4",
+            "--followups",
+            "1",
+            "--epochs",
+            "1",
+            "--batch",
+            "2",
+        ])
+        .args(["--trunks", "small", "--out", path(&out)])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "ceiling failed:\n{}",
+        stderr(&output)
+    );
+    let report = fs::read_to_string(out.join("ceiling.md")).unwrap();
+    assert!(stdout(&output).starts_with(&report), "{report}");
+    for phase in ["phase1", "phase2", "phase3"] {
+        assert!(report.contains(&format!("| {phase} | 2 | 8 |")), "{report}");
+        assert!(report.contains(&format!("| small | {phase} |")), "{report}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("ceiling.json")).unwrap()).unwrap();
+    assert_eq!(json["labels"].as_array().unwrap().len(), 3);
+    // A trunk that does not exist is refused by name.
+    let bad = command()
+        .args([
+            "ceiling",
+            "--config",
+            CI,
+            "--trunks",
+            "huge",
+            "--out",
+            path(&out),
+        ])
+        .output()
+        .unwrap();
+    assert_refused(&bad, &["unknown trunk `huge`"]);
+}
+
+#[test]
+fn curves_redraws_a_runs_learning_curves_and_names_a_missing_metrics_file() {
+    let CiRun { run, .. } = ci_run();
+    let dir = tempfile::tempdir().unwrap();
+    let copy = dir.path().join("run");
+    fs::create_dir_all(&copy).unwrap();
+    for file in ["metrics.csv", "config.toml"] {
+        fs::copy(run.join(file), copy.join(file)).unwrap();
+    }
+    let output = command()
+        .args(["curves", "--run-dir", path(&copy), "--window", "4"])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "curves failed:\n{}",
+        stderr(&output)
+    );
+    let png = fs::read(copy.join("learning-curves.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let empty = dir.path().join("empty");
+    fs::create_dir_all(&empty).unwrap();
+    let bad = command()
+        .args(["curves", "--run-dir", path(&empty)])
+        .output()
+        .unwrap();
+    assert_refused(&bad, &["metrics.csv"]);
 }

@@ -15,5 +15,8 @@ pub mod siamese_data;
 
 pub use error::ActorError;
 pub use perceiver::{Perceived, Perceiver};
-pub use policy::{Choice, Policy};
-pub use rollout::{RewardConfig, Rollout, SceneSource, StepRecord, StepValues};
+pub use policy::{Choice, Exploration, Policy};
+pub use rollout::{
+    AvoidRepeats, DEFAULT_GAMMA, RewardCause, RewardConfig, RewardInputs, Rollout, SceneSource,
+    Shaping, StepRecord, StepValues,
+};

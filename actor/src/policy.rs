@@ -7,6 +7,7 @@ use fa_ddqn_models::qnet::argmax_valid;
 use fa_ddqn_models::{ModelError, QNetwork};
 use fa_ddqn_replay::transition::GridAction;
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::ActorError;
@@ -23,13 +24,28 @@ pub struct Choice {
     pub q: Option<f32>,
 }
 
+/// How an exploring step draws its random action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Exploration {
+    /// Uniformly over every valid (pixel, rotation) pair: large objects (walls) take most
+    /// random actions. What the earlier versions did.
+    #[default]
+    UniformValid,
+    /// A segmented object uniformly among those with a valid action, then one of its
+    /// pixels, then a rotation valid there: every object gets the same share of random
+    /// actions whatever its size. Uses the segmentation only (no ground truth, no S).
+    PerObject,
+}
+
 /// How a policy picks actions.
 #[derive(Debug)]
 enum Chooser {
     /// Greedy over a Q-network's masked Q-maps, ε-greedy with exploration.
     Network(Box<QNetwork>),
-    /// A random valid pixel and a random rotation, always.
-    Random { rotations: usize },
+    /// A random pixel of the mask and a random rotation, always (`angles_deg` for the
+    /// refusal mask).
+    Random { angles_deg: Vec<f32> },
 }
 
 /// A policy: a chooser, the channels it reads and the pixels it may act on.
@@ -39,6 +55,7 @@ pub struct Policy {
     channels: InputChannels,
     mask: ActionMask,
     footprint: Option<DescentFootprint>,
+    exploration: Exploration,
 }
 
 impl Policy {
@@ -55,18 +72,29 @@ impl Policy {
             channels,
             mask,
             footprint,
+            exploration: Exploration::default(),
         }
     }
 
     /// The Random baseline of Table I: a random pixel of the target mask (the object of
-    /// highest similarity) and a uniformly random rotation.
-    pub fn random(rotations: usize) -> Self {
+    /// highest similarity) and a uniformly random rotation, leaving out, with a
+    /// `footprint`, the actions the simulator would refuse (as every learned system does):
+    /// a pixel uniformly among the mask's pixels with at least one valid rotation, then a
+    /// rotation uniformly among those valid there.
+    pub fn random(angles_deg: Vec<f32>, footprint: Option<DescentFootprint>) -> Self {
         Self {
-            chooser: Chooser::Random { rotations },
+            chooser: Chooser::Random { angles_deg },
             channels: InputChannels::Full,
             mask: ActionMask::TargetObject,
-            footprint: None,
+            footprint,
+            exploration: Exploration::default(),
         }
+    }
+
+    /// Draws exploring actions as `exploration` says.
+    pub fn with_exploration(mut self, exploration: Exploration) -> Self {
+        self.exploration = exploration;
+        self
     }
 
     /// The network, if this policy has one (to load newer weights).
@@ -104,39 +132,79 @@ impl Policy {
         epsilon: f64,
         rng: &mut impl Rng,
     ) -> Result<Choice, ActorError> {
-        self.choose_with_maps(perceived, None, epsilon, rng)
+        self.choose_with_maps(perceived, None, epsilon, rng, &[])
     }
 
     /// [`Policy::choose`] with `perceived`'s Q-maps already computed by this policy's network
     /// (`None`: computed here when the choice is greedy). The random draws are the same
-    /// either way.
+    /// either way. The Q-map cells of the `refused` actions (at their rotations) are left
+    /// out: the simulator refused them in this episode's current state, and would again.
     pub fn choose_with_maps(
         &self,
         perceived: &Perceived,
         maps: Option<&Tensor>,
         epsilon: f64,
         rng: &mut impl Rng,
+        refused: &[GridAction],
     ) -> Result<Choice, ActorError> {
         let side = perceived.stored.width as usize;
         let pixels = side * side;
         let (net, rotations) = match &self.chooser {
             Chooser::Network(net) => (Some(net), net.rotations()),
-            Chooser::Random { rotations } => (None, *rotations),
+            Chooser::Random { angles_deg } => (None, angles_deg.len()),
         };
         // valid[r · pixels + p]: pixel p at rotation r.
-        let valid = self.valid_pixels(perceived, rotations);
+        let mut valid = self.valid_pixels(perceived, rotations);
+        let cell = net.map_or(1, |n| n.config().qmap_downsample);
+        for a in refused {
+            let (r0, c0) = (
+                (a.row as usize / cell) * cell,
+                (a.col as usize / cell) * cell,
+            );
+            let base = a.rotation as usize * pixels;
+            for r in r0..(r0 + cell).min(side) {
+                for c in c0..(c0 + cell).min(side) {
+                    if let Some(v) = valid.get_mut(base + r * side + c) {
+                        *v = false;
+                    }
+                }
+            }
+        }
         let explore = net.is_none() || rng.random_bool(epsilon.clamp(0.0, 1.0));
         if explore || !valid.contains(&true) {
-            let choices: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
-            let (rotation, pixel) = if choices.is_empty() {
+            let (rotation, pixel) = if !valid.contains(&true) {
                 (rng.random_range(0..rotations), rng.random_range(0..pixels))
             } else if net.is_none() {
                 // Random baseline: a pixel of the mask, then a rotation, uniformly.
-                let i = choices[rng.random_range(0..choices.len())];
-                (rng.random_range(0..rotations), i % pixels)
+                let all: Vec<u32> = (0..pixels as u32).collect();
+                random_at_pixels(&all, &valid, pixels, rotations, rng)
             } else {
-                let i = choices[rng.random_range(0..choices.len())];
-                (i / pixels, i % pixels)
+                match self.exploration {
+                    Exploration::UniformValid => {
+                        let choices: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
+                        let i = choices[rng.random_range(0..choices.len())];
+                        (i / pixels, i % pixels)
+                    }
+                    Exploration::PerObject => {
+                        let usable: Vec<&[u32]> = perceived
+                            .objects
+                            .iter()
+                            .map(|o| o.pixels.as_slice())
+                            .filter(|px| {
+                                px.iter().any(|&p| {
+                                    (0..rotations).any(|r| valid[r * pixels + p as usize])
+                                })
+                            })
+                            .collect();
+                        if usable.is_empty() {
+                            let all: Vec<u32> = (0..pixels as u32).collect();
+                            random_at_pixels(&all, &valid, pixels, rotations, rng)
+                        } else {
+                            let object = usable[rng.random_range(0..usable.len())];
+                            random_at_pixels(object, &valid, pixels, rotations, rng)
+                        }
+                    }
+                }
             };
             return Ok(Choice {
                 action: grid_action(pixel, side, rotation),
@@ -201,10 +269,11 @@ impl Policy {
 
     /// Valid pixels per rotation, `valid[r · pixels + p]`.
     fn valid_pixels(&self, perceived: &Perceived, rotations: usize) -> Vec<bool> {
-        let angles: Vec<f32> = match self.network() {
-            Some(net) => net.geometry().angles_deg.clone(),
-            None => vec![0.0; rotations],
+        let angles: Vec<f32> = match &self.chooser {
+            Chooser::Network(net) => net.geometry().angles_deg.clone(),
+            Chooser::Random { angles_deg } => angles_deg.clone(),
         };
+        debug_assert_eq!(angles.len(), rotations);
         valid_actions(
             &perceived.stored,
             self.mask,
@@ -233,6 +302,31 @@ fn best_valid_cell(
     let (rotation, cell) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0]?;
     let value = maps.double_value(&[rotation as i64, (cell / grid) as i64, (cell % grid) as i64]);
     Some((rotation, cell, value as f32))
+}
+
+/// A pixel uniformly among `candidates` that have a valid rotation, then a rotation
+/// uniformly among those valid there (`valid[r · pixels + p]`); `(rotation, pixel)`.
+/// At least one candidate must have a valid rotation.
+fn random_at_pixels(
+    candidates: &[u32],
+    valid: &[bool],
+    pixels: usize,
+    rotations: usize,
+    rng: &mut impl Rng,
+) -> (usize, usize) {
+    let usable: Vec<usize> = candidates
+        .iter()
+        .map(|&p| p as usize)
+        .filter(|&p| (0..rotations).any(|r| valid[r * pixels + p]))
+        .collect();
+    if usable.is_empty() {
+        return (rng.random_range(0..rotations), rng.random_range(0..pixels));
+    }
+    let pixel = usable[rng.random_range(0..usable.len())];
+    let rots: Vec<usize> = (0..rotations)
+        .filter(|&r| valid[r * pixels + pixel])
+        .collect();
+    (rots[rng.random_range(0..rots.len())], pixel)
 }
 
 fn grid_action(pixel: usize, side: usize, rotation: usize) -> GridAction {
@@ -265,6 +359,31 @@ fn pixel_in_cell(cell: usize, grid: usize, size: usize, side: usize, valid: &[bo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn random_actions_take_a_pixel_with_a_valid_rotation_then_a_valid_rotation() {
+        use rand::SeedableRng;
+        // 4 pixels, 3 rotations: pixel 1 is valid at rotation 2 only, pixel 3 at 0 and 1.
+        let (pixels, rotations) = (4, 3);
+        let mut valid = vec![false; pixels * rotations];
+        valid[2 * pixels + 1] = true;
+        valid[3] = true;
+        valid[pixels + 3] = true;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut seen = std::collections::HashMap::new();
+        for _ in 0..400 {
+            let (r, p) = random_at_pixels(&[0, 1, 2, 3], &valid, pixels, rotations, &mut rng);
+            assert!(valid[r * pixels + p], "drew invalid ({r}, {p})");
+            *seen.entry(p).or_insert(0) += 1;
+        }
+        // Pixels are drawn uniformly (each about half the time), whatever their number of
+        // valid rotations.
+        assert!((150..250).contains(&seen[&1]), "{seen:?}");
+        assert!((150..250).contains(&seen[&3]), "{seen:?}");
+        // Candidates without a valid rotation are never taken.
+        let (r, p) = random_at_pixels(&[1], &valid, pixels, rotations, &mut rng);
+        assert_eq!((r, p), (2, 1));
+    }
 
     #[test]
     fn the_chosen_pixel_is_valid_and_nearest_the_cell_centre() {

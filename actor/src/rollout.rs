@@ -2,7 +2,7 @@
 
 use fa_ddqn_perception::FixtureUpdate;
 use fa_ddqn_replay::transition::Transition;
-use fa_ddqn_sim::{Action, Env, EpisodeEnd, SceneGenerator, SceneSpec, SimConfig};
+use fa_ddqn_sim::{Action, Env, EpisodeEnd, Role, SceneGenerator, SceneSpec, SimConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -13,16 +13,70 @@ use crate::error::ActorError;
 use crate::perceiver::{Perceived, Perceiver};
 use crate::policy::{Choice, Policy};
 
-/// The reward of eq. 8.
+/// How the fixture-likelihood term of the reward is paid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Shaping {
+    /// Eq. 8 as the paper writes it: `likelihood_change` whenever the acted-on object's
+    /// likelihood changes by more than the threshold, each time, whatever the object
+    /// (pushing the target off the table included). Can be farmed: every first push of an
+    /// object pays, and pin/move cycles pay again.
+    Paper,
+    /// `likelihood_change` only for the first evidence about an object: the acted-on object
+    /// was still at the neutral prior (0.5) and its likelihood changed by more than the
+    /// threshold. At most once per object per episode; never for losing the target.
+    FirstEvidence,
+    /// Potential-based shaping (Ng, Harada and Russell 1999), which leaves the optimal policy
+    /// unchanged and so cannot be farmed: `γ·Φ(s') − Φ(s)` with
+    /// `Φ(s) = likelihood_change · Σ_o |l_o − 0.5| / 0.5` over the tracked objects, and
+    /// `Φ = 0` in terminal states.
+    Potential,
+    /// No shaping term: +1 for a grasp, 0 otherwise (TO-DQN's sparse reward).
+    None,
+}
+
+/// Why a step earned its reward (a column of `metrics.csv`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardCause {
+    /// The target was grasped.
+    Grasp,
+    /// The shaping term (eq. 8's likelihood change, or the potential difference).
+    Likelihood,
+    /// The target left the workspace (`target_lost`).
+    TargetLost,
+    /// Nothing.
+    Nothing,
+}
+
+impl RewardCause {
+    /// The name written to `metrics.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Grasp => "grasp",
+            Self::Likelihood => "likelihood",
+            Self::TargetLost => "target-lost",
+            Self::Nothing => "none",
+        }
+    }
+}
+
+/// The reward of eq. 8 and its variants ([`Shaping`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
     /// For a successful grasp of the target.
     pub grasp_success: f32,
-    /// For changing the acted-on object's fixture likelihood by more than the threshold.
+    /// For changing the acted-on object's fixture likelihood by more than the threshold
+    /// (the scale of Φ with `shaping = "potential"`).
     pub likelihood_change: f32,
     /// The likelihood-change threshold.
     pub likelihood_threshold: f32,
+    /// How the likelihood term is paid.
+    pub shaping: Shaping,
+    /// The reward of a step that pushes the target out of the workspace, in every mode but
+    /// `paper` (which pays eq. 8's likelihood term there, as written). At most 0.
+    pub target_lost: f32,
 }
 
 impl Default for RewardConfig {
@@ -31,12 +85,59 @@ impl Default for RewardConfig {
             grasp_success: 1.0,
             likelihood_change: 0.25,
             likelihood_threshold: 0.2,
+            shaping: Shaping::Paper,
+            target_lost: 0.0,
         }
     }
 }
 
+/// What the reward of one step is computed from.
+#[derive(Debug, Clone, Copy)]
+pub struct RewardInputs<'a> {
+    /// The target was grasped.
+    pub grasp_success: bool,
+    /// The target left the workspace.
+    pub target_lost: bool,
+    /// Whether s' is terminal.
+    pub terminal: bool,
+    /// Algorithm 1's update (`None`: a refused action).
+    pub update: Option<&'a FixtureUpdate>,
+    /// Fixture likelihoods of the tracked objects before the step.
+    pub before: &'a [f32],
+    /// ... and after it.
+    pub after: &'a [f32],
+    /// The discount γ (potential-based shaping).
+    pub gamma: f64,
+}
+
 impl RewardConfig {
-    /// Eq. 8 for one step.
+    /// Checks ranges, naming the field.
+    pub fn validate(&self) -> Result<(), ActorError> {
+        for (field, v) in [
+            ("reward.grasp_success", self.grasp_success),
+            ("reward.likelihood_change", self.likelihood_change),
+            ("reward.likelihood_threshold", self.likelihood_threshold),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(ActorError::config(
+                    field,
+                    format!("must be a finite number ≥ 0, got {v}"),
+                ));
+            }
+        }
+        if !self.target_lost.is_finite() || self.target_lost > 0.0 {
+            return Err(ActorError::config(
+                "reward.target_lost",
+                format!(
+                    "must be a finite number ≤ 0 (losing the target is never rewarded), got {}",
+                    self.target_lost
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Eq. 8 as the paper writes it, for one step.
     pub fn reward(&self, grasp_success: bool, update: Option<&FixtureUpdate>) -> f32 {
         if grasp_success {
             self.grasp_success
@@ -47,6 +148,70 @@ impl RewardConfig {
         } else {
             0.0
         }
+    }
+
+    /// The reward of one step under the configured [`Shaping`], and why.
+    pub fn reward_of(&self, step: RewardInputs<'_>) -> (f32, RewardCause) {
+        if step.grasp_success {
+            let mut r = self.grasp_success;
+            if self.shaping == Shaping::Potential {
+                r -= self.potential(step.before);
+            }
+            return (r, RewardCause::Grasp);
+        }
+        if self.shaping == Shaping::Paper {
+            let r = self.reward(false, step.update);
+            let cause = if r != 0.0 {
+                RewardCause::Likelihood
+            } else if step.target_lost {
+                RewardCause::TargetLost
+            } else {
+                RewardCause::Nothing
+            };
+            return (r, cause);
+        }
+        if step.target_lost {
+            let mut r = self.target_lost;
+            if self.shaping == Shaping::Potential {
+                r -= self.potential(step.before);
+            }
+            return (r, RewardCause::TargetLost);
+        }
+        let shaped = match self.shaping {
+            Shaping::Paper | Shaping::None => 0.0,
+            Shaping::FirstEvidence => {
+                let first = step.update.is_some_and(|u| {
+                    u.acted_on_before
+                        .is_some_and(|l| (l - fa_ddqn_perception::PRIOR_LIKELIHOOD).abs() < 1e-6)
+                        && u.likelihood_changed_by_more_than(self.likelihood_threshold)
+                });
+                if first { self.likelihood_change } else { 0.0 }
+            }
+            Shaping::Potential => {
+                let next = if step.terminal {
+                    0.0
+                } else {
+                    self.potential(step.after)
+                };
+                (step.gamma * f64::from(next)) as f32 - self.potential(step.before)
+            }
+        };
+        let cause = if shaped.abs() > 1e-6 {
+            RewardCause::Likelihood
+        } else {
+            RewardCause::Nothing
+        };
+        (shaped, cause)
+    }
+
+    /// Φ of potential-based shaping: `likelihood_change · Σ_o |l_o − 0.5| / 0.5`.
+    fn potential(&self, likelihoods: &[f32]) -> f32 {
+        let prior = fa_ddqn_perception::PRIOR_LIKELIHOOD;
+        self.likelihood_change
+            * likelihoods
+                .iter()
+                .map(|l| (l - prior).abs() / prior)
+                .sum::<f32>()
     }
 }
 
@@ -82,6 +247,13 @@ pub struct StepRecord {
     /// The acting network's values of this step, when the rollout estimates them
     /// ([`Rollout::estimate_values`]) and the policy has a network.
     pub values: Option<StepValues>,
+    /// Why the step earned its reward.
+    pub reward_cause: RewardCause,
+    /// The ground-truth role of the object the finger acted on (`None`: it touched nothing
+    /// or the action was refused). A diagnostic from the simulator: the policy never sees it.
+    pub acted_on: Option<Role>,
+    /// Whether the simulator refused the action.
+    pub refused: bool,
 }
 
 /// The acting network's own view of one transition: what it expected of the action taken
@@ -104,6 +276,29 @@ impl StepValues {
     }
 }
 
+/// Which actions a rollout leaves out of its next choice because they would do again what
+/// they just did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AvoidRepeats {
+    /// Nothing is left out: a greedy policy may repeat a refused action to the step limit.
+    Off,
+    /// The Q-map cells (at their rotations) the simulator refused since the scene last
+    /// changed: a refused action moves nothing, so it would be refused again.
+    #[default]
+    Refused,
+    /// Also the cells of actions that moved nothing (the heightmap changed by less than
+    /// [`NO_EFFECT_HEIGHT_M`] everywhere: the finger pushed an anchored object head on, or
+    /// nothing), until the scene changes.
+    NoEffect,
+}
+
+/// A heightmap that changed by less than this everywhere did not change (`NoEffect`).
+pub const NO_EFFECT_HEIGHT_M: f32 = 0.002;
+
+/// The paper's γ, the discount a rollout assumes unless told ([`Rollout::discount`]).
+pub const DEFAULT_GAMMA: f64 = 0.95;
+
 /// One actor's running episode.
 pub struct Rollout {
     sim: SimConfig,
@@ -114,6 +309,13 @@ pub struct Rollout {
     episode: u64,
     current: Option<(Env, Perceived)>,
     estimate_values: bool,
+    gamma: f64,
+    /// Actions that changed nothing since the scene last changed, as `avoid_repeats` says
+    /// (left out of the next choices: they would change nothing again).
+    refused: Vec<fa_ddqn_replay::transition::GridAction>,
+    avoid_repeats: AvoidRepeats,
+    /// The current scene's heightmap (for `AvoidRepeats::NoEffect`).
+    heights: Vec<f32>,
     /// The policy's Q-maps of the current perception, computed for the last step's
     /// [`StepValues::next`] and reused by the next choice.
     current_maps: Option<Tensor>,
@@ -147,8 +349,25 @@ impl Rollout {
             episode: 0,
             current: None,
             estimate_values: false,
+            gamma: DEFAULT_GAMMA,
+            refused: Vec::new(),
+            avoid_repeats: AvoidRepeats::default(),
+            heights: Vec::new(),
             current_maps: None,
         }
+    }
+
+    /// Which repeated actions the rollout avoids (default: refused ones).
+    pub fn avoid_repeats(mut self, avoid: AvoidRepeats) -> Self {
+        self.avoid_repeats = avoid;
+        self
+    }
+
+    /// The discount γ the learner uses (potential-based shaping needs it; default 0.95,
+    /// the paper's).
+    pub fn discount(mut self, gamma: f64) -> Self {
+        self.gamma = gamma;
+        self
     }
 
     /// Makes every step also report the acting network's [`StepValues`] (one more forward
@@ -193,6 +412,7 @@ impl Rollout {
     pub fn abandon_episode(&mut self) {
         self.current = None;
         self.current_maps = None;
+        self.refused.clear();
     }
 
     /// Starts an episode from `scenes` with seed `seed` and returns its first perception.
@@ -202,9 +422,12 @@ impl Rollout {
         seed: u64,
     ) -> Result<&Perceived, ActorError> {
         let env = scenes.env(&self.sim, seed)?;
-        let perceived = self.perceiver.reset(&env.observe())?;
+        let obs = env.observe();
+        let perceived = self.perceiver.reset(&obs)?;
+        self.heights = obs.height;
         self.episode += 1;
         self.current_maps = None;
+        self.refused.clear();
         let (_, perceived) = self.current.insert((env, perceived));
         Ok(perceived)
     }
@@ -233,13 +456,33 @@ impl Rollout {
             (true, Some(maps)) => Some(maps),
             (true, None) => policy.q_maps(&before)?,
         };
-        let choice = policy.choose_with_maps(&before, maps.as_ref(), epsilon, &mut self.rng)?;
+        let choice = policy.choose_with_maps(
+            &before,
+            maps.as_ref(),
+            epsilon,
+            &mut self.rng,
+            &self.refused,
+        )?;
         let a = choice.action;
         let angle = self.sim.rotations.angle_deg(a.rotation as usize);
         let action = Action::from_pixel(&self.sim.workspace, a.row as usize, a.col as usize, angle)
             .map_err(fa_ddqn_sim::SimError::from)?;
         let outcome = env.step(action)?;
         let obs = env.observe();
+        let unchanged = outcome.refused.is_some()
+            || (self.avoid_repeats == AvoidRepeats::NoEffect
+                && self.heights.len() == obs.height.len()
+                && self
+                    .heights
+                    .iter()
+                    .zip(&obs.height)
+                    .all(|(a, b)| (a - b).abs() < NO_EFFECT_HEIGHT_M));
+        if unchanged && self.avoid_repeats != AvoidRepeats::Off {
+            self.refused.push(a);
+        } else {
+            self.refused.clear();
+        }
+        self.heights.clone_from(&obs.height);
         let (after, update) = if outcome.refused.is_some() {
             // Nothing was touched: no evidence for Algorithm 1.
             (self.perceiver.refresh(&obs)?, None)
@@ -247,11 +490,23 @@ impl Rollout {
             let (after, update) = self.perceiver.after_action(&action, &obs)?;
             (after, Some(update))
         };
-        let reward = self.reward.reward(outcome.grasp_success, update.as_ref());
         let terminal = matches!(
             outcome.end,
             Some(EpisodeEnd::GraspSuccess | EpisodeEnd::TargetOutOfWorkspace)
         );
+        let (reward, reward_cause) = self.reward.reward_of(RewardInputs {
+            grasp_success: outcome.grasp_success,
+            target_lost: outcome.end == Some(EpisodeEnd::TargetOutOfWorkspace),
+            terminal,
+            update: update.as_ref(),
+            before: &before.likelihoods,
+            after: &after.likelihoods,
+            gamma: self.gamma,
+        });
+        let acted_on = outcome
+            .acted_on
+            .and_then(|id| env.scene().objects.get(id.index()))
+            .map(|o| o.role);
         debug!(
             actor = %self.name,
             episode = self.episode,
@@ -302,6 +557,114 @@ impl Rollout {
             grasp_success: outcome.grasp_success,
             end: outcome.end,
             values,
+            reward_cause,
+            acted_on,
+            refused: outcome.refused.is_some(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn update(before: Option<f32>, after: Option<f32>) -> FixtureUpdate {
+        FixtureUpdate {
+            acted_on: after.map(|_| 0),
+            acted_on_before: before,
+            acted_on_after: after,
+            ..FixtureUpdate::default()
+        }
+    }
+
+    fn inputs<'a>(
+        update: Option<&'a FixtureUpdate>,
+        before: &'a [f32],
+        after: &'a [f32],
+    ) -> RewardInputs<'a> {
+        RewardInputs {
+            grasp_success: false,
+            target_lost: false,
+            terminal: false,
+            update,
+            before,
+            after,
+            gamma: 0.95,
+        }
+    }
+
+    fn with(shaping: Shaping) -> RewardConfig {
+        RewardConfig {
+            shaping,
+            ..RewardConfig::default()
+        }
+    }
+
+    #[test]
+    fn paper_mode_pays_every_change_and_first_evidence_only_the_first() {
+        let first = update(Some(0.5), Some(0.75));
+        let again = update(Some(0.75), Some(1.0));
+        let paper = with(Shaping::Paper);
+        assert_eq!(
+            paper.reward_of(inputs(Some(&first), &[0.5], &[0.75])).0,
+            0.25
+        );
+        assert_eq!(
+            paper.reward_of(inputs(Some(&again), &[0.75], &[1.0])).0,
+            0.25
+        );
+        let once = with(Shaping::FirstEvidence);
+        assert_eq!(
+            once.reward_of(inputs(Some(&first), &[0.5], &[0.75])),
+            (0.25, RewardCause::Likelihood)
+        );
+        assert_eq!(
+            once.reward_of(inputs(Some(&again), &[0.75], &[1.0])),
+            (0.0, RewardCause::Nothing)
+        );
+        let none = with(Shaping::None);
+        assert_eq!(none.reward_of(inputs(Some(&first), &[0.5], &[0.75])).0, 0.0);
+    }
+
+    #[test]
+    fn losing_the_target_is_never_rewarded_outside_paper_mode() {
+        // The target left tracking: eq. 8 counts it as a change to 0 and pays.
+        let lost = update(Some(0.5), None);
+        let mut step = inputs(Some(&lost), &[0.5, 0.5], &[0.5]);
+        step.target_lost = true;
+        step.terminal = true;
+        assert_eq!(with(Shaping::Paper).reward_of(step).0, 0.25);
+        for shaping in [Shaping::FirstEvidence, Shaping::Potential, Shaping::None] {
+            let (r, cause) = with(shaping).reward_of(step);
+            assert!(r <= 0.0, "{shaping:?} paid {r} for losing the target");
+            assert_eq!(cause, RewardCause::TargetLost);
+        }
+        let bad = RewardConfig {
+            target_lost: 0.5,
+            ..RewardConfig::default()
+        };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("reward.target_lost"), "{err}");
+    }
+
+    #[test]
+    fn potential_shaping_telescopes_to_nothing_over_an_episode_that_ends() {
+        let r = with(Shaping::Potential);
+        let gamma = 0.95f64;
+        // Φ: 0 → pin a wall (0.75) → pin it again (1.0) → push the target (moves: 0) → grasp.
+        let states: [&[f32]; 4] = [&[0.5, 0.5], &[0.75, 0.5], &[1.0, 0.5], &[1.0, 0.0]];
+        let mut discounted = 0.0f64;
+        for (t, pair) in states.windows(2).enumerate() {
+            let (reward, _) = r.reward_of(inputs(None, pair[0], pair[1]));
+            discounted += gamma.powi(t as i32) * f64::from(reward);
+        }
+        let mut grasp = inputs(None, states[3], &[]);
+        grasp.grasp_success = true;
+        grasp.terminal = true;
+        let (last, cause) = r.reward_of(grasp);
+        assert_eq!(cause, RewardCause::Grasp);
+        discounted += gamma.powi(3) * f64::from(last);
+        // The shaping terms cancel: what is left is the discounted grasp reward.
+        assert!((discounted - gamma.powi(3)).abs() < 1e-5, "{discounted}");
     }
 }

@@ -82,7 +82,7 @@ fn random_baseline_episodes_act_on_the_target_and_chain_their_transitions() {
     let perceiver =
         Perceiver::new(&perception, &sim, trained_similarity(&sim, &perception)).unwrap();
     let mut rollout = Rollout::new(&sim, perceiver, &RewardConfig::default(), 3, "actor-test");
-    let policy = Policy::random(sim.rotations.count());
+    let policy = Policy::random(sim.rotations.angles_deg(), None);
     let scenes = SceneSource::Generator(SceneGenerator::Phase1);
     let mut previous: Option<fa_ddqn_replay::Observation> = None;
     let mut ended = 0;

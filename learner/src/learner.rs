@@ -38,6 +38,9 @@ pub struct LearnerConfig {
     pub priority_epsilon: f64,
     /// Optimiser and learning rate.
     pub optimiser: OptimiserConfig,
+    /// Gradients are scaled down to this global L2 norm before each step (0: no clipping,
+    /// the paper's).
+    pub max_grad_norm: f64,
 }
 
 impl Default for LearnerConfig {
@@ -51,6 +54,7 @@ impl Default for LearnerConfig {
             batch_size: 4,
             priority_epsilon: 1e-3,
             optimiser: OptimiserConfig::default(),
+            max_grad_norm: 0.0,
         }
     }
 }
@@ -67,6 +71,7 @@ impl LearnerConfig {
         )?;
         check_range("learner.huber_delta", self.huber_delta, 1e-6, 1e6)?;
         check_range("learner.priority_epsilon", self.priority_epsilon, 0.0, 1.0)?;
+        check_range("learner.max_grad_norm", self.max_grad_norm, 0.0, 1e9)?;
         if self.batch_size == 0 {
             return Err(LearnerError::config(
                 "learner.batch_size",
@@ -100,6 +105,8 @@ pub struct LearnStep {
     pub mean_q: f64,
     /// Mean TD target ŷ.
     pub mean_target: f64,
+    /// Global L2 norm of the gradient before clipping.
+    pub grad_norm: f64,
 }
 
 /// Online and target networks with their optimiser.
@@ -243,6 +250,7 @@ impl Learner {
             self.config.huber_delta,
         );
         loss.backward();
+        let grad_norm = self.optimiser.clip_grad_norm(self.config.max_grad_norm);
         self.optimiser.step();
         self.updates += 1;
         self.follow_online()?;
@@ -278,6 +286,7 @@ impl Learner {
                 .collect(),
             mean_q,
             mean_target,
+            grad_norm,
         })
     }
 

@@ -132,6 +132,34 @@ impl Optimiser {
         }
     }
 
+    /// Scales the gradients down so that their global L2 norm is at most `max_norm`
+    /// (`max_norm` ≤ 0: no clipping); returns the norm before clipping.
+    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        tch::no_grad(|| {
+            let mut total = 0.0;
+            for (_, p) in &self.params {
+                let grad = p.grad();
+                if grad.defined() {
+                    total += grad
+                        .pow_tensor_scalar(2)
+                        .sum(tch::Kind::Double)
+                        .double_value(&[]);
+                }
+            }
+            let norm = total.sqrt();
+            if max_norm > 0.0 && norm > max_norm {
+                let scale = max_norm / (norm + 1e-6);
+                for (_, p) in &mut self.params {
+                    let mut grad = p.grad();
+                    if grad.defined() {
+                        let _ = grad.g_mul_scalar_(scale);
+                    }
+                }
+            }
+            norm
+        })
+    }
+
     /// Applies one update from the current gradients.
     pub fn step(&mut self) {
         self.steps += 1;

@@ -13,8 +13,14 @@ use tch::nn::{self, Module};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TrunkKind {
-    /// Four 3×3 convolutions (stride 8, 64 channels): for CPUs and CI.
+    /// Four 3×3 convolutions (stride 8, 64 channels): for CPUs and CI. Receptive field
+    /// 31 input pixels.
     Small,
+    /// `small` followed by two dilated 3×3 convolutions (dilation 2 and 4) at stride 8:
+    /// receptive field 127 input pixels (the whole 112² CPU input), for about twice the
+    /// small trunk's multiply-adds (the added layers run on the stride-8 map). A push
+    /// point's value depends on where the fixture is, a push length and more ahead of it.
+    SmallWide,
     /// A ResNet-18 layout (stride 16, 512 channels).
     Resnet18,
     /// A ResNet-34 layout (stride 16, 512 channels): the paper's trunk.
@@ -25,7 +31,7 @@ impl TrunkKind {
     /// Total down-sampling factor from input to feature map.
     pub fn stride(self) -> i64 {
         match self {
-            TrunkKind::Small => 8,
+            TrunkKind::Small | TrunkKind::SmallWide => 8,
             TrunkKind::Resnet18 | TrunkKind::Resnet34 => 16,
         }
     }
@@ -33,7 +39,7 @@ impl TrunkKind {
     /// Channels of the feature map.
     pub fn channels(self) -> i64 {
         match self {
-            TrunkKind::Small => 64,
+            TrunkKind::Small | TrunkKind::SmallWide => 64,
             TrunkKind::Resnet18 | TrunkKind::Resnet34 => 512,
         }
     }
@@ -42,6 +48,7 @@ impl TrunkKind {
     pub fn name(self) -> &'static str {
         match self {
             TrunkKind::Small => "small",
+            TrunkKind::SmallWide => "small-wide",
             TrunkKind::Resnet18 => "resnet18",
             TrunkKind::Resnet34 => "resnet34",
         }
@@ -71,9 +78,23 @@ impl ConvNorm {
         stride: i64,
         relu: bool,
     ) -> Self {
+        Self::dilated(path, input, output, kernel, stride, 1, relu)
+    }
+
+    /// [`ConvNorm::new`] with a dilated kernel (padded to keep the size at stride 1).
+    pub fn dilated(
+        path: &nn::Path,
+        input: i64,
+        output: i64,
+        kernel: i64,
+        stride: i64,
+        dilation: i64,
+        relu: bool,
+    ) -> Self {
         let config = nn::ConvConfig {
             stride,
-            padding: kernel / 2,
+            padding: dilation * (kernel / 2),
+            dilation,
             bias: false,
             ..Default::default()
         };
@@ -139,15 +160,24 @@ impl Trunk {
     pub fn new(path: &nn::Path, kind: TrunkKind, input: i64) -> Self {
         let mut layers = nn::seq();
         match kind {
-            TrunkKind::Small => {
-                let widths = [(input, 16, 2), (16, 32, 2), (32, 64, 2), (64, 64, 1)];
-                for (i, (from, to, stride)) in widths.into_iter().enumerate() {
-                    layers = layers.add(ConvNorm::new(
+            TrunkKind::Small | TrunkKind::SmallWide => {
+                let mut widths = vec![
+                    (input, 16, 2, 1),
+                    (16, 32, 2, 1),
+                    (32, 64, 2, 1),
+                    (64, 64, 1, 1),
+                ];
+                if kind == TrunkKind::SmallWide {
+                    widths.extend([(64, 64, 1, 2), (64, 64, 1, 4)]);
+                }
+                for (i, (from, to, stride, dilation)) in widths.into_iter().enumerate() {
+                    layers = layers.add(ConvNorm::dilated(
                         &(path / format!("conv{i}")),
                         from,
                         to,
                         3,
                         stride,
+                        dilation,
                         true,
                     ));
                 }
@@ -201,7 +231,7 @@ mod tests {
 
     #[test]
     fn trunks_have_their_documented_stride_and_width() {
-        for kind in [TrunkKind::Small, TrunkKind::Resnet18] {
+        for kind in [TrunkKind::Small, TrunkKind::SmallWide, TrunkKind::Resnet18] {
             let vs = nn::VarStore::new(Device::Cpu);
             let trunk = Trunk::new(&vs.root(), kind, 3);
             let out = Tensor::zeros([1, 3, 64, 64], (Kind::Float, Device::Cpu)).apply(&trunk);

@@ -327,9 +327,12 @@ fn group_by_class(labels: &[usize]) -> Vec<Vec<i64>> {
     groups
 }
 
-/// Similarities `max(a·b, 0)` of every row of `a` `[N, D]` against every row of `b` `[M, D]`.
+/// Similarities `max(a·b, 0)` of every row of `a` `[N, D]` against every row of `b` `[M, D]`
+/// (unit rows: eq. 6), capped at 1, which the dot product of two unit vectors can pass by
+/// rounding (a crop identical to the reference once gave 1.0000001, which the S channel
+/// refuses).
 pub fn similarity_matrix(a: &Tensor, b: &Tensor) -> Tensor {
-    a.matmul(&b.transpose(0, 1)).clamp_min(0.0)
+    a.matmul(&b.transpose(0, 1)).clamp(0.0, 1.0)
 }
 
 /// The trained net together with the reference crop of the target: computes S.
@@ -413,6 +416,20 @@ impl TargetSimilarity {
         }
         let flat = Vec::<f32>::try_from(reference.flatten(0, -1))?;
         Self::new(net, &flat)
+    }
+}
+
+#[cfg(test)]
+mod similarity_bounds {
+    use super::*;
+
+    #[test]
+    fn similarities_are_capped_to_the_unit_interval() {
+        // Rows a rounding error longer than one unit, and opposite ones.
+        let a = Tensor::from_slice(&[1.0001f32, 0.0, -1.0, 0.0]).reshape([2, 2]);
+        let b = Tensor::from_slice(&[1.0001f32, 0.0]).reshape([1, 2]);
+        let s = Vec::<f32>::try_from(similarity_matrix(&a, &b).flatten(0, -1)).unwrap();
+        assert_eq!(s, vec![1.0, 0.0]);
     }
 }
 

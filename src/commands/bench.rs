@@ -34,6 +34,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             max_batch: 0,
         },
         QNetConfig {
+            trunk: TrunkKind::SmallWide,
+            qmap_downsample: 4,
+            input_downsample: 2,
+            max_batch: 0,
+        },
+        QNetConfig {
             trunk: TrunkKind::Small,
             qmap_downsample: 4,
             input_downsample: 1,

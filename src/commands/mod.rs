@@ -1,7 +1,9 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod ceiling;
 pub mod config;
+pub mod curves;
 pub mod eval;
 pub mod health;
 pub mod info;

@@ -30,6 +30,9 @@ pub struct RunArgs {
     /// Seed (overrides `train.seed`).
     #[arg(long)]
     seed: Option<u64>,
+    /// libtorch threads (overrides `train.threads`; results depend on the count).
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 impl RunArgs {
@@ -48,6 +51,9 @@ impl RunArgs {
         }
         if let Some(seed) = self.seed {
             config.train.seed = seed;
+        }
+        if let Some(threads) = self.threads {
+            config.train.threads = threads;
         }
         Ok(config)
     }

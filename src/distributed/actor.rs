@@ -95,7 +95,9 @@ pub fn run_actor(
         actor_seed(t.seed, settings.id),
         &name,
     )
-    .estimate_values(t.initial_priority == InitialPriority::LocalTd);
+    .estimate_values(t.initial_priority == InitialPriority::LocalTd)
+    .discount(config.learner.gamma)
+    .avoid_repeats(t.avoid_repeats);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -193,14 +195,15 @@ pub fn run_actor(
         system.channels(),
         system.action_mask(),
         config.descent_footprint(),
-    );
+    )
+    .with_exploration(t.exploration);
 
     let csv_path = actors_dir.join(format!("{name}.csv"));
     let mut csv = fs::File::create(&csv_path)
         .with_context(|| format!("cannot create `{}`", csv_path.display()))?;
     writeln!(
         csv,
-        "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,elapsed_s"
+        "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,reward_cause,acted_on,elapsed_s"
     )?;
 
     let began = Instant::now();
@@ -228,7 +231,7 @@ pub fn run_actor(
         let record = rollout.step(&policy, epsilon, &scenes)?;
         let tr = &record.transition;
         let row = format!(
-            "{steps},{cluster_step},{},{},{epsilon:.4},{},{},{},{},{},{:.3}",
+            "{steps},{cluster_step},{},{},{epsilon:.4},{},{},{},{},{},{},{},{:.3}",
             tr.episode,
             tr.step,
             held.version,
@@ -236,6 +239,8 @@ pub fn run_actor(
             u8::from(record.choice.explored),
             record.end.map(|e| e.to_string()).unwrap_or_default(),
             u8::from(record.grasp_success),
+            record.reward_cause.name(),
+            crate::train::acted_on_name(&record),
             began.elapsed().as_secs_f64()
         );
         let inserting = Instant::now();

@@ -1,0 +1,42 @@
+//! `fa-ddqn curves`: (re)draws a run's `learning-curves.png` from its `metrics.csv`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use fa_ddqn::config::RunConfig;
+use fa_ddqn::curves::write_learning_curves;
+
+use crate::ConfigArgs;
+
+/// Flags of `fa-ddqn curves`.
+#[derive(Debug, clap::Args)]
+pub struct CurvesArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// The run directory (its `metrics.csv`; the PNG goes beside it).
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Iterations per window.
+    #[arg(long, default_value_t = 100)]
+    window: u64,
+}
+
+/// Runs the command.
+pub fn run(args: &CurvesArgs) -> Result<()> {
+    // γ of the run's own resolved config when it has one (every run writes it).
+    let resolved = args.run_dir.join("config.toml");
+    let config = match (&args.config.config, resolved.exists()) {
+        (Some(path), _) => RunConfig::load(Some(path))?,
+        (None, true) => RunConfig::load(Some(&resolved))?,
+        (None, false) => RunConfig::default(),
+    };
+    let png = args.run_dir.join("learning-curves.png");
+    write_learning_curves(
+        &args.run_dir.join("metrics.csv"),
+        &png,
+        config.learner.gamma,
+        args.window,
+    )?;
+    println!("wrote {}", png.display());
+    Ok(())
+}
