@@ -424,7 +424,9 @@ impl Rollout {
         let env = scenes.env(&self.sim, seed)?;
         let obs = env.observe();
         let perceived = self.perceiver.reset(&obs)?;
-        self.heights = obs.height;
+        if self.avoid_repeats == AvoidRepeats::NoEffect {
+            self.heights = obs.height;
+        }
         self.episode += 1;
         self.current_maps = None;
         self.refused.clear();
@@ -482,7 +484,10 @@ impl Rollout {
         } else {
             self.refused.clear();
         }
-        self.heights.clone_from(&obs.height);
+        if self.avoid_repeats == AvoidRepeats::NoEffect {
+            // Only this mode compares heightmaps: no copy per step otherwise.
+            self.heights.clone_from(&obs.height);
+        }
         let (after, update) = if outcome.refused.is_some() {
             // Nothing was touched: no evidence for Algorithm 1.
             (self.perceiver.refresh(&obs)?, None)
