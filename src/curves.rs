@@ -6,6 +6,11 @@
 //! the acting network's Q-value of its greedy choices against the discounted return those
 //! steps then earned (no bootstrap at a step limit), the reward by cause, the ground-truth
 //! role of the object acted on, and ε with the share of refused actions.
+//!
+//! The same series go to TensorBoard event files (`tensorboard/` of the run, written with
+//! `syntaxdot-summary`), tagged `panel/series` (`success/phase1`, `value/q_greedy`,
+//! `acted_on/fixture`, …) at the iteration that ends each window: one computation
+//! ([`panels`]) feeds both.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -43,9 +48,9 @@ struct Window {
     epsilon: f64,
 }
 
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {
@@ -159,14 +164,12 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-type Series = (String, Vec<(f64, f64)>);
-
 fn panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,
     y_label: &str,
     x_max: f64,
-    series: &[Series],
+    series: &[(String, Vec<(f64, f64)>)],
 ) -> Result<()> {
     let y_max = series
         .iter()
@@ -218,18 +221,44 @@ fn panel(
     Ok(())
 }
 
-/// Draws the curves of `metrics.csv` into `out` (a PNG), in windows of `window` iterations;
-/// `gamma` discounts the observed returns.
-pub fn write_learning_curves(csv: &Path, out: &Path, gamma: f64, window: u64) -> Result<()> {
-    register_font()?;
-    let rows = read_rows(csv)?;
-    let window = window.max(1);
-    let agg = windows(&rows, gamma, window);
-    let x_max = rows.last().map_or(1.0, |r| r.iteration as f64 + 1.0);
-    let x = |w: u64| ((w * window) as f64 + window as f64 / 2.0).min(x_max);
+/// One line of a panel: its legend, its TensorBoard tag (below the panel's) and its
+/// points as (window index, value).
+#[derive(Debug, Clone)]
+struct Series {
+    label: String,
+    tag: String,
+    points: Vec<(u64, f64)>,
+}
+
+/// One panel of the PNG, one group of TensorBoard scalars.
+#[derive(Debug, Clone)]
+struct Panel {
+    title: String,
+    tag: &'static str,
+    y_label: &'static str,
+    series: Vec<Series>,
+}
+
+fn series(label: impl Into<String>, tag: impl Into<String>, points: Vec<(u64, f64)>) -> Series {
+    Series {
+        label: label.into(),
+        tag: tag.into(),
+        points,
+    }
+}
+
+/// The curves of `rows` in windows of `window` iterations: the one computation behind the
+/// PNG and the TensorBoard scalars.
+fn panels(rows: &[Row], gamma: f64, window: u64) -> Vec<Panel> {
+    let agg = windows(rows, gamma, window);
     let mean = |(s, n): (f64, usize)| (n > 0).then(|| s / n as f64);
     let share = |w: &Window, key: &str| {
         100.0 * w.acted.get(key).copied().unwrap_or(0) as f64 / w.steps.max(1) as f64
+    };
+    let per_window = |f: &dyn Fn(&Window) -> Option<f64>| -> Vec<(u64, f64)> {
+        agg.iter()
+            .filter_map(|(&k, w)| f(w).map(|v| (k, v)))
+            .collect()
     };
 
     let mut phases: Vec<String> = agg
@@ -238,102 +267,193 @@ pub fn write_learning_curves(csv: &Path, out: &Path, gamma: f64, window: u64) ->
         .collect();
     phases.sort();
     phases.dedup();
-    let success: Vec<Series> = phases
+    let success = phases
         .iter()
         .map(|p| {
-            let pts = agg
-                .iter()
-                .filter_map(|(&k, w)| {
-                    let (n, s) = *w.episodes.get(p)?;
-                    (n > 0).then(|| (x(k), 100.0 * s as f64 / n as f64))
-                })
-                .collect();
-            (p.clone(), pts)
+            let points = per_window(&|w| {
+                let (n, s) = *w.episodes.get(p)?;
+                (n > 0).then(|| 100.0 * s as f64 / n as f64)
+            });
+            series(p.clone(), p.clone(), points)
         })
         .collect();
-    let loss: Vec<Series> = vec![(
-        "loss".into(),
-        agg.iter()
-            .filter_map(|(&k, w)| mean(w.loss).map(|v| (x(k), v)))
-            .collect(),
-    )];
-    let q_vs_return: Vec<Series> = vec![
-        (
-            "Q of greedy choices".into(),
-            agg.iter()
-                .filter_map(|(&k, w)| mean(w.q).map(|v| (x(k), v)))
-                .collect(),
-        ),
-        (
-            "their discounted return".into(),
-            agg.iter()
-                .filter_map(|(&k, w)| mean(w.ret).map(|v| (x(k), v)))
-                .collect(),
-        ),
-    ];
-    let causes: Vec<Series> = ["grasp", "likelihood", "target-lost"]
+    let causes = ["grasp", "likelihood", "target-lost"]
         .iter()
-        .map(|c| {
-            (
-                format!("{c} (% of steps)"),
-                agg.iter()
-                    .map(|(&k, w)| {
-                        let n = w.causes.get(*c).copied().unwrap_or(0);
-                        (x(k), 100.0 * n as f64 / w.steps.max(1) as f64)
-                    })
-                    .collect(),
-            )
+        .map(|&c| {
+            let points = per_window(&|w| {
+                let n = w.causes.get(c).copied().unwrap_or(0);
+                Some(100.0 * n as f64 / w.steps.max(1) as f64)
+            });
+            series(format!("{c} (% of steps)"), c, points)
         })
         .collect();
-    let roles: Vec<Series> = ["target", "fixture", "decoy", "clutter", "none"]
+    let roles = ["target", "fixture", "decoy", "clutter", "none"]
         .iter()
-        .map(|r| {
-            (
-                r.to_string(),
-                agg.iter().map(|(&k, w)| (x(k), share(w, r))).collect(),
-            )
-        })
+        .map(|&r| series(r, r, per_window(&|w| Some(share(w, r)))))
         .collect();
-    let exploration: Vec<Series> = vec![
-        (
-            "ε (%)".into(),
-            agg.iter()
-                .map(|(&k, w)| (x(k), 100.0 * w.epsilon))
-                .collect(),
-        ),
-        (
-            "refused (% of steps)".into(),
-            agg.iter()
-                .map(|(&k, w)| (x(k), share(w, "refused")))
-                .collect(),
-        ),
-    ];
+    vec![
+        Panel {
+            title: format!("grasp success per phase ({window}-iteration windows)"),
+            tag: "success",
+            y_label: "%",
+            series: success,
+        },
+        Panel {
+            title: "learning loss".into(),
+            tag: "learning",
+            y_label: "loss",
+            series: vec![series("loss", "loss", per_window(&|w| mean(w.loss)))],
+        },
+        Panel {
+            title: "Q against the observed return".into(),
+            tag: "value",
+            y_label: "value",
+            series: vec![
+                series(
+                    "Q of greedy choices",
+                    "q_greedy",
+                    per_window(&|w| mean(w.q)),
+                ),
+                series(
+                    "their discounted return",
+                    "observed_return",
+                    per_window(&|w| mean(w.ret)),
+                ),
+            ],
+        },
+        Panel {
+            title: "reward by cause".into(),
+            tag: "reward_cause",
+            y_label: "% of steps",
+            series: causes,
+        },
+        Panel {
+            title: "object acted on (ground truth)".into(),
+            tag: "acted_on",
+            y_label: "% of steps",
+            series: roles,
+        },
+        Panel {
+            title: "exploration".into(),
+            tag: "exploration",
+            y_label: "%",
+            series: vec![
+                series("ε (%)", "epsilon", per_window(&|w| Some(100.0 * w.epsilon))),
+                series(
+                    "refused (% of steps)",
+                    "refused",
+                    per_window(&|w| Some(share(w, "refused"))),
+                ),
+            ],
+        },
+    ]
+}
 
+/// Draws the curves of `metrics.csv` into `out` (a PNG), in windows of `window` iterations;
+/// `gamma` discounts the observed returns.
+pub fn write_learning_curves(csv: &Path, out: &Path, gamma: f64, window: u64) -> Result<()> {
+    register_font()?;
+    let rows = read_rows(csv)?;
+    let window = window.max(1);
+    let x_max = rows.last().map_or(1.0, |r| r.iteration as f64 + 1.0);
+    let x = |w: u64| ((w * window) as f64 + window as f64 / 2.0).min(x_max);
     let root = BitMapBackend::new(out, (1400, 1200)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let areas = root.split_evenly((3, 2));
-    let title = format!("grasp success per phase ({window}-iteration windows)");
-    panel(&areas[0], &title, "%", x_max, &success)?;
-    panel(&areas[1], "learning loss", "loss", x_max, &loss)?;
-    panel(
-        &areas[2],
-        "Q against the observed return",
-        "value",
-        x_max,
-        &q_vs_return,
-    )?;
-    panel(&areas[3], "reward by cause", "% of steps", x_max, &causes)?;
-    panel(
-        &areas[4],
-        "object acted on (ground truth)",
-        "% of steps",
-        x_max,
-        &roles,
-    )?;
-    panel(&areas[5], "exploration", "%", x_max, &exploration)?;
+    for (area, p) in areas.iter().zip(panels(&rows, gamma, window)) {
+        let lines: Vec<(String, Vec<(f64, f64)>)> = p
+            .series
+            .into_iter()
+            .map(|s| (s.label, s.points.iter().map(|&(k, v)| (x(k), v)).collect()))
+            .collect();
+        panel(area, &p.title, p.y_label, x_max, &lines)?;
+    }
     root.present()
         .with_context(|| format!("cannot write `{}`", out.display()))?;
     Ok(())
+}
+
+/// The prefix of the event files [`write_tensorboard`] writes; the iteration that ends the
+/// file's last window follows it (so TensorBoard, which reads a directory's files in name
+/// order, reads them in training order).
+const EVENTS_PREFIX: &str = "events.out.tfevents.";
+const EVENTS_SUFFIX: &str = ".fa-ddqn";
+
+/// The step (iterations done) at which each written file ends, read from the names of
+/// `dir`'s event files.
+fn written_until(dir: &Path) -> u64 {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name();
+            name.to_str()?
+                .strip_prefix(EVENTS_PREFIX)?
+                .strip_suffix(EVENTS_SUFFIX)?
+                .parse::<u64>()
+                .ok()
+        })
+        .max()
+        .unwrap_or(0)
+}
+
+/// Writes the curves' scalars (the same series as [`write_learning_curves`], tagged
+/// `panel/series`, at the step that ends each window) as TensorBoard event files into
+/// `dir`. Each call adds one file with the windows completed since the last call (all
+/// windows, the last partial one too, when `finished`); files are written whole and renamed
+/// into place, so a TensorBoard watching the directory never reads half a file. Returns
+/// the new file, if there was anything to write.
+pub fn write_tensorboard(
+    csv: &Path,
+    dir: &Path,
+    gamma: f64,
+    window: u64,
+    finished: bool,
+) -> Result<Option<std::path::PathBuf>> {
+    let rows = read_rows(csv)?;
+    let window = window.max(1);
+    let Some(done) = rows.last().map(|r| r.iteration + 1) else {
+        return Ok(None);
+    };
+    let from = written_until(dir);
+    let end_of = |k: u64| ((k + 1) * window).min(done);
+    let wanted = |k: u64| {
+        let end = end_of(k);
+        end > from && (finished || (k + 1) * window <= done)
+    };
+    let mut scalars: Vec<(u64, String, f64)> = panels(&rows, gamma, window)
+        .into_iter()
+        .flat_map(|p| {
+            p.series.into_iter().flat_map(move |s| {
+                let tag = format!("{}/{}", p.tag, s.tag);
+                s.points.into_iter().map(move |(k, v)| (k, tag.clone(), v))
+            })
+        })
+        .filter(|(k, _, _)| wanted(*k))
+        .map(|(k, tag, v)| (end_of(k), tag, v))
+        .collect();
+    let Some(last) = scalars.iter().map(|s| s.0).max() else {
+        return Ok(None);
+    };
+    scalars.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create `{}`", dir.display()))?;
+    let path = dir.join(format!("{EVENTS_PREFIX}{last:010}{EVENTS_SUFFIX}"));
+    let tmp = dir.join(format!(".{last:010}.tmp"));
+    let write = || -> std::io::Result<()> {
+        let file = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        let mut writer = syntaxdot_summary::SummaryWriter::new(file)?;
+        for (step, tag, value) in &scalars {
+            // TensorBoard's steps are i64; an iteration count fits.
+            let step = i64::try_from(*step).unwrap_or(i64::MAX);
+            writer.write_scalar(tag.as_str(), step, *value as f32)?;
+        }
+        Ok(())
+    };
+    write().with_context(|| format!("cannot write `{}`", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("cannot write `{}`", path.display()))?;
+    Ok(Some(path))
 }
 
 #[cfg(test)]
@@ -392,5 +512,80 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("missing.csv"), "{err}");
+    }
+
+    fn metrics(rows: u64) -> String {
+        let mut text = String::from(
+            "iteration,scenes,epsilon,episode,step,reward,explored,end,grasp_success,reward_cause,acted_on\n",
+        );
+        for i in 0..rows {
+            let end = i % 2 == 1;
+            text.push_str(&format!(
+                "{i},phase1,0.5,{},1,{},false,{},{end},{},target\n",
+                i / 2 + 1,
+                if end { 1.0 } else { 0.0 },
+                if end { "grasp success" } else { "" },
+                if end { "grasp" } else { "none" },
+            ));
+        }
+        text
+    }
+
+    fn event_files(dir: &Path) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        names
+    }
+
+    #[test]
+    fn tensorboard_files_hold_each_window_once_in_training_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("metrics.csv");
+        let tb = dir.path().join("tensorboard");
+        // 7 iterations, windows of 3: windows 0 and 1 are complete, 2 is not.
+        std::fs::write(&csv, metrics(7)).unwrap();
+        let first = write_tensorboard(&csv, &tb, 0.95, 3, false)
+            .unwrap()
+            .unwrap();
+        assert!(first.ends_with("events.out.tfevents.0000000006.fa-ddqn"));
+        // Nothing new: no file.
+        assert!(
+            write_tensorboard(&csv, &tb, 0.95, 3, false)
+                .unwrap()
+                .is_none()
+        );
+        // Finished: the partial window, up to iteration 7.
+        let last = write_tensorboard(&csv, &tb, 0.95, 3, true)
+            .unwrap()
+            .unwrap();
+        assert!(last.ends_with("events.out.tfevents.0000000007.fa-ddqn"));
+        assert_eq!(
+            event_files(&tb),
+            [
+                "events.out.tfevents.0000000006.fa-ddqn",
+                "events.out.tfevents.0000000007.fa-ddqn"
+            ]
+        );
+        // The later file is smaller (one window against two) and both are framed records:
+        // the first record's length field (u64 LE) matches what follows it.
+        let bytes = std::fs::read(&first).unwrap();
+        let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        assert!(bytes.len() > 8 + 4 + len + 4);
+        assert!(std::fs::metadata(&last).unwrap().len() < bytes.len() as u64);
+        // A run without rows writes nothing.
+        let empty = dir.path().join("empty.csv");
+        std::fs::write(
+            &empty,
+            "iteration,scenes,epsilon,episode,reward,end,grasp_success\n",
+        )
+        .unwrap();
+        assert!(
+            write_tensorboard(&empty, &dir.path().join("tb2"), 0.95, 3, true)
+                .unwrap()
+                .is_none()
+        );
     }
 }

@@ -166,6 +166,9 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Checkpoints kept.
     pub keep_checkpoints: usize,
+    /// Iterations per window of the learning curves (`learning-curves.png` and the
+    /// TensorBoard scalars under `tensorboard/`), drawn at every checkpoint.
+    pub curve_window: u64,
     /// Where the networks run.
     pub device: DeviceChoice,
     /// libtorch intra-op threads (0: libtorch's default).
@@ -198,6 +201,7 @@ impl Default for TrainConfig {
             weight_sync_every: 1,
             checkpoint_every: 500,
             keep_checkpoints: 3,
+            curve_window: 100,
             device: DeviceChoice::Cpu,
             threads: 0,
             run_dir: PathBuf::from("runs/fa-ddqn"),
@@ -235,6 +239,10 @@ impl TrainConfig {
             "train.curriculum.phase2_at ({}) must not come after phase3_at ({})",
             c.phase2_at,
             c.phase3_at
+        );
+        ensure!(
+            self.curve_window >= 1,
+            "train.curve_window must be at least 1, got 0"
         );
         ensure!(
             self.updates_per_step >= 1,
@@ -582,12 +590,12 @@ pub fn train(
         if t.checkpoint_every > 0 && iteration % t.checkpoint_every == 0 && iteration < t.iterations
         {
             checkpoints.write(iteration, &learner, &replay, &rollout)?;
-            write_curves(run_dir, config.learner.gamma);
+            write_curves(run_dir, config, false);
         }
     }
     metrics.flush()?;
     let last_checkpoint = checkpoints.write(iteration, &learner, &replay, &rollout)?;
-    write_curves(run_dir, config.learner.gamma);
+    write_curves(run_dir, config, !interrupted);
     progress.finish();
     Ok(TrainSummary {
         run_dir: run_dir.clone(),
@@ -599,15 +607,20 @@ pub fn train(
     })
 }
 
-/// The run's learning curves: `learning-curves.png` from its `metrics.csv` (100-iteration
-/// windows). A failure is logged, not fatal: the curves are a view of the metrics.
-pub(crate) fn write_curves(run_dir: &Path, gamma: f64) {
-    let (csv, png) = (
-        run_dir.join("metrics.csv"),
-        run_dir.join("learning-curves.png"),
-    );
-    if let Err(e) = crate::curves::write_learning_curves(&csv, &png, gamma, 100) {
+/// The run's learning curves from its `metrics.csv`: `learning-curves.png` and the
+/// TensorBoard scalars of the windows completed since the last call under `tensorboard/`
+/// (the last partial window too when `finished`). A failure is logged, not fatal: the
+/// curves are a view of the metrics.
+pub(crate) fn write_curves(run_dir: &Path, config: &RunConfig, finished: bool) {
+    let (gamma, window) = (config.learner.gamma, config.train.curve_window);
+    let csv = run_dir.join("metrics.csv");
+    let png = run_dir.join("learning-curves.png");
+    if let Err(e) = crate::curves::write_learning_curves(&csv, &png, gamma, window) {
         tracing::warn!(error = %format!("{e:#}"), "cannot draw the learning curves");
+    }
+    let tb = run_dir.join("tensorboard");
+    if let Err(e) = crate::curves::write_tensorboard(&csv, &tb, gamma, window, finished) {
+        tracing::warn!(error = %format!("{e:#}"), "cannot write the TensorBoard scalars");
     }
 }
 

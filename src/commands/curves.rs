@@ -1,10 +1,11 @@
-//! `fa-ddqn curves`: (re)draws a run's `learning-curves.png` from its `metrics.csv`.
+//! `fa-ddqn curves`: (re)draws a run's `learning-curves.png` from its `metrics.csv` and adds
+//! the TensorBoard scalars of windows not written yet to its `tensorboard/`.
 
 use std::path::PathBuf;
 
 use anyhow::Result;
 use fa_ddqn::config::RunConfig;
-use fa_ddqn::curves::write_learning_curves;
+use fa_ddqn::curves::{write_learning_curves, write_tensorboard};
 
 use crate::ConfigArgs;
 
@@ -16,9 +17,9 @@ pub struct CurvesArgs {
     /// The run directory (its `metrics.csv`; the PNG goes beside it).
     #[arg(long)]
     run_dir: PathBuf,
-    /// Iterations per window.
-    #[arg(long, default_value_t = 100)]
-    window: u64,
+    /// Iterations per window (default: the run's `train.curve_window`).
+    #[arg(long)]
+    window: Option<u64>,
 }
 
 /// Runs the command.
@@ -30,13 +31,24 @@ pub fn run(args: &CurvesArgs) -> Result<()> {
         (None, true) => RunConfig::load(Some(&resolved))?,
         (None, false) => RunConfig::default(),
     };
+    let window = args.window.unwrap_or(config.train.curve_window);
     let png = args.run_dir.join("learning-curves.png");
     write_learning_curves(
         &args.run_dir.join("metrics.csv"),
         &png,
         config.learner.gamma,
-        args.window,
+        window,
     )?;
     println!("wrote {}", png.display());
+    let tb = args.run_dir.join("tensorboard");
+    if let Some(file) = write_tensorboard(
+        &args.run_dir.join("metrics.csv"),
+        &tb,
+        config.learner.gamma,
+        window,
+        true,
+    )? {
+        println!("wrote {}", file.display());
+    }
     Ok(())
 }

@@ -1,4 +1,5 @@
-//! `fa-ddqn qmap`: input channels and Q-maps of one scene as PNGs.
+//! `fa-ddqn qmap`: input channels and Q-maps of one scene: `qmap-sheet.png` (every rotation
+//! over the scene, a colour scale, the greedy push as an arrow) and the channels as PNGs.
 
 use std::path::PathBuf;
 
@@ -27,9 +28,6 @@ pub struct QmapArgs {
     /// Seed of the scene.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Rotations to draw besides the chosen one.
-    #[arg(long, default_value_t = 4)]
-    rotations: usize,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -37,16 +35,20 @@ pub struct QmapArgs {
 
 /// Runs the command.
 pub fn run(args: &QmapArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.config.as_deref())?;
+    // The checkpoint's own run config (`<run>/checkpoints/iter-N/` → `<run>/config.toml`)
+    // unless --config names one: the network must be built as it was trained.
+    let resolved = args
+        .checkpoint
+        .ancestors()
+        .map(|dir| dir.join("config.toml"))
+        .find(|path| path.is_file());
+    let config = match (&args.config.config, resolved) {
+        (Some(path), _) => RunConfig::load(Some(path))?,
+        (None, Some(path)) => RunConfig::load(Some(&path))?,
+        (None, None) => RunConfig::load(None)?,
+    };
     let env = env_for(&config.sim, &args.scene, args.seed)?;
-    let summary = write_qmaps(
-        &config,
-        args.system,
-        &args.checkpoint,
-        &env,
-        args.rotations,
-        &args.out,
-    )?;
+    let summary = write_qmaps(&config, args.system, &args.checkpoint, &env, &args.out)?;
     println!(
         "greedy action: row {}, col {}, rotation {} ({}°), Q = {:.4}; wrote {} into {}",
         summary.action.0,
