@@ -22,6 +22,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, ensure};
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_experience::{GridAction, Observation as Stored};
 use fa_ddqn_learner::dqn::masked_loss;
 use fa_ddqn_learner::{Optimiser, OptimiserConfig};
 use fa_ddqn_models::TrunkKind;
@@ -29,7 +30,6 @@ use fa_ddqn_models::input::{
     ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor, valid_actions,
 };
 use fa_ddqn_models::{QNetConfig, QNetwork, TargetSimilarity};
-use fa_ddqn_replay::transition::{GridAction, Observation as Stored};
 use fa_ddqn_sim::{Action, Env, SceneGenerator};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};

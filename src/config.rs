@@ -4,10 +4,11 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use fa_ddqn_actor::RewardConfig;
+use fa_ddqn_experience::TransitionShape;
 use fa_ddqn_learner::LearnerConfig;
 use fa_ddqn_models::{DescentFootprint, QNetConfig};
 use fa_ddqn_perception::PerceptionConfig;
-use fa_ddqn_replay::{ReplayConfig, TableConfig, TransitionShape};
+use fa_ddqn_replay::{ReplayConfig, TableConfig};
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 

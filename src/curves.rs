@@ -277,7 +277,7 @@ fn panels(rows: &[Row], gamma: f64, window: u64) -> Vec<Panel> {
             series(p.clone(), p.clone(), points)
         })
         .collect();
-    let causes = ["grasp", "likelihood", "target-lost"]
+    let causes = ["grasp", "likelihood", "target-lost", "no-effect"]
         .iter()
         .map(|&c| {
             let points = per_window(&|w| {

@@ -13,8 +13,8 @@ use fa_ddqn_learner::LearnerConfig;
 use serde::{Deserialize, Serialize};
 use tonic::Status;
 
-use fa_ddqn_replay::table::{SampledItem, Table};
-use fa_ddqn_replay::transition::Transition;
+use fa_ddqn_experience::{SampledItem, Transition};
+use fa_ddqn_replay::table::Table;
 use fa_ddqn_replay::{ReplayError, ReplayStore};
 
 /// Why moving experience failed.

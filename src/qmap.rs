@@ -63,12 +63,7 @@ pub fn write_qmaps(
         .with_context(|| format!("cannot load `{}`", file.display()))?;
     let cell = config.model.qmap_downsample;
     let footprint = config.descent_footprint();
-    let policy = Policy::q_network(
-        net,
-        system.channels(),
-        system.action_mask(),
-        footprint,
-    );
+    let policy = Policy::q_network(net, system.channels(), system.action_mask(), footprint);
     let mut perceiver = Perceiver::new(
         &config.perception,
         &config.sim,

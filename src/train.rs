@@ -21,7 +21,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail, ensure};
-use fa_ddqn_actor::{AvoidRepeats, Exploration, Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_actor::{
+    AvoidRepeats, Exploration, Perceiver, Policy, Rollout, SceneSource, StepLimit,
+};
 use fa_ddqn_learner::Learner;
 use fa_ddqn_models::weights::copy_variables;
 use fa_ddqn_models::{QNetGeometry, QNetwork};
@@ -186,6 +188,9 @@ pub struct TrainConfig {
     /// Which actions the actor leaves out after they changed nothing: `off`, `refused`
     /// (refused by the simulator) or `no-effect` (also those that moved nothing).
     pub avoid_repeats: AvoidRepeats,
+    /// What the step limit K is to the learner: `bootstrap` (a truncation; the last
+    /// transition bootstraps from its next state) or `terminal` (the end of the task).
+    pub step_limit: StepLimit,
 }
 
 impl Default for TrainConfig {
@@ -209,6 +214,7 @@ impl Default for TrainConfig {
             initial_priority: InitialPriority::ReplayMax,
             exploration: Exploration::UniformValid,
             avoid_repeats: AvoidRepeats::Refused,
+            step_limit: StepLimit::Bootstrap,
         }
     }
 }
@@ -466,7 +472,8 @@ pub fn train(
     let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0")
         .estimate_values(t.initial_priority == InitialPriority::LocalTd)
         .discount(config.learner.gamma)
-        .avoid_repeats(t.avoid_repeats);
+        .avoid_repeats(t.avoid_repeats)
+        .step_limit(t.step_limit);
     let store = Arc::new(ReplayStore::new(&config.replay)?);
     let mut replay = LocalReplay::new(
         Arc::clone(&store),

@@ -18,5 +18,5 @@ pub use perceiver::{Perceived, Perceiver};
 pub use policy::{Choice, Exploration, Policy};
 pub use rollout::{
     AvoidRepeats, DEFAULT_GAMMA, RewardCause, RewardConfig, RewardInputs, Rollout, SceneSource,
-    Shaping, StepRecord, StepValues,
+    Shaping, StepLimit, StepRecord, StepValues,
 };

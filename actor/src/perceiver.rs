@@ -1,12 +1,12 @@
 //! The perception step of one actor: segmentation, Λ_F tracking and the Siamese S channel,
 //! packed into the stored observation that the policy and the replay see.
 
+use fa_ddqn_experience::Observation as StoredObservation;
 use fa_ddqn_models::TargetSimilarity;
 use fa_ddqn_perception::{
     FixtureTracker, FixtureUpdate, ObjectMask, PerceptionConfig, Segmenter, object_crop,
     paint_channels, segmenter,
 };
-use fa_ddqn_replay::transition::Observation as StoredObservation;
 use fa_ddqn_sim::{Action, Observation, SimConfig};
 
 use crate::error::ActorError;

@@ -1,7 +1,7 @@
 //! Episodes: scene → perception → policy → Shovel-and-Grasp → reward (eq. 8) → transition.
 
+use fa_ddqn_experience::{GridAction, Transition};
 use fa_ddqn_perception::FixtureUpdate;
-use fa_ddqn_replay::transition::Transition;
 use fa_ddqn_sim::{Action, Env, EpisodeEnd, Role, SceneGenerator, SceneSpec, SimConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -45,6 +45,8 @@ pub enum RewardCause {
     Likelihood,
     /// The target left the workspace (`target_lost`).
     TargetLost,
+    /// The action moved nothing (`no_effect`).
+    NoEffect,
     /// Nothing.
     Nothing,
 }
@@ -56,6 +58,7 @@ impl RewardCause {
             Self::Grasp => "grasp",
             Self::Likelihood => "likelihood",
             Self::TargetLost => "target-lost",
+            Self::NoEffect => "no-effect",
             Self::Nothing => "none",
         }
     }
@@ -77,6 +80,10 @@ pub struct RewardConfig {
     /// The reward of a step that pushes the target out of the workspace, in every mode but
     /// `paper` (which pays eq. 8's likelihood term there, as written). At most 0.
     pub target_lost: f32,
+    /// Added to the reward of a step whose action moved nothing (refused, or the heightmap
+    /// changed by less than [`NO_EFFECT_HEIGHT_M`] everywhere: the finger pushed an anchored
+    /// object head on), in every mode. At most 0; 0 (the default) leaves eq. 8 as written.
+    pub no_effect: f32,
 }
 
 impl Default for RewardConfig {
@@ -87,6 +94,7 @@ impl Default for RewardConfig {
             likelihood_threshold: 0.2,
             shaping: Shaping::Paper,
             target_lost: 0.0,
+            no_effect: 0.0,
         }
     }
 }
@@ -98,6 +106,8 @@ pub struct RewardInputs<'a> {
     pub grasp_success: bool,
     /// The target left the workspace.
     pub target_lost: bool,
+    /// The action moved nothing (see [`RewardConfig::no_effect`]).
+    pub no_effect: bool,
     /// Whether s' is terminal.
     pub terminal: bool,
     /// Algorithm 1's update (`None`: a refused action).
@@ -134,6 +144,15 @@ impl RewardConfig {
                 ),
             ));
         }
+        if !self.no_effect.is_finite() || self.no_effect > 0.0 {
+            return Err(ActorError::config(
+                "reward.no_effect",
+                format!(
+                    "must be a finite number ≤ 0 (moving nothing is never rewarded), got {}",
+                    self.no_effect
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -150,8 +169,23 @@ impl RewardConfig {
         }
     }
 
-    /// The reward of one step under the configured [`Shaping`], and why.
+    /// The reward of one step under the configured [`Shaping`] plus the `no_effect` term,
+    /// and why (the no-effect cause only where nothing else paid).
     pub fn reward_of(&self, step: RewardInputs<'_>) -> (f32, RewardCause) {
+        let (r, cause) = self.shaped_reward_of(step);
+        if step.no_effect && !step.grasp_success && self.no_effect != 0.0 {
+            let cause = if cause == RewardCause::Nothing {
+                RewardCause::NoEffect
+            } else {
+                cause
+            };
+            return (r + self.no_effect, cause);
+        }
+        (r, cause)
+    }
+
+    /// [`Self::reward_of`] without the `no_effect` term.
+    fn shaped_reward_of(&self, step: RewardInputs<'_>) -> (f32, RewardCause) {
         if step.grasp_success {
             let mut r = self.grasp_success;
             if self.shaping == Shaping::Potential {
@@ -293,6 +327,20 @@ pub enum AvoidRepeats {
     NoEffect,
 }
 
+/// What the step limit K is to the learner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StepLimit {
+    /// A truncation: the last transition bootstraps from its next state like any other
+    /// (the paper is silent; the state does not show the step count).
+    #[default]
+    Bootstrap,
+    /// The end of the task: the last transition is terminal, so the values learn that
+    /// steps run out (an action that changes nothing can no longer hold its value up by
+    /// bootstrapping from the same state forever).
+    Terminal,
+}
+
 /// A heightmap that changed by less than this everywhere did not change (`NoEffect`).
 pub const NO_EFFECT_HEIGHT_M: f32 = 0.002;
 
@@ -312,9 +360,10 @@ pub struct Rollout {
     gamma: f64,
     /// Actions that changed nothing since the scene last changed, as `avoid_repeats` says
     /// (left out of the next choices: they would change nothing again).
-    refused: Vec<fa_ddqn_replay::transition::GridAction>,
+    refused: Vec<GridAction>,
     avoid_repeats: AvoidRepeats,
-    /// The current scene's heightmap (for `AvoidRepeats::NoEffect`).
+    step_limit: StepLimit,
+    /// The current scene's heightmap (for `AvoidRepeats::NoEffect` and `reward.no_effect`).
     heights: Vec<f32>,
     /// The policy's Q-maps of the current perception, computed for the last step's
     /// [`StepValues::next`] and reused by the next choice.
@@ -352,6 +401,7 @@ impl Rollout {
             gamma: DEFAULT_GAMMA,
             refused: Vec::new(),
             avoid_repeats: AvoidRepeats::default(),
+            step_limit: StepLimit::default(),
             heights: Vec::new(),
             current_maps: None,
         }
@@ -361,6 +411,17 @@ impl Rollout {
     pub fn avoid_repeats(mut self, avoid: AvoidRepeats) -> Self {
         self.avoid_repeats = avoid;
         self
+    }
+
+    /// Whether the step limit ends the task for the learner (default: it bootstraps).
+    pub fn step_limit(mut self, limit: StepLimit) -> Self {
+        self.step_limit = limit;
+        self
+    }
+
+    /// Whether steps compare heightmaps (to find actions that moved nothing).
+    fn compares_heights(&self) -> bool {
+        self.avoid_repeats == AvoidRepeats::NoEffect || self.reward.no_effect != 0.0
     }
 
     /// The discount γ the learner uses (potential-based shaping needs it; default 0.95,
@@ -424,7 +485,7 @@ impl Rollout {
         let env = scenes.env(&self.sim, seed)?;
         let obs = env.observe();
         let perceived = self.perceiver.reset(&obs)?;
-        if self.avoid_repeats == AvoidRepeats::NoEffect {
+        if self.compares_heights() {
             self.heights = obs.height;
         }
         self.episode += 1;
@@ -471,21 +532,25 @@ impl Rollout {
             .map_err(fa_ddqn_sim::SimError::from)?;
         let outcome = env.step(action)?;
         let obs = env.observe();
-        let unchanged = outcome.refused.is_some()
-            || (self.avoid_repeats == AvoidRepeats::NoEffect
-                && self.heights.len() == obs.height.len()
-                && self
-                    .heights
-                    .iter()
-                    .zip(&obs.height)
-                    .all(|(a, b)| (a - b).abs() < NO_EFFECT_HEIGHT_M));
-        if unchanged && self.avoid_repeats != AvoidRepeats::Off {
+        let moved_nothing = self.compares_heights()
+            && self.heights.len() == obs.height.len()
+            && self
+                .heights
+                .iter()
+                .zip(&obs.height)
+                .all(|(a, b)| (a - b).abs() < NO_EFFECT_HEIGHT_M);
+        let repeat = match self.avoid_repeats {
+            AvoidRepeats::Off => false,
+            AvoidRepeats::Refused => outcome.refused.is_some(),
+            AvoidRepeats::NoEffect => outcome.refused.is_some() || moved_nothing,
+        };
+        if repeat {
             self.refused.push(a);
         } else {
             self.refused.clear();
         }
-        if self.avoid_repeats == AvoidRepeats::NoEffect {
-            // Only this mode compares heightmaps: no copy per step otherwise.
+        if self.compares_heights() {
+            // Only then: no heightmap copy per step otherwise.
             self.heights.clone_from(&obs.height);
         }
         let (after, update) = if outcome.refused.is_some() {
@@ -495,13 +560,15 @@ impl Rollout {
             let (after, update) = self.perceiver.after_action(&action, &obs)?;
             (after, Some(update))
         };
-        let terminal = matches!(
-            outcome.end,
-            Some(EpisodeEnd::GraspSuccess | EpisodeEnd::TargetOutOfWorkspace)
-        );
+        let terminal = match outcome.end {
+            Some(EpisodeEnd::GraspSuccess | EpisodeEnd::TargetOutOfWorkspace) => true,
+            Some(EpisodeEnd::StepLimit) => self.step_limit == StepLimit::Terminal,
+            None => false,
+        };
         let (reward, reward_cause) = self.reward.reward_of(RewardInputs {
             grasp_success: outcome.grasp_success,
             target_lost: outcome.end == Some(EpisodeEnd::TargetOutOfWorkspace),
+            no_effect: outcome.refused.is_some() || moved_nothing,
             terminal,
             update: update.as_ref(),
             before: &before.likelihoods,
@@ -590,6 +657,7 @@ mod tests {
         RewardInputs {
             grasp_success: false,
             target_lost: false,
+            no_effect: false,
             terminal: false,
             update,
             before,
@@ -671,5 +739,47 @@ mod tests {
         discounted += gamma.powi(3) * f64::from(last);
         // The shaping terms cancel: what is left is the discounted grasp reward.
         assert!((discounted - gamma.powi(3)).abs() < 1e-5, "{discounted}");
+    }
+
+    #[test]
+    fn moving_nothing_costs_no_effect_in_every_mode_but_never_on_a_grasp() {
+        let l = [0.5f32];
+        for shaping in [
+            Shaping::Paper,
+            Shaping::FirstEvidence,
+            Shaping::Potential,
+            Shaping::None,
+        ] {
+            let config = RewardConfig {
+                shaping,
+                no_effect: -0.1,
+                ..RewardConfig::default()
+            };
+            let idle = RewardInputs {
+                no_effect: true,
+                ..inputs(None, &l, &l)
+            };
+            let (r, cause) = config.reward_of(idle);
+            assert!((r + 0.1).abs() < 1e-6, "{shaping:?}: {r}");
+            assert_eq!(cause, RewardCause::NoEffect, "{shaping:?}");
+            let grasp = RewardInputs {
+                grasp_success: true,
+                ..idle
+            };
+            assert_eq!(config.reward_of(grasp).1, RewardCause::Grasp);
+            assert!(config.reward_of(grasp).0 > 0.5);
+            // The default leaves eq. 8 alone.
+            let plain = RewardConfig {
+                shaping,
+                ..RewardConfig::default()
+            };
+            assert_eq!(plain.reward_of(idle), plain.reward_of(inputs(None, &l, &l)));
+        }
+        let bad = RewardConfig {
+            no_effect: 0.5,
+            ..RewardConfig::default()
+        };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("reward.no_effect"), "{err}");
     }
 }

@@ -84,7 +84,7 @@ fn random_baseline_episodes_act_on_the_target_and_chain_their_transitions() {
     let mut rollout = Rollout::new(&sim, perceiver, &RewardConfig::default(), 3, "actor-test");
     let policy = Policy::random(sim.rotations.angles_deg(), None);
     let scenes = SceneSource::Generator(SceneGenerator::Phase1);
-    let mut previous: Option<fa_ddqn_replay::Observation> = None;
+    let mut previous: Option<fa_ddqn_experience::Observation> = None;
     let mut ended = 0;
     for _ in 0..24 {
         let before = rollout.current().map(|(env, perceived)| {
@@ -125,6 +125,53 @@ fn random_baseline_episodes_act_on_the_target_and_chain_their_transitions() {
     assert!(
         ended >= 2,
         "24 steps of at most 8 per episode end at least two episodes"
+    );
+}
+
+#[test]
+fn a_terminal_step_limit_ends_every_episode_and_moving_nothing_costs_its_penalty() {
+    let sim = SimConfig::default();
+    let perception = PerceptionConfig::default();
+    let perceiver =
+        Perceiver::new(&perception, &sim, trained_similarity(&sim, &perception)).unwrap();
+    let reward = RewardConfig {
+        shaping: fa_ddqn_actor::Shaping::None,
+        no_effect: -0.1,
+        ..RewardConfig::default()
+    };
+    let mut rollout = Rollout::new(&sim, perceiver, &reward, 4, "actor-test")
+        .step_limit(fa_ddqn_actor::StepLimit::Terminal);
+    // Random pushes anywhere (not only on the target): some of them move nothing.
+    let policy = Policy::random(sim.rotations.angles_deg(), None);
+    let scenes = SceneSource::Generator(SceneGenerator::Phase1);
+    let (mut ended, mut idle) = (0, 0);
+    for _ in 0..24 {
+        let record = rollout.step(&policy, 1.0, &scenes).unwrap();
+        let t = &record.transition;
+        assert_eq!(t.terminal, record.end.is_some(), "every end is terminal");
+        let cause = record.reward_cause;
+        match cause {
+            fa_ddqn_actor::RewardCause::Grasp => assert_eq!(t.reward, 1.0),
+            fa_ddqn_actor::RewardCause::NoEffect => {
+                assert!((t.reward + 0.1).abs() < 1e-6);
+                // Nothing moved: the next heightmap is the same (to the threshold).
+                let same = t
+                    .state
+                    .depth_m()
+                    .iter()
+                    .zip(&t.next_state.depth_m())
+                    .all(|(a, b)| (a - b).abs() < 0.003);
+                assert!(same || record.refused, "a no-effect step moved something");
+                idle += 1;
+            }
+            _ => assert_eq!(t.reward, 0.0, "{cause:?}"),
+        }
+        ended += usize::from(record.end.is_some());
+    }
+    assert!(ended >= 2);
+    assert!(
+        idle >= 1,
+        "24 random pushes of Random include one that moves nothing"
     );
 }
 

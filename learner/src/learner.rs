@@ -3,6 +3,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use fa_ddqn_experience::SampledItem;
 use fa_ddqn_models::input::{
     ActionMask, DescentFootprint, InputChannels, action_mask, mask_to_grid, masks_to_grid,
     state_tensor, valid_actions,
@@ -10,7 +11,6 @@ use fa_ddqn_models::input::{
 use fa_ddqn_models::qnet::argmax_valid;
 use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
 use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
-use fa_ddqn_replay::table::SampledItem;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 

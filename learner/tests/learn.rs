@@ -5,10 +5,10 @@
 
 use std::sync::Arc;
 
+use fa_ddqn_experience::{GridAction, ItemInfo, Observation, SampledItem, Transition};
 use fa_ddqn_learner::{Learner, LearnerConfig, OptimiserConfig, TargetRule};
 use fa_ddqn_models::input::{ActionMask, InputChannels};
 use fa_ddqn_models::{QNetConfig, QNetGeometry};
-use fa_ddqn_replay::{GridAction, ItemInfo, Observation, SampledItem, Transition};
 use tch::Device;
 
 const SIDE: u32 = 32;

@@ -1,7 +1,7 @@
 //! Network inputs from stored observations: the one conversion used when acting and when
 //! learning, so both see exactly the same (quantised) channels.
 
-use fa_ddqn_replay::transition::Observation;
+use fa_ddqn_experience::Observation;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 

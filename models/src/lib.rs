@@ -4,7 +4,8 @@
 //! observations into network inputs ([`input`]) and checked safetensors files ([`weights`]).
 //!
 //! This crate owns tensors and libtorch. It must not depend on the simulator's physics, on
-//! gRPC services or on an async runtime; it reads the replay crate's plain data types only.
+//! gRPC services or on an async runtime; it reads the experience types of
+//! `fa-ddqn-experience` only.
 
 pub mod error;
 pub mod input;

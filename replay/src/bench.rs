@@ -18,7 +18,9 @@ use crate::shm::{ShmIngest, ShmPublisher, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 use crate::sum_tree::SumTree;
 use crate::table::{Table, TableConfig};
-use crate::transition::{GridAction, Observation, Transition, TransitionShape};
+use fa_ddqn_experience::{GridAction, Observation, Transition, TransitionShape};
+
+use crate::transition::TransitionWire;
 use crate::{ReplayServerHandle, ServeError};
 
 /// What to measure with.

@@ -22,8 +22,10 @@ use tracing::{info, warn};
 use crate::error::CheckpointError;
 use crate::rate_limiter::LimiterCounters;
 use crate::store::ReplayStore;
-use crate::table::{ItemInfo, TableSnapshot};
-use crate::transition::Transition;
+use fa_ddqn_experience::Transition;
+
+use crate::table::TableSnapshot;
+use crate::transition::TransitionWire;
 
 /// Version of the on-disk format written by this build.
 pub const FORMAT_VERSION: u32 = 1;
@@ -284,7 +286,7 @@ fn write_table(
     for (info, transition) in &snapshot.items {
         buf.clear();
         let item = pb::CheckpointItem {
-            info: Some(pb::ItemInfo::from(info)),
+            info: Some(crate::wire::item_info_to_proto(info)),
             transition: Some(transition.to_proto()),
         };
         item.encode_length_delimited(&mut buf)
@@ -380,7 +382,7 @@ fn decode_table(
     path: &Path,
     mut buf: bytes::Bytes,
     table: &str,
-    shape: &crate::transition::TransitionShape,
+    shape: &fa_ddqn_experience::TransitionShape,
 ) -> Result<TableSnapshot, CheckpointError> {
     let header = pb::CheckpointHeader::decode_length_delimited(&mut buf)
         .map_err(|e| corrupt(path, format!("bad header: {e}")))?;
@@ -402,7 +404,10 @@ fn decode_table(
             .ok_or_else(|| corrupt(path, format!("item {index} has no info")))?;
         let transition = Transition::from_proto("transition", item.transition, shape)
             .map_err(|e| corrupt(path, format!("item {index}: {e}")))?;
-        items.push((ItemInfo::from(info), Arc::new(transition)));
+        items.push((
+            crate::wire::item_info_from_proto(info),
+            Arc::new(transition),
+        ));
     }
     if !buf.is_empty() {
         return Err(corrupt(

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use fa_ddqn_experience::InvalidField;
 use thiserror::Error;
 
 /// A table setting out of range.
@@ -22,25 +23,6 @@ impl ConfigError {
         Self {
             table: table.to_owned(),
             field,
-            message: message.into(),
-        }
-    }
-}
-
-/// Invalid data in a request, naming the field (a path such as `transition.state.rgb`).
-#[derive(Debug, Clone, PartialEq, Error)]
-#[error("`{field}`: {message}")]
-pub struct InvalidField {
-    /// Path of the field in the request.
-    pub field: String,
-    /// What is wrong.
-    pub message: String,
-}
-
-impl InvalidField {
-    pub(crate) fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Self {
-            field: field.into(),
             message: message.into(),
         }
     }

@@ -2,14 +2,15 @@
 //! prioritized sampling, importance weights, FIFO eviction, Reverb-style rate limiting,
 //! atomic checkpoints, and the gRPC service that actors, the learner and people use.
 //!
-//! This crate knows the transition layout of the wire contract (`fa-ddqn-proto`) and nothing
-//! of torch or the simulator: it must not depend on them. The learner uses [`Table`] in
+//! This crate stores the experience types of `fa-ddqn-experience` and converts them from and
+//! to the wire contract (`fa-ddqn-proto`) at its edge; it knows nothing of torch or the
+//! simulator and must not depend on them. The learner uses [`Table`] in
 //! process for the embedded single-machine mode and through gRPC in distributed mode.
 //!
 //! # Layout
 //! - [`sum_tree`]: the sum/min tree behind proportional sampling.
 //! - [`rate_limiter`]: Reverb's samples-per-insert limiter.
-//! - [`transition`]: the compact stored transition, validated at the wire edge.
+//! - [`transition`]: the wire form of transitions ([`TransitionWire`]), validated at the edge.
 //! - [`table`]: one prioritized table ([`Table`]).
 //! - [`store`]: the server's tables and settings ([`ReplayConfig`]).
 //! - [`checkpoint`]: atomic, verified checkpoints.
@@ -33,9 +34,10 @@ pub mod transition;
 mod wire;
 
 pub use checkpoint::{CheckpointSummary, Checkpointer, RestoreReport};
-pub use error::{CheckpointError, ConfigError, InvalidField, ReplayError};
+pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use rate_limiter::RateLimiterConfig;
 pub use server::{ReplayServerHandle, ServeError};
 pub use store::{ReplayConfig, ReplayStore};
-pub use table::{ItemInfo, ItemOrder, SampledItem, Table, TableConfig, TableInfo, UpdateReport};
-pub use transition::{GridAction, Observation, Transition, TransitionShape};
+pub use table::{ItemOrder, Table, TableConfig, TableInfo, UpdateReport};
+pub use transition::TransitionWire;
+pub use wire::SampledItemWire;

@@ -18,7 +18,8 @@ use crate::checkpoint::Checkpointer;
 use crate::error::ReplayError;
 use crate::store::ReplayStore;
 use crate::table::ItemOrder;
-use crate::transition::Transition;
+use crate::transition::TransitionWire;
+use fa_ddqn_experience::Transition;
 
 /// Acks buffered per insert stream before the server stops reading from it (backpressure).
 const INSERT_ACK_BUFFER: usize = 64;
@@ -128,7 +129,7 @@ impl Replay for ReplayService {
         let items = batch
             .into_iter()
             .map(|item| pb::SampledItem {
-                info: Some(pb::ItemInfo::from(&item.info)),
+                info: Some(crate::wire::item_info_to_proto(&item.info)),
                 transition: Some(item.transition.to_proto()),
                 probability: item.probability,
                 weight: item.weight,
@@ -197,7 +198,7 @@ impl Replay for ReplayService {
         let items = table
             .list(order, limit)
             .iter()
-            .map(pb::ItemInfo::from)
+            .map(crate::wire::item_info_to_proto)
             .collect();
         Ok(Response::new(pb::ListItemsResponse { items }))
     }
@@ -233,7 +234,7 @@ impl Replay for ReplayService {
         let request = request.into_inner();
         let (info, transition) = self.store.table(&request.table)?.get(request.key)?;
         Ok(Response::new(pb::GetItemResponse {
-            info: Some(pb::ItemInfo::from(&info)),
+            info: Some(crate::wire::item_info_to_proto(&info)),
             transition: Some(transition.to_proto()),
         }))
     }

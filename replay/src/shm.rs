@@ -17,9 +17,10 @@ use fa_ddqn_proto::replay::v1 as pb;
 use iceoryx2::prelude::*;
 use tracing::{debug, info, warn};
 
-use crate::error::InvalidField;
+use fa_ddqn_experience::{InvalidField, Transition};
+
 use crate::table::Table;
-use crate::transition::Transition;
+use crate::transition::TransitionWire;
 
 /// Version of the header layout; a receiver rejects other versions.
 pub const SHM_FORMAT_VERSION: u32 = 1;

@@ -14,10 +14,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{ConfigError, InvalidField, ReplayError};
+use fa_ddqn_experience::{InvalidField, ItemInfo, SampledItem, Transition, TransitionShape};
+
+use crate::error::{ConfigError, ReplayError};
 use crate::rate_limiter::{LimiterCounters, RateLimiter, RateLimiterConfig};
 use crate::sum_tree::SumTree;
-use crate::transition::{Transition, TransitionShape};
 
 /// Settings of one table (`[[replay.tables]]` in a config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -89,34 +90,6 @@ impl TableConfig {
         }
         self.rate_limiter.validate(&self.name)
     }
-}
-
-/// An item's bookkeeping.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ItemInfo {
-    /// Key, unique within the table for its lifetime (keys increase with insertion).
-    pub key: u64,
-    /// Priority before the α exponent.
-    pub priority: f64,
-    /// Times handed out by `sample`.
-    pub times_sampled: u32,
-    /// Unix time of insertion in milliseconds.
-    pub inserted_at_ms: u64,
-    /// Bytes it occupies.
-    pub bytes: u64,
-}
-
-/// One sampled item.
-#[derive(Debug, Clone)]
-pub struct SampledItem {
-    /// Its bookkeeping, `times_sampled` counting this draw.
-    pub info: ItemInfo,
-    /// The transition, shared with the table.
-    pub transition: Arc<Transition>,
-    /// The probability it was drawn with.
-    pub probability: f64,
-    /// Importance-sampling weight `(N·P)^−β / max_i (N·P_i)^−β`.
-    pub weight: f64,
 }
 
 /// What a priority update did.

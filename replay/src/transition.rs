@@ -1,244 +1,83 @@
-//! Transitions in their compact stored form, converted from and to the wire types at this
-//! edge with validation.
-//!
-//! Layout (see `proto/fa_ddqn/replay/v1/replay.proto`): colour as RGB u8, height above the
-//! table as little-endian f16 metres, target similarity S and fixture likelihood F as u8
-//! (value/255), the occupancy mask bit-packed. Payloads are reference-counted `Bytes`: a
-//! received transition is stored without copying, and sampling hands out clones of the
-//! same buffers.
+//! The wire form of the experience types (`fa-ddqn-experience`): conversions from and to
+//! the generated protobuf types, with validation at this edge. A received transition's
+//! buffers are taken without copying.
 
-use bytes::Bytes;
+use fa_ddqn_experience::{GridAction, InvalidField, Observation, Transition, TransitionShape};
 use fa_ddqn_proto::replay::v1 as pb;
-use serde::{Deserialize, Serialize};
 
-use crate::error::InvalidField;
-
-/// What every transition of a table must look like.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TransitionShape {
-    /// Heightmap rows.
-    pub height: u32,
-    /// Heightmap columns.
-    pub width: u32,
-    /// Number of rotations an action may index.
-    pub rotations: u32,
-}
-
-impl Default for TransitionShape {
-    fn default() -> Self {
-        Self {
-            height: 224,
-            width: 224,
-            rotations: 19,
-        }
-    }
-}
-
-/// One observation in stored form.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Observation {
-    /// Rows.
-    pub height: u32,
-    /// Columns.
-    pub width: u32,
-    /// `height·width·3` bytes of RGB.
-    pub rgb: Bytes,
-    /// `height·width` little-endian f16 heights in metres.
-    pub depth_f16: Bytes,
-    /// `height·width` bytes of S·255.
-    pub similarity: Bytes,
-    /// `height·width` bytes of F·255.
-    pub fixture: Bytes,
-    /// `ceil(height·width / 8)` bytes, pixel `i` in bit `i % 8` of byte `i / 8`.
-    pub occupancy: Bytes,
-}
-
-/// An action on the heightmap grid.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct GridAction {
-    /// Row.
-    pub row: u32,
-    /// Column.
-    pub col: u32,
-    /// Rotation index.
-    pub rotation: u32,
-}
-
-/// One step of experience.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Transition {
-    /// The observation the action was chosen from.
-    pub state: Observation,
-    /// The action.
-    pub action: GridAction,
-    /// Reward (eq. 8), finite.
-    pub reward: f32,
-    /// The observation after the action.
-    pub next_state: Observation,
-    /// Whether `next_state` ended the episode.
-    pub terminal: bool,
-    /// Actor id.
-    pub actor: String,
-    /// The actor's episode counter.
-    pub episode: u64,
-    /// Step within the episode.
-    pub step: u32,
-}
-
-impl Observation {
-    /// Packs full-precision channels into the stored form. Slices are row-major with
-    /// `height·width` pixels (`rgb` three bytes each).
-    pub fn encode(
-        height: u32,
-        width: u32,
-        rgb: &[u8],
-        depth_m: &[f32],
-        similarity: &[f32],
-        fixture: &[f32],
-        occupancy: &[bool],
-    ) -> Result<Self, InvalidField> {
-        let n = height as usize * width as usize;
-        let expect = |field: &str, len: usize, want: usize| {
-            if len == want {
-                Ok(())
-            } else {
-                Err(InvalidField::new(
-                    field,
-                    format!("has {len} values, expected {want} for {height}x{width}"),
-                ))
-            }
-        };
-        expect("rgb", rgb.len(), 3 * n)?;
-        expect("depth", depth_m.len(), n)?;
-        expect("similarity", similarity.len(), n)?;
-        expect("fixture", fixture.len(), n)?;
-        expect("occupancy", occupancy.len(), n)?;
-        let depth: Vec<u8> = depth_m
-            .iter()
-            .flat_map(|&d| half::f16::from_f32(d).to_le_bytes())
-            .collect();
-        let unit = |v: &[f32]| -> Bytes {
-            v.iter()
-                .map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8)
-                .collect()
-        };
-        let mut packed = vec![0u8; n.div_ceil(8)];
-        for (i, _) in occupancy
-            .iter()
-            .enumerate()
-            .filter(|(_, occupied)| **occupied)
-        {
-            packed[i / 8] |= 1 << (i % 8);
-        }
-        Ok(Self {
-            height,
-            width,
-            rgb: Bytes::copy_from_slice(rgb),
-            depth_f16: Bytes::from(depth),
-            similarity: unit(similarity),
-            fixture: unit(fixture),
-            occupancy: Bytes::from(packed),
-        })
-    }
-
-    /// Number of pixels.
-    pub fn pixels(&self) -> usize {
-        self.height as usize * self.width as usize
-    }
-
-    /// Heights in metres.
-    pub fn depth_m(&self) -> Vec<f32> {
-        self.depth_f16
-            .chunks_exact(2)
-            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-            .collect()
-    }
-
-    /// Whether pixel `i` is occupied.
-    pub fn occupied(&self, i: usize) -> bool {
-        self.occupancy
-            .get(i / 8)
-            .is_some_and(|b| b & (1 << (i % 8)) != 0)
-    }
-
-    /// The payloads in wire order (`rgb`, `depth_f16`, `similarity`, `fixture`,
-    /// `occupancy`), as the shared-memory slice lays them out.
-    pub fn sections(&self) -> [&Bytes; 5] {
-        [
-            &self.rgb,
-            &self.depth_f16,
-            &self.similarity,
-            &self.fixture,
-            &self.occupancy,
-        ]
-    }
-
-    /// Bytes held by the payloads.
-    pub fn payload_bytes(&self) -> usize {
-        self.sections().iter().map(|s| s.len()).sum()
-    }
-
+/// Conversions of a [`Transition`] from and to its wire type.
+pub trait TransitionWire: Sized {
+    /// Validates a wire transition against `shape` and takes its buffers without copying.
+    /// Errors name the field, with `field` as the path prefix (e.g. `transition`).
     fn from_proto(
         field: &str,
-        o: Option<pb::Observation>,
+        t: Option<pb::Transition>,
         shape: &TransitionShape,
-    ) -> Result<Self, InvalidField> {
-        let o = o.ok_or_else(|| InvalidField::new(field, "is missing"))?;
-        if o.height != shape.height || o.width != shape.width {
+    ) -> Result<Self, InvalidField>;
+
+    /// The wire form (payloads shared, not copied).
+    fn to_proto(&self) -> pb::Transition;
+}
+
+fn observation_from_proto(
+    field: &str,
+    o: Option<pb::Observation>,
+    shape: &TransitionShape,
+) -> Result<Observation, InvalidField> {
+    let o = o.ok_or_else(|| InvalidField::new(field, "is missing"))?;
+    if o.height != shape.height || o.width != shape.width {
+        return Err(InvalidField::new(
+            format!("{field}.height/width"),
+            format!(
+                "is {}x{}, the table expects {}x{}",
+                o.height, o.width, shape.height, shape.width
+            ),
+        ));
+    }
+    let n = o.height as usize * o.width as usize;
+    for (name, len, want) in [
+        ("rgb", o.rgb.len(), 3 * n),
+        ("depth_f16", o.depth_f16.len(), 2 * n),
+        ("similarity", o.similarity.len(), n),
+        ("fixture", o.fixture.len(), n),
+        ("occupancy", o.occupancy.len(), n.div_ceil(8)),
+    ] {
+        if len != want {
             return Err(InvalidField::new(
-                format!("{field}.height/width"),
+                format!("{field}.{name}"),
                 format!(
-                    "is {}x{}, the table expects {}x{}",
-                    o.height, o.width, shape.height, shape.width
+                    "has {len} bytes, expected {want} for {}x{}",
+                    o.height, o.width
                 ),
             ));
         }
-        let n = o.height as usize * o.width as usize;
-        for (name, len, want) in [
-            ("rgb", o.rgb.len(), 3 * n),
-            ("depth_f16", o.depth_f16.len(), 2 * n),
-            ("similarity", o.similarity.len(), n),
-            ("fixture", o.fixture.len(), n),
-            ("occupancy", o.occupancy.len(), n.div_ceil(8)),
-        ] {
-            if len != want {
-                return Err(InvalidField::new(
-                    format!("{field}.{name}"),
-                    format!(
-                        "has {len} bytes, expected {want} for {}x{}",
-                        o.height, o.width
-                    ),
-                ));
-            }
-        }
-        if let Some(i) = first_non_finite_f16(&o.depth_f16) {
-            return Err(InvalidField::new(
-                format!("{field}.depth_f16"),
-                format!("pixel {i} is not finite"),
-            ));
-        }
-        Ok(Self {
-            height: o.height,
-            width: o.width,
-            rgb: o.rgb,
-            depth_f16: o.depth_f16,
-            similarity: o.similarity,
-            fixture: o.fixture,
-            occupancy: o.occupancy,
-        })
     }
+    if let Some(i) = first_non_finite_f16(&o.depth_f16) {
+        return Err(InvalidField::new(
+            format!("{field}.depth_f16"),
+            format!("pixel {i} is not finite"),
+        ));
+    }
+    Ok(Observation {
+        height: o.height,
+        width: o.width,
+        rgb: o.rgb,
+        depth_f16: o.depth_f16,
+        similarity: o.similarity,
+        fixture: o.fixture,
+        occupancy: o.occupancy,
+    })
+}
 
-    fn to_proto(&self) -> pb::Observation {
-        pb::Observation {
-            height: self.height,
-            width: self.width,
-            rgb: self.rgb.clone(),
-            depth_f16: self.depth_f16.clone(),
-            similarity: self.similarity.clone(),
-            fixture: self.fixture.clone(),
-            occupancy: self.occupancy.clone(),
-        }
+fn observation_to_proto(o: &Observation) -> pb::Observation {
+    pb::Observation {
+        height: o.height,
+        width: o.width,
+        rgb: o.rgb.clone(),
+        depth_f16: o.depth_f16.clone(),
+        similarity: o.similarity.clone(),
+        fixture: o.fixture.clone(),
+        occupancy: o.occupancy.clone(),
     }
 }
 
@@ -278,10 +117,8 @@ fn first_non_finite_f16(bytes: &[u8]) -> Option<usize> {
         })
 }
 
-impl Transition {
-    /// Validates a wire transition against `shape` and takes its buffers without copying.
-    /// Errors name the field, with `field` as the path prefix (e.g. `transition`).
-    pub fn from_proto(
+impl TransitionWire for Transition {
+    fn from_proto(
         field: &str,
         t: Option<pb::Transition>,
         shape: &TransitionShape,
@@ -314,9 +151,9 @@ impl Transition {
                 ),
             ));
         }
-        let state = Observation::from_proto(&format!("{field}.state"), t.state, shape)?;
+        let state = observation_from_proto(&format!("{field}.state"), t.state, shape)?;
         let next_state =
-            Observation::from_proto(&format!("{field}.next_state"), t.next_state, shape)?;
+            observation_from_proto(&format!("{field}.next_state"), t.next_state, shape)?;
         Ok(Self {
             state,
             action: GridAction {
@@ -333,34 +170,29 @@ impl Transition {
         })
     }
 
-    /// The wire form (payloads shared, not copied).
-    pub fn to_proto(&self) -> pb::Transition {
+    fn to_proto(&self) -> pb::Transition {
         pb::Transition {
-            state: Some(self.state.to_proto()),
+            state: Some(observation_to_proto(&self.state)),
             action: Some(pb::Action {
                 row: self.action.row,
                 col: self.action.col,
                 rotation: self.action.rotation,
             }),
             reward: self.reward,
-            next_state: Some(self.next_state.to_proto()),
+            next_state: Some(observation_to_proto(&self.next_state)),
             terminal: self.terminal,
             actor: self.actor.clone(),
             episode: self.episode,
             step: self.step,
         }
     }
-
-    /// Bytes this transition occupies in memory (payloads plus bookkeeping).
-    pub fn memory_bytes(&self) -> u64 {
-        (self.state.payload_bytes() + self.next_state.payload_bytes() + self.actor.len() + 64)
-            as u64
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use bytes::Bytes;
+    use fa_ddqn_experience::{GridAction, Observation, Transition};
 
     pub(crate) fn observation(h: u32, w: u32, seed: u8) -> Observation {
         let n = (h * w) as usize;

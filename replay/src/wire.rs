@@ -4,31 +4,30 @@ use std::sync::Arc;
 
 use fa_ddqn_proto::replay::v1 as pb;
 
-use crate::error::InvalidField;
-use crate::table::{ItemInfo, SampledItem, TableInfo};
-use crate::transition::{Transition, TransitionShape};
+use fa_ddqn_experience::{InvalidField, ItemInfo, SampledItem, Transition, TransitionShape};
 
-impl From<&ItemInfo> for pb::ItemInfo {
-    fn from(info: &ItemInfo) -> Self {
-        Self {
-            key: info.key,
-            priority: info.priority,
-            times_sampled: info.times_sampled,
-            inserted_at_ms: info.inserted_at_ms,
-            bytes: info.bytes,
-        }
+use crate::table::TableInfo;
+use crate::transition::TransitionWire;
+
+/// The wire form of an item's bookkeeping.
+pub(crate) fn item_info_to_proto(info: &ItemInfo) -> pb::ItemInfo {
+    pb::ItemInfo {
+        key: info.key,
+        priority: info.priority,
+        times_sampled: info.times_sampled,
+        inserted_at_ms: info.inserted_at_ms,
+        bytes: info.bytes,
     }
 }
 
-impl From<pb::ItemInfo> for ItemInfo {
-    fn from(info: pb::ItemInfo) -> Self {
-        Self {
-            key: info.key,
-            priority: info.priority,
-            times_sampled: info.times_sampled,
-            inserted_at_ms: info.inserted_at_ms,
-            bytes: info.bytes,
-        }
+/// An item's bookkeeping from its wire form.
+pub(crate) fn item_info_from_proto(info: pb::ItemInfo) -> ItemInfo {
+    ItemInfo {
+        key: info.key,
+        priority: info.priority,
+        times_sampled: info.times_sampled,
+        inserted_at_ms: info.inserted_at_ms,
+        bytes: info.bytes,
     }
 }
 
@@ -67,10 +66,19 @@ impl From<&TableInfo> for pb::TableInfo {
     }
 }
 
-impl SampledItem {
+/// The conversion of a sampled item from its wire type.
+pub trait SampledItemWire: Sized {
     /// Validates a sampled item received from a server against `shape`, naming the field
     /// under the path prefix `field`.
-    pub fn from_proto(
+    fn from_proto(
+        field: &str,
+        item: pb::SampledItem,
+        shape: &TransitionShape,
+    ) -> Result<Self, InvalidField>;
+}
+
+impl SampledItemWire for SampledItem {
+    fn from_proto(
         field: &str,
         item: pb::SampledItem,
         shape: &TransitionShape,
@@ -93,7 +101,7 @@ impl SampledItem {
         let transition =
             Transition::from_proto(&format!("{field}.transition"), item.transition, shape)?;
         Ok(Self {
-            info: info.into(),
+            info: item_info_from_proto(info),
             transition: Arc::new(transition),
             probability: item.probability,
             weight: item.weight,

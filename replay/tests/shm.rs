@@ -9,8 +9,9 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use common::{table_config, transition};
+use fa_ddqn_experience::{GridAction, Observation, Transition};
 use fa_ddqn_replay::shm::{ShmIngest, ShmPublisher, service_name};
-use fa_ddqn_replay::{GridAction, ItemOrder, Observation, Table, TableConfig, Transition};
+use fa_ddqn_replay::{ItemOrder, Table, TableConfig};
 
 /// A table whose name (and so iceoryx2 service) no other test or process uses.
 fn unique_table(test: &str) -> Arc<Table> {

@@ -97,7 +97,8 @@ pub fn run_actor(
     )
     .estimate_values(t.initial_priority == InitialPriority::LocalTd)
     .discount(config.learner.gamma)
-    .avoid_repeats(t.avoid_repeats);
+    .avoid_repeats(t.avoid_repeats)
+    .step_limit(t.step_limit);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)

@@ -11,9 +11,9 @@
 
 use std::time::{Duration, Instant};
 
+use fa_ddqn_experience::{SampledItem, Transition, TransitionShape};
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::table::SampledItem;
-use fa_ddqn_replay::transition::{Transition, TransitionShape};
+use fa_ddqn_replay::{SampledItemWire, TransitionWire};
 use pb::replay_client::ReplayClient;
 use tokio::runtime::Handle;
 use tokio::sync::mpsc;

@@ -2,8 +2,9 @@
 
 #![allow(dead_code, clippy::unwrap_used)]
 
+use fa_ddqn_experience::{GridAction, Observation, Transition, TransitionShape};
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::{GridAction, Observation, TableConfig, Transition, TransitionShape};
+use fa_ddqn_replay::{TableConfig, TransitionWire};
 
 /// The shape used by the tests: 8×6 pixels, 19 rotations.
 pub const SHAPE: TransitionShape = TransitionShape {

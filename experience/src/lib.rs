@@ -1,0 +1,19 @@
+//! The experience vocabulary of fa-ddqn: what an actor records and a learner learns from.
+//! A [`Transition`] of two [`Observation`]s (the compact stored form of the RGB-D-S-F
+//! heightmap), a [`GridAction`], the [`TransitionShape`] a replay table accepts, a
+//! [`SampledItem`] with its [`ItemInfo`] and importance weight, and [`InvalidField`], the
+//! error that names a bad field.
+//!
+//! This crate sits at the bottom with the simulator and the wire contract: the networks,
+//! the actor, the learner and the replay server all speak it. It must not depend on torch,
+//! on gRPC or an async runtime, on shared memory or on the simulator (its dependencies are
+//! `bytes`, `half`, `serde` and `thiserror`); the conversions to and from the wire types
+//! live in the replay crate, at the edge where requests arrive.
+
+mod error;
+mod sampled;
+mod transition;
+
+pub use error::InvalidField;
+pub use sampled::{ItemInfo, SampledItem};
+pub use transition::{GridAction, Observation, Transition, TransitionShape};
