@@ -47,7 +47,7 @@ pub struct RunConfig {
 impl RunConfig {
     /// Reads the config at `path`, or the defaults when there is none; validates it.
     pub fn load(path: Option<&Path>) -> Result<Self> {
-        let config = match path {
+        let mut config: RunConfig = match path {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("cannot read config file `{}`", path.display()))?;
@@ -56,6 +56,7 @@ impl RunConfig {
             }
             None => RunConfig::default(),
         };
+        config.derive_replay_shapes();
         let context = || match path {
             Some(path) => format!("invalid config file `{}`", path.display()),
             None => "invalid default config".to_owned(),
@@ -73,27 +74,27 @@ impl RunConfig {
         Ok(config)
     }
 
-    /// Checks that the sections agree: replay tables hold transitions of the simulator's
-    /// heightmap size and rotation count.
-    fn check_consistency(&self) -> Result<()> {
-        let side = self.sim.workspace.resolution_px as u32;
-        let rotations = self.sim.rotations.count() as u32;
-        for table in &self.replay.tables {
-            let shape = table.shape;
-            anyhow::ensure!(
-                shape.height == side && shape.width == side,
-                "replay table `{}`: `shape` is {}x{} but `sim.workspace.resolution_px` is {side}",
-                table.name,
-                shape.height,
-                shape.width
-            );
-            anyhow::ensure!(
-                shape.rotations == rotations,
-                "replay table `{}`: `shape.rotations` is {} but `sim.rotations` has {rotations}",
-                table.name,
-                shape.rotations
-            );
+    /// Sets every replay table's transition shape from the simulator (the one place the
+    /// heightmap size and the rotation count are entered).
+    fn derive_replay_shapes(&mut self) {
+        let shape = self.transition_shape();
+        for table in &mut self.replay.tables {
+            table.shape = shape;
         }
+    }
+
+    /// The replay server's config with every table's shape derived from the simulator.
+    pub fn replay_config(&self) -> ReplayConfig {
+        let mut replay = self.replay.clone();
+        let shape = self.transition_shape();
+        for table in &mut replay.tables {
+            table.shape = shape;
+        }
+        replay
+    }
+
+    /// Checks that the sections agree.
+    fn check_consistency(&self) -> Result<()> {
         let side = self.sim.workspace.resolution_px;
         anyhow::ensure!(
             side.is_multiple_of(self.model.qmap_downsample.max(1)),
@@ -120,11 +121,14 @@ impl RunConfig {
         self.replay.tables.first()
     }
 
-    /// The transitions' shape: the default table's.
+    /// The transitions' shape: the simulator's heightmap and rotation count.
     pub fn transition_shape(&self) -> TransitionShape {
-        self.default_table()
-            .map(|table| table.shape)
-            .unwrap_or_default()
+        let side = self.sim.workspace.resolution_px as u32;
+        TransitionShape {
+            height: side,
+            width: side,
+            rotations: self.sim.rotations.count() as u32,
+        }
     }
 
     /// Writes the resolved config (every value, defaults included) to `path`.
@@ -135,5 +139,44 @@ impl RunConfig {
         // ran on the defaults).
         fa_ddqn_models::weights::write_atomic(path, text.as_bytes())
             .with_context(|| format!("cannot write resolved config `{}`", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn replay_shapes_are_the_simulators() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/cpu.toml");
+        let config = RunConfig::load(Some(&path)).unwrap();
+        let want = TransitionShape {
+            height: 224,
+            width: 224,
+            rotations: 16,
+        };
+        assert_eq!(config.transition_shape(), want);
+        assert!(config.replay.tables.iter().all(|t| t.shape == want));
+        // A config changed in code after loading still gives the server the right shape.
+        let mut changed = config.clone();
+        changed.sim.rotations = fa_ddqn_sim::RotationSet::default();
+        let shape = changed.transition_shape();
+        assert_eq!(shape.rotations, 19);
+        assert!(
+            changed
+                .replay_config()
+                .tables
+                .iter()
+                .all(|t| t.shape == shape)
+        );
+        // The default config agrees with itself too.
+        let default = RunConfig::default();
+        assert!(
+            default
+                .replay_config()
+                .tables
+                .iter()
+                .all(|t| t.shape == default.transition_shape())
+        );
     }
 }

@@ -474,7 +474,7 @@ pub fn train(
         .discount(config.learner.gamma)
         .avoid_repeats(t.avoid_repeats)
         .step_limit(t.step_limit);
-    let store = Arc::new(ReplayStore::new(&config.replay)?);
+    let store = Arc::new(ReplayStore::new(&config.replay_config())?);
     let mut replay = LocalReplay::new(
         Arc::clone(&store),
         Duration::from_millis(config.replay.insert_timeout_ms),

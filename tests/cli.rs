@@ -394,23 +394,23 @@ fn replay_bench_prints_every_path_side_by_side() {
 }
 
 #[test]
-fn a_replay_shape_that_disagrees_with_the_simulator_is_refused() {
+fn the_replay_shape_follows_the_simulator_and_cannot_be_set_apart() {
     let dir = tempfile::tempdir().unwrap();
+    // The full rotation profile: the tables take its count, nothing else to set.
     let config = dir.path().join("run.toml");
     std::fs::write(&config, "[sim.rotations]\nprofile = \"full\"\n").unwrap();
-    let output = fa_ddqn(&[
-        "render",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        dir.path().to_str().unwrap(),
-    ]);
+    let output = fa_ddqn(&["config", "--config", config.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    // A shape in the file is refused, naming the key.
+    let stale = dir.path().join("stale.toml");
+    std::fs::write(
+        &stale,
+        "[[replay.tables]]\nname = \"transitions\"\nshape = { height = 224, width = 224, rotations = 16 }\n",
+    )
+    .unwrap();
+    let output = fa_ddqn(&["config", "--config", stale.to_str().unwrap()]);
     assert!(!output.status.success());
-    assert!(
-        stderr(&output).contains("shape.rotations"),
-        "{}",
-        stderr(&output)
-    );
+    assert!(stderr(&output).contains("shape"), "{}", stderr(&output));
 }
 
 #[test]

@@ -36,7 +36,10 @@ pub struct TableConfig {
     pub beta: f64,
     /// Items are removed after being sampled this many times (0: never).
     pub max_times_sampled: u32,
-    /// What every transition must look like.
+    /// What every transition must look like. Not read from config files: whoever builds
+    /// the table derives it from the simulator that makes the transitions (the run config
+    /// does, from `sim.workspace` and `sim.rotations`), so it cannot disagree with them.
+    #[serde(skip)]
     pub shape: TransitionShape,
     /// The rate limiter.
     pub rate_limiter: RateLimiterConfig,

@@ -150,7 +150,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .replay
         .validate()
         .context("invalid replay settings")?;
-    let store = Arc::new(ReplayStore::new(&config.replay)?);
+    let store = Arc::new(ReplayStore::new(&config.replay_config())?);
     let restore_from = match (&args.restore, args.resume_if_present) {
         (Some(path), _) => Some((path, false)),
         (None, true) => args.checkpoint_dir.as_ref().map(|dir| (dir, true)),
@@ -210,7 +210,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
     println!("replay server listening on {addr}");
     let handle = ReplayServerHandle {
         store,
-        config: config.replay,
+        config: config.replay_config(),
         checkpointer,
     };
     let served = handle.serve(listener, shutdown).await;
