@@ -16,7 +16,8 @@
 //! - [`checkpoint`]: atomic, verified checkpoints.
 //! - [`service`], [`server`]: the gRPC service with health and reflection.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
-//! - [`metrics`]: Prometheus metrics of the tables.
+//! - [`metrics`]: Prometheus metrics of the tables and the `GET /metrics` endpoint that
+//!   every role serves.
 //! - [`bench`](mod@bench): throughput figures of these paths, side by side.
 
 pub mod bench;

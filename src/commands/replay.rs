@@ -192,7 +192,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
             let store = Arc::clone(&store);
             Some(tokio::spawn(fa_ddqn_replay::metrics::serve(
                 listener,
-                store,
+                Arc::new(fa_ddqn_replay::metrics::registry(store)),
                 async {
                     let _ = metrics_stopped.await;
                 },

@@ -14,7 +14,6 @@ use std::fs;
 use std::io::Write as _;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -25,7 +24,7 @@ use fa_ddqn_replay::shm::ShmPublisher;
 use tonic::transport::Endpoint;
 
 use super::config::Transport;
-use super::metrics::{self, ActorMetrics};
+use super::metrics::{self, ActorMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::WeightsFetcher;
 use crate::config::RunConfig;
@@ -181,14 +180,9 @@ pub fn run_actor(
         std::thread::sleep(backoff.delay(attempt));
         attempt += 1;
     };
-    let stats = Arc::new(ActorMetrics::default());
-    let _metrics = {
-        let (stats, name) = (Arc::clone(&stats), name.clone());
-        metrics::serve(&runtime, settings.metrics_listen, move || {
-            stats.render(&name)
-        })?
-    };
-    stats.weight_version.set(held.version as f64);
+    let stats = ActorMetrics::new(&name);
+    let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
+    stats.weight_version.set(held.version);
     let first_version = held.version;
     tracing::info!(actor = %name, version = held.version, "acting with the learner's weights");
     let mut policy = Policy::q_network(
@@ -256,7 +250,9 @@ pub fn run_actor(
                 replay.insert(record.transition, priority)?;
             }
         }
-        stats.insert_seconds.add(inserting.elapsed().as_secs_f64());
+        stats
+            .insert_seconds
+            .inc_by(inserting.elapsed().as_secs_f64());
         writeln!(csv, "{row}")?;
         steps += 1;
         cluster_step += 1;
@@ -265,12 +261,12 @@ pub fn run_actor(
             successes += u64::from(record.grasp_success);
         }
         let recovered = replay.stats();
-        stats.steps.set(steps as f64);
-        stats.episodes.set(episodes as f64);
-        stats.grasps.set(successes as f64);
-        stats.weight_staleness_steps.add(1.0);
-        stats.replay_reconnects.set(recovered.reconnects as f64);
-        stats.resent.set(recovered.resent as f64);
+        count_to(&stats.steps, steps);
+        count_to(&stats.episodes, episodes);
+        count_to(&stats.grasps, successes);
+        stats.weight_staleness_steps.inc();
+        count_to(&stats.replay_reconnects, recovered.reconnects);
+        count_to(&stats.resent, recovered.resent);
         if steps.is_multiple_of(d.weight_poll_every) {
             cluster_step = cluster_step.max(replay.info()?.inserts);
             match runtime.block_on(fetcher.fetch_newer(Some(held))) {
@@ -282,8 +278,8 @@ pub fn run_actor(
                             tracing::info!(actor = %name, version = weights.id.version, "a new learner process publishes; following it");
                         }
                         held = weights.id;
-                        stats.weight_version.set(held.version as f64);
-                        stats.weight_staleness_steps.set(0.0);
+                        stats.weight_version.set(held.version);
+                        stats.weight_staleness_steps.set(0);
                     }
                 }
                 Ok(None) => {}

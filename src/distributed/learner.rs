@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
-use super::metrics::{self, LearnerMetrics};
+use super::metrics::{self, LearnerMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::{PublishedWeights, WeightBoard, WeightsService};
 use crate::config::RunConfig;
@@ -162,11 +162,8 @@ pub fn run_learner(
             ),
     );
     tracing::info!(addr = %bound, "learner weight service listening");
-    let stats = Arc::new(LearnerMetrics::default());
-    let _metrics = {
-        let stats = Arc::clone(&stats);
-        metrics::serve(&runtime, settings.metrics_listen, move || stats.render())?
-    };
+    let stats = LearnerMetrics::default();
+    let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
 
     let publish = |learner: &fa_ddqn_learner::Learner, version: u64| -> Result<()> {
         let bytes = learner.online().to_bytes()?;
@@ -175,7 +172,7 @@ pub fn run_learner(
             updates: learner.updates(),
             bytes: Bytes::from(bytes),
         });
-        stats.weight_version.set(version as f64);
+        stats.weight_version.set(version);
         tracing::debug!(version, updates = learner.updates(), "weights published");
         Ok(())
     };
@@ -214,11 +211,11 @@ pub fn run_learner(
             info = replay.info()?;
             let usable = (info.inserts + 1).saturating_sub(t.learning_starts as u64);
             allowed = usable.min(t.iterations) * t.updates_per_step as u64;
-            stats.replay_items.set(info.size as f64);
+            stats.replay_items.set(info.size);
             if learner.updates() >= allowed || (info.size as usize) < t.learning_starts {
                 let waiting = Instant::now();
                 std::thread::sleep(Duration::from_millis(20));
-                stats.wait_seconds.add(waiting.elapsed().as_secs_f64());
+                stats.wait_seconds.inc_by(waiting.elapsed().as_secs_f64());
                 continue;
             }
         }
@@ -238,21 +235,19 @@ pub fn run_learner(
         let unknown = replay.update_priorities(&step.priorities)?;
         let priorities_updated = step.priorities.len().saturating_sub(unknown.len());
         let updates = learner.updates();
-        stats.updates.set(updates as f64);
+        count_to(&stats.updates, updates);
         stats.loss.set(step.loss);
         stats.mean_q.set(step.mean_q);
-        stats.sample_seconds.add(sample_ms / 1e3);
-        stats.learn_seconds.add(learn_ms / 1e3);
-        stats
-            .replay_reconnects
-            .set(replay.stats().reconnects as f64);
+        stats.sample_seconds.inc_by(sample_ms / 1e3);
+        stats.learn_seconds.inc_by(learn_ms / 1e3);
+        count_to(&stats.replay_reconnects, replay.stats().reconnects);
         if updates.is_multiple_of(d.publish_every) {
             version += 1;
             publish(&learner, version)?;
             // A learner that keeps up never runs out of allowance: look at the replay here
             // too, so that the gauge and the metrics rows follow its size.
             info = replay.info()?;
-            stats.replay_items.set(info.size as f64);
+            stats.replay_items.set(info.size);
         }
         writeln!(
             metrics,

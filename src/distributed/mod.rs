@@ -6,7 +6,8 @@
 //! - [`remote`]: the replay server over gRPC behind the embedded mode's interfaces.
 //! - [`weights`]: the learner's `Weights` service and the actors' fetcher.
 //! - [`learner`], [`actor`]: the two roles' loops.
-//! - [`metrics`]: the roles' Prometheus endpoints.
+//! - [`metrics`]: the learner's and actors' Prometheus metrics, served by the endpoint
+//!   that every role shares (`fa_ddqn_replay::metrics::serve`).
 //! - [`cluster`]: the local multi-process cluster.
 //! - [`bench`](mod@bench): embedded vs. cluster throughput.
 
