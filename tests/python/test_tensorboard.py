@@ -10,14 +10,12 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 import csv
 import os
 import pathlib
-import subprocess
 import tempfile
 import unittest
 
+from ci_run import train_ci
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-CI_CONFIG = ROOT / "configs" / "ci.toml"
 WINDOW = 4  # configs/ci.toml: train.curve_window
 ITERATIONS = 12
 
@@ -29,17 +27,11 @@ class TensorBoardTest(unittest.TestCase):
         if not binary:
             raise unittest.SkipTest("FA_DDQN_BIN is not set")
         cls.tmp = tempfile.TemporaryDirectory()
-        run = pathlib.Path(cls.tmp.name) / "run"
-        result = subprocess.run(
-            [binary, "train", "--config", str(CI_CONFIG), "--run-dir", str(run)],
-            capture_output=True,
-            text=True,
-            timeout=600,
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-        )
-        if result.returncode != 0:
+        try:
+            run = train_ci(binary, pathlib.Path(cls.tmp.name) / "run")
+        except Exception:
             cls.tmp.cleanup()
-            raise RuntimeError(f"fa-ddqn train failed ({result.returncode}):\n{result.stderr}")
+            raise
         cls.tb = run / "tensorboard"
         cls.acc = EventAccumulator(str(cls.tb), size_guidance={"scalars": 0})
         cls.acc.Reload()

@@ -9,16 +9,14 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 import json
 import os
 import pathlib
-import subprocess
 import tempfile
 import unittest
 
 import numpy as np
+from ci_run import train_ci
 from safetensors import safe_open
 from safetensors.numpy import load_file
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-CI_CONFIG = ROOT / "configs" / "ci.toml"
 # configs/ci.toml: 12 iterations, so the last checkpoint is iter-00000012.
 CHECKPOINT = "iter-00000012"
 HEAD_WIDTH = 64  # models/src/qnet.rs
@@ -31,18 +29,11 @@ class PolicyWeightsTest(unittest.TestCase):
         if not binary:
             raise unittest.SkipTest("FA_DDQN_BIN is not set")
         cls.tmp = tempfile.TemporaryDirectory()
-        run = pathlib.Path(cls.tmp.name) / "run"
-        result = subprocess.run(
-            [binary, "train", "--config", str(CI_CONFIG), "--run-dir", str(run)],
-            capture_output=True,
-            text=True,
-            timeout=600,
-            # One libtorch thread, as in tests/common/mod.rs: much faster beside other work.
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-        )
-        if result.returncode != 0:
+        try:
+            run = train_ci(binary, pathlib.Path(cls.tmp.name) / "run")
+        except Exception:
             cls.tmp.cleanup()
-            raise RuntimeError(f"fa-ddqn train failed ({result.returncode}):\n{result.stderr}")
+            raise
         checkpoint = run / "checkpoints" / CHECKPOINT
         cls.policy_path = checkpoint / "policy.safetensors"
         cls.policy = load_file(cls.policy_path)
