@@ -10,7 +10,7 @@
 //! The same series go to TensorBoard event files (`tensorboard/` of the run, written with
 //! `syntaxdot-summary`), tagged `panel/series` (`success/phase1`, `value/q_greedy`,
 //! `acted_on/fixture`, …) at the iteration that ends each window: one computation
-//! ([`panels`]) feeds both.
+//! (`panels`) feeds both.
 
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -1,5 +1,5 @@
 //! Prometheus metrics: the replay tables' collector ([`TablesCollector`], read from each
-//! table's [`TableInfo`](crate::TableInfo) at scrape time) and the one metrics endpoint
+//! table's [`TableInfo`] at scrape time) and the one metrics endpoint
 //! that every role serves ([`serve`]: `GET /metrics` with axum, encoded by
 //! `prometheus-client` in the OpenMetrics text format).
 
