@@ -11,6 +11,9 @@
 #                           (default "fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum")
 #   FA_DDQN_TABLE1_JOBS     trainings at a time (default 2: one per core)
 #   FA_DDQN_TABLE1_CONFIG   the config file (default configs/cpu.toml)
+#   FA_DDQN_TABLE1_SCENES   scene files evaluated after Table I by Random and the systems
+#                           of FA_DDQN_TABLE1_SYSTEMS (default: scenes/ood-*.toml; "" skips)
+#   FA_DDQN_TABLE1_SCENE_EPISODES  episodes per scene file (default 50)
 # A training whose run directory already holds its final checkpoint is not run again, and an
 # interrupted one continues (--resume), so the script can be stopped and started again.
 set -euo pipefail
@@ -36,7 +39,7 @@ for system in "${ablations[@]}"; do runs+=("$system:${seeds[0]}"); done
 final_checkpoint() { printf '%s/checkpoints/iter-%08d' "$1" "$iterations"; }
 
 train_one() {
-  local system=${1%%:*} seed=${1##*:}
+  local system=${1%%:*} seed=${1##*:} threads=${2:-1}
   local dir="$out/$system-s$seed"
   if [ -f "$(final_checkpoint "$dir")/state.json" ]; then
     echo "[table1] $system seed $seed: done already"
@@ -47,14 +50,18 @@ train_one() {
   echo "[table1] training $system seed $seed into $dir"
   local began=$SECONDS
   "$bin" train --config "$config" --system "$system" --seed "$seed" \
-    --threads 1 --run-dir "$dir" "${resume[@]}" >"$dir.log" 2>&1
+    --threads "$threads" --run-dir "$dir" "${resume[@]}" >"$dir.log" 2>&1
   echo "[table1] $system seed $seed: $((SECONDS - began)) s"
 }
 
-for run in "${runs[@]}"; do
+# One libtorch thread per run; the last run, which would leave the other cores idle once
+# its peers end, takes them all (a run is reproducible for a given thread count).
+for i in "${!runs[@]}"; do
   while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n; done
   mkdir -p "$out"
-  train_one "$run" &
+  threads=1
+  if [ "$i" -eq $((${#runs[@]} - 1)) ] && [ "${#runs[@]}" -gt 1 ]; then threads=$jobs; fi
+  train_one "${runs[$i]}" "$threads" &
 done
 wait
 
@@ -64,3 +71,18 @@ for run in "${runs[@]}"; do
   args+=(--system "$system" --checkpoint "$(final_checkpoint "$out/$system-s$seed")")
 done
 "$bin" eval --config "$config" "${args[@]}" --out "$out/eval"
+
+# Generalisation: the same policies on scene files unlike the generators (other fixture
+# shapes and layouts, sizes, masses, frictions), one trial per file.
+read -r -a scene_files <<< "${FA_DDQN_TABLE1_SCENES-$(ls scenes/ood-*.toml 2>/dev/null | tr '\n' ' ')}"
+if [ "${#scene_files[@]}" -gt 0 ]; then
+  args=(--system random)
+  for system in "${systems[@]}"; do
+    for seed in "${seeds[@]}"; do
+      args+=(--system "$system" --checkpoint "$(final_checkpoint "$out/$system-s$seed")")
+    done
+  done
+  for f in "${scene_files[@]}"; do args+=(--scene "$f"); done
+  "$bin" eval --config "$config" "${args[@]}" --trials 1 \
+    --episodes "${FA_DDQN_TABLE1_SCENE_EPISODES:-50}" --out "$out/eval-scenes"
+fi
