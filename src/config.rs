@@ -95,6 +95,24 @@ impl RunConfig {
 
     /// Checks that the sections agree.
     fn check_consistency(&self) -> Result<()> {
+        let shape = self.transition_shape();
+        for table in &self.replay.tables {
+            if let Some(given) = table.shape_in_file {
+                anyhow::ensure!(
+                    given == shape,
+                    "replay table `{}`: `shape` ({}x{}, {} rotations) disagrees with the simulator \
+                     ({}x{}, {} rotations); the shape is derived from `sim.workspace` and \
+                     `sim.rotations`: remove the key",
+                    table.name,
+                    given.height,
+                    given.width,
+                    given.rotations,
+                    shape.height,
+                    shape.width,
+                    shape.rotations
+                );
+            }
+        }
         let side = self.sim.workspace.resolution_px;
         anyhow::ensure!(
             side.is_multiple_of(self.model.qmap_downsample.max(1)),

@@ -401,7 +401,20 @@ fn the_replay_shape_follows_the_simulator_and_cannot_be_set_apart() {
     std::fs::write(&config, "[sim.rotations]\nprofile = \"full\"\n").unwrap();
     let output = fa_ddqn(&["config", "--config", config.to_str().unwrap()]);
     assert!(output.status.success(), "{}", stderr(&output));
-    // A shape in the file is refused, naming the key.
+    // A shape that agrees (the resolved config.toml of earlier versions wrote one) loads;
+    // one that disagrees is refused, naming the key.
+    let agreeing = dir.path().join("agreeing.toml");
+    std::fs::write(
+        &agreeing,
+        "[[replay.tables]]\nname = \"transitions\"\nshape = { height = 224, width = 224, rotations = 19 }\n",
+    )
+    .unwrap();
+    let output = fa_ddqn(&["config", "--config", agreeing.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(
+        !String::from_utf8_lossy(&output.stdout).contains("shape"),
+        "never written back"
+    );
     let stale = dir.path().join("stale.toml");
     std::fs::write(
         &stale,
@@ -410,7 +423,12 @@ fn the_replay_shape_follows_the_simulator_and_cannot_be_set_apart() {
     .unwrap();
     let output = fa_ddqn(&["config", "--config", stale.to_str().unwrap()]);
     assert!(!output.status.success());
-    assert!(stderr(&output).contains("shape"), "{}", stderr(&output));
+    assert!(stderr(&output).contains("`shape`"), "{}", stderr(&output));
+    assert!(
+        stderr(&output).contains("16 rotations"),
+        "{}",
+        stderr(&output)
+    );
 }
 
 #[test]

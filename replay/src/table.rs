@@ -41,6 +41,11 @@ pub struct TableConfig {
     /// does, from `sim.workspace` and `sim.rotations`), so it cannot disagree with them.
     #[serde(skip)]
     pub shape: TransitionShape,
+    /// A `shape` key as a config file gave it: read (the resolved configs of earlier versions
+    /// wrote one), never written; the run config refuses one that disagrees with the
+    /// simulator, so old run directories still load.
+    #[serde(default, rename = "shape", skip_serializing)]
+    pub shape_in_file: Option<TransitionShape>,
     /// The rate limiter.
     pub rate_limiter: RateLimiterConfig,
     /// Seed of the sampling random numbers.
@@ -57,6 +62,7 @@ impl Default for TableConfig {
             beta: 0.4,
             max_times_sampled: 0,
             shape: TransitionShape::default(),
+            shape_in_file: None,
             rate_limiter: RateLimiterConfig::default(),
             seed: 0,
         }
