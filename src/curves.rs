@@ -352,15 +352,36 @@ fn panels(rows: &[Row], gamma: f64, window: u64) -> Vec<Panel> {
 /// Draws the curves of `metrics.csv` into `out` (a PNG), in windows of `window` iterations;
 /// `gamma` discounts the observed returns.
 pub fn write_learning_curves(csv: &Path, out: &Path, gamma: f64, window: u64) -> Result<()> {
-    register_font()?;
+    draw_png(&read_rows(csv)?, out, gamma, window)
+}
+
+/// `learning-curves.png` and the new TensorBoard windows of one `metrics.csv`, read once:
+/// what training does at every checkpoint. Each result is its own: a failure of one does
+/// not keep the other from being written.
+pub fn write_curves_and_tensorboard(
+    csv: &Path,
+    png: &Path,
+    tensorboard: &Path,
+    gamma: f64,
+    window: u64,
+    finished: bool,
+) -> Result<(Result<()>, Result<Option<std::path::PathBuf>>)> {
     let rows = read_rows(csv)?;
+    Ok((
+        draw_png(&rows, png, gamma, window),
+        tensorboard_from(&rows, tensorboard, gamma, window, finished),
+    ))
+}
+
+fn draw_png(rows: &[Row], out: &Path, gamma: f64, window: u64) -> Result<()> {
+    register_font()?;
     let window = window.max(1);
     let x_max = rows.last().map_or(1.0, |r| r.iteration as f64 + 1.0);
     let x = |w: u64| ((w * window) as f64 + window as f64 / 2.0).min(x_max);
     let root = BitMapBackend::new(out, (1400, 1200)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let areas = root.split_evenly((3, 2));
-    for (area, p) in areas.iter().zip(panels(&rows, gamma, window)) {
+    for (area, p) in areas.iter().zip(panels(rows, gamma, window)) {
         let lines: Vec<(String, Vec<(f64, f64)>)> = p
             .series
             .into_iter()
@@ -412,7 +433,16 @@ pub fn write_tensorboard(
     window: u64,
     finished: bool,
 ) -> Result<Option<std::path::PathBuf>> {
-    let rows = read_rows(csv)?;
+    tensorboard_from(&read_rows(csv)?, dir, gamma, window, finished)
+}
+
+fn tensorboard_from(
+    rows: &[Row],
+    dir: &Path,
+    gamma: f64,
+    window: u64,
+    finished: bool,
+) -> Result<Option<std::path::PathBuf>> {
     let window = window.max(1);
     let Some(done) = rows.last().map(|r| r.iteration + 1) else {
         return Ok(None);
@@ -423,7 +453,7 @@ pub fn write_tensorboard(
         let end = end_of(k);
         end > from && (finished || (k + 1) * window <= done)
     };
-    let mut scalars: Vec<(u64, String, f64)> = panels(&rows, gamma, window)
+    let mut scalars: Vec<(u64, String, f64)> = panels(rows, gamma, window)
         .into_iter()
         .flat_map(|p| {
             p.series.into_iter().flat_map(move |s| {

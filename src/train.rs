@@ -621,13 +621,23 @@ pub fn train(
 pub(crate) fn write_curves(run_dir: &Path, config: &RunConfig, finished: bool) {
     let (gamma, window) = (config.learner.gamma, config.train.curve_window);
     let csv = run_dir.join("metrics.csv");
-    let png = run_dir.join("learning-curves.png");
-    if let Err(e) = crate::curves::write_learning_curves(&csv, &png, gamma, window) {
-        tracing::warn!(error = %format!("{e:#}"), "cannot draw the learning curves");
-    }
-    let tb = run_dir.join("tensorboard");
-    if let Err(e) = crate::curves::write_tensorboard(&csv, &tb, gamma, window, finished) {
-        tracing::warn!(error = %format!("{e:#}"), "cannot write the TensorBoard scalars");
+    let (png, tb) = (
+        run_dir.join("learning-curves.png"),
+        run_dir.join("tensorboard"),
+    );
+    let warn = |what: &str, e: anyhow::Error| {
+        tracing::warn!(error = %format!("{e:#}"), "cannot write the {what}");
+    };
+    match crate::curves::write_curves_and_tensorboard(&csv, &png, &tb, gamma, window, finished) {
+        Ok((drawn, scalars)) => {
+            if let Err(e) = drawn {
+                warn("learning curves", e);
+            }
+            if let Err(e) = scalars {
+                warn("TensorBoard scalars", e);
+            }
+        }
+        Err(e) => warn("learning curves", e),
     }
 }
 

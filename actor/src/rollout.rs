@@ -360,7 +360,7 @@ pub struct Rollout {
     gamma: f64,
     /// Actions that changed nothing since the scene last changed, as `avoid_repeats` says
     /// (left out of the next choices: they would change nothing again).
-    refused: Vec<GridAction>,
+    repeats: Vec<GridAction>,
     avoid_repeats: AvoidRepeats,
     step_limit: StepLimit,
     /// The current scene's heightmap (for `AvoidRepeats::NoEffect` and `reward.no_effect`).
@@ -399,7 +399,7 @@ impl Rollout {
             current: None,
             estimate_values: false,
             gamma: DEFAULT_GAMMA,
-            refused: Vec::new(),
+            repeats: Vec::new(),
             avoid_repeats: AvoidRepeats::default(),
             step_limit: StepLimit::default(),
             heights: Vec::new(),
@@ -473,7 +473,7 @@ impl Rollout {
     pub fn abandon_episode(&mut self) {
         self.current = None;
         self.current_maps = None;
-        self.refused.clear();
+        self.repeats.clear();
     }
 
     /// Starts an episode from `scenes` with seed `seed` and returns its first perception.
@@ -490,7 +490,7 @@ impl Rollout {
         }
         self.episode += 1;
         self.current_maps = None;
-        self.refused.clear();
+        self.repeats.clear();
         let (_, perceived) = self.current.insert((env, perceived));
         Ok(perceived)
     }
@@ -524,7 +524,7 @@ impl Rollout {
             maps.as_ref(),
             epsilon,
             &mut self.rng,
-            &self.refused,
+            &self.repeats,
         )?;
         let a = choice.action;
         let angle = self.sim.rotations.angle_deg(a.rotation as usize);
@@ -545,9 +545,9 @@ impl Rollout {
             AvoidRepeats::NoEffect => outcome.refused.is_some() || moved_nothing,
         };
         if repeat {
-            self.refused.push(a);
+            self.repeats.push(a);
         } else {
-            self.refused.clear();
+            self.repeats.clear();
         }
         if self.compares_heights() {
             // Only then: no heightmap copy per step otherwise.

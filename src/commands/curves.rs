@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use fa_ddqn::config::RunConfig;
-use fa_ddqn::curves::{write_learning_curves, write_tensorboard};
+use fa_ddqn::curves::write_curves_and_tensorboard;
 
 use crate::ConfigArgs;
 
@@ -33,21 +33,18 @@ pub fn run(args: &CurvesArgs) -> Result<()> {
     };
     let window = args.window.unwrap_or(config.train.curve_window);
     let png = args.run_dir.join("learning-curves.png");
-    write_learning_curves(
+    let tb = args.run_dir.join("tensorboard");
+    let (drawn, scalars) = write_curves_and_tensorboard(
         &args.run_dir.join("metrics.csv"),
         &png,
-        config.learner.gamma,
-        window,
-    )?;
-    println!("wrote {}", png.display());
-    let tb = args.run_dir.join("tensorboard");
-    if let Some(file) = write_tensorboard(
-        &args.run_dir.join("metrics.csv"),
         &tb,
         config.learner.gamma,
         window,
         true,
-    )? {
+    )?;
+    drawn?;
+    println!("wrote {}", png.display());
+    if let Some(file) = scalars? {
         println!("wrote {}", file.display());
     }
     Ok(())
