@@ -1,10 +1,12 @@
 //! `fa-ddqn eval`: Table I for a list of systems.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
 
 use anyhow::{Context, Result, ensure};
 use fa_ddqn::config::RunConfig;
-use fa_ddqn::evaluation::{EvalSet, csv, evaluate, markdown};
+use fa_ddqn::evaluation::{EvalSet, SystemResult, csv, evaluate, markdown};
 use fa_ddqn::systems::System;
 
 use crate::ConfigArgs;
@@ -36,6 +38,62 @@ pub struct EvalArgs {
     /// Directory for `table.md` and `trials.csv` (and the resolved config).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Systems evaluated at a time, each on one libtorch thread (default: the cores, at most
+    /// one per system). Every system sees the same scenes whatever the count; `1` evaluates
+    /// them one after the other with libtorch's default thread count.
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+/// Evaluates `entries` with `jobs` worker threads taking the next entry as they finish;
+/// the results come back in the order of `entries`. Each system's episodes depend only on
+/// `eval.seed`, so the count changes the wall time, not the scenes.
+fn evaluate_all(
+    config: &RunConfig,
+    entries: &[(System, Option<&Path>)],
+    near: Option<&Path>,
+    sets: &[EvalSet],
+    jobs: usize,
+) -> Result<Vec<SystemResult>> {
+    if jobs <= 1 {
+        return entries
+            .iter()
+            .map(|&(system, checkpoint)| evaluate(config, system, checkpoint, near, sets))
+            .collect();
+    }
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<Result<SystemResult>>>> =
+        entries.iter().map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                // libtorch's intra-op thread count is per calling thread (OpenMP).
+                tch::set_num_threads(1);
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(system, checkpoint)) = entries.get(i) else {
+                        break;
+                    };
+                    let result = evaluate(config, system, checkpoint, near, sets);
+                    let failed = result.is_err();
+                    *slots[i].lock().unwrap_or_else(PoisonError::into_inner) = Some(result);
+                    if failed {
+                        // The others stop at their next entry; the first error is reported.
+                        next.store(entries.len(), Ordering::Relaxed);
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    let mut results = Vec::with_capacity(entries.len());
+    for (slot, &(system, _)) in slots.into_iter().zip(entries) {
+        match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
+            Some(result) => results.push(result?),
+            None => anyhow::bail!("system `{system}` was not evaluated (an earlier system failed)"),
+        }
+    }
+    Ok(results)
 }
 
 /// Runs the command.
@@ -59,22 +117,22 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             .collect::<Result<_>>()?
     };
     let mut checkpoints = args.checkpoints.iter();
-    let mut results = Vec::new();
-    for &system in &args.systems {
-        let checkpoint = if system.learns() {
-            checkpoints.next()
-        } else {
-            None
-        };
-        let near = args.checkpoints.first().map(PathBuf::as_path);
-        results.push(evaluate(
-            &config,
-            system,
-            checkpoint.map(PathBuf::as_path),
-            near,
-            &sets,
-        )?);
-    }
+    let entries: Vec<(System, Option<&Path>)> = args
+        .systems
+        .iter()
+        .map(|&system| {
+            let checkpoint = if system.learns() {
+                checkpoints.next().map(PathBuf::as_path)
+            } else {
+                None
+            };
+            (system, checkpoint)
+        })
+        .collect();
+    let near = args.checkpoints.first().map(PathBuf::as_path);
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let jobs = args.jobs.unwrap_or(cores).clamp(1, entries.len().max(1));
+    let results = evaluate_all(&config, &entries, near, &sets, jobs)?;
     let table = markdown(&results);
     print!("{table}");
     if let Some(out) = &args.out {
