@@ -1,6 +1,6 @@
 //! `fa-ddqn train`, embedded mode: the actor, the replay and the learner in one process,
-//! connected through the [`experience`](crate::experience) interfaces the distributed roles
-//! use. Writes a run directory:
+//! connected through the experience interfaces (`fa_ddqn_experience::TransitionSink`,
+//! `ExperienceSource`) the distributed roles use. Writes a run directory:
 //!
 //! ```text
 //! <run_dir>/config.toml            resolved config (every value)
@@ -22,19 +22,19 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail, ensure};
 use fa_ddqn_actor::{
-    AvoidRepeats, Exploration, Perceiver, Policy, Rollout, SceneSource, StepLimit,
+    AvoidRepeats, Exploration, InitialPriority, Perceiver, Policy, Rollout, SceneSource, StepLimit,
 };
+use fa_ddqn_experience::{ExperienceSource, TransitionSink};
 use fa_ddqn_learner::Learner;
 use fa_ddqn_models::weights::copy_variables;
 use fa_ddqn_models::{QNetGeometry, QNetwork};
-use fa_ddqn_replay::{Checkpointer, ReplayStore};
+use fa_ddqn_replay::{Checkpointer, LocalReplay, ReplayStore};
 use fa_ddqn_sim::{EpisodeEnd, SceneGenerator};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
 use crate::config::RunConfig;
-use crate::experience::{ExperienceSource, InitialPriority, LocalReplay, TransitionSink};
 use crate::systems::System;
 
 /// The three-phase curriculum (Section V-A.3).
@@ -529,9 +529,12 @@ pub fn train(
             record.transition.step,
             record.transition.reward,
         );
-        let priority = t
-            .initial_priority
-            .of(&record, &config.learner, &mut replay)?;
+        let priority = t.initial_priority.of(
+            &record,
+            config.learner.gamma,
+            config.learner.priority_epsilon,
+            &mut replay,
+        )?;
         replay.insert(record.transition, priority)?;
         let mut loss = None;
         let mut mean_q = None;

@@ -10,12 +10,14 @@ pub mod error;
 pub mod eval;
 pub mod perceiver;
 pub mod policy;
+pub mod priority;
 pub mod rollout;
 pub mod siamese_data;
 
 pub use error::ActorError;
 pub use perceiver::{Perceived, Perceiver};
 pub use policy::{Choice, Exploration, Policy};
+pub use priority::InitialPriority;
 pub use rollout::{
     AvoidRepeats, DEFAULT_GAMMA, RewardCause, RewardConfig, RewardInputs, Rollout, SceneSource,
     Shaping, StepLimit, StepRecord, StepValues,

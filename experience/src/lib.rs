@@ -1,8 +1,10 @@
 //! The experience vocabulary of fa-ddqn: what an actor records and a learner learns from.
 //! A [`Transition`] of two [`Observation`]s (the compact stored form of the RGB-D-S-F
 //! heightmap), a [`GridAction`], the [`TransitionShape`] a replay table accepts, a
-//! [`SampledItem`] with its [`ItemInfo`] and importance weight, and [`InvalidField`], the
-//! error that names a bad field.
+//! [`SampledItem`] with its [`ItemInfo`] and importance weight, [`InvalidField`], the
+//! error that names a bad field, and the two interfaces experience moves through: an actor
+//! stores into a [`TransitionSink`], a learner samples an [`ExperienceSource`], and either
+//! fails with an [`ExperienceError`] that names no transport.
 //!
 //! This crate sits at the bottom with the simulator and the wire contract: the networks,
 //! the actor, the learner and the replay server all speak it. It must not depend on torch,
@@ -12,8 +14,10 @@
 
 mod error;
 mod sampled;
+mod store;
 mod transition;
 
 pub use error::InvalidField;
 pub use sampled::{ItemInfo, SampledItem};
+pub use store::{BoxError, ExperienceError, ExperienceSource, TransitionSink};
 pub use transition::{GridAction, Observation, Transition, TransitionShape};

@@ -12,6 +12,8 @@
 //! - [`rate_limiter`]: Reverb's samples-per-insert limiter.
 //! - [`transition`]: the wire form of transitions ([`TransitionWire`]), validated at the edge.
 //! - [`table`]: one prioritized table ([`Table`]).
+//! - [`LocalReplay`]: a table used in process through the experience interfaces
+//!   (`TransitionSink`, `ExperienceSource`), as the embedded mode does.
 //! - [`store`]: the server's tables and settings ([`ReplayConfig`]).
 //! - [`checkpoint`]: atomic, verified checkpoints.
 //! - [`service`], [`server`]: the gRPC service with health and reflection.
@@ -23,6 +25,7 @@
 pub mod bench;
 pub mod checkpoint;
 mod error;
+mod local;
 pub mod metrics;
 pub mod rate_limiter;
 pub mod server;
@@ -36,6 +39,7 @@ mod wire;
 
 pub use checkpoint::{CheckpointSummary, Checkpointer, RestoreReport};
 pub use error::{CheckpointError, ConfigError, ReplayError};
+pub use local::LocalReplay;
 pub use rate_limiter::RateLimiterConfig;
 pub use server::{ReplayServerHandle, ServeError};
 pub use store::{ReplayConfig, ReplayStore};

@@ -309,3 +309,48 @@ fn snapshot_and_restore_bring_back_items_priorities_and_counters_exactly() {
     let (_, t) = restored.get(keys[4]).unwrap();
     assert_eq!(*t, transition(4));
 }
+
+/// The in-process table through the experience interfaces: what goes in comes out, priority
+/// updates name the keys gone, and a call the rate limiter holds back is the one error kind
+/// that asks for a retry.
+#[test]
+fn local_replay_moves_experience_through_the_interfaces() {
+    use fa_ddqn_experience::{ExperienceSource, TransitionSink};
+    use fa_ddqn_replay::{LocalReplay, ReplayConfig, ReplayStore};
+
+    let config = ReplayConfig {
+        tables: vec![TableConfig {
+            rate_limiter: RateLimiterConfig {
+                min_size_to_sample: 2,
+                samples_per_insert: None,
+                error_buffer: 0.0,
+            },
+            ..table_config(2)
+        }],
+        ..ReplayConfig::default()
+    };
+    let store = Arc::new(ReplayStore::new(&config).unwrap());
+    let mut replay = LocalReplay::new(store, Duration::from_millis(10)).unwrap();
+    assert_eq!(replay.initial_priority().unwrap(), 1.0, "an empty table");
+    let first = replay.insert(transition(0), 3.0).unwrap();
+    let held = replay.sample(1).unwrap_err();
+    assert!(held.is_rate_limited(), "{held}");
+    assert!(held.to_string().contains("replay table"), "{held}");
+    replay.insert(transition(1), 0.5).unwrap();
+    let third = replay.insert(transition(2), 0.5).unwrap();
+    assert_eq!(replay.stored().unwrap(), 2, "capacity 2 evicted the oldest");
+    assert_eq!(
+        replay.initial_priority().unwrap(),
+        3.0,
+        "the largest so far"
+    );
+    let batch = replay.sample(4).unwrap();
+    assert_eq!(batch.len(), 4);
+    assert!(batch.iter().all(|item| item.info.key != first));
+    let gone = replay
+        .update_priorities(&[(first, 1.0), (third, 2.0)])
+        .unwrap();
+    assert_eq!(gone, vec![first]);
+    let refused = replay.insert(transition(3), f64::NAN).unwrap_err();
+    assert!(!refused.is_rate_limited(), "{refused}");
+}

@@ -18,7 +18,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_actor::{InitialPriority, Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_experience::TransitionSink;
 use fa_ddqn_models::QNetwork;
 use fa_ddqn_replay::shm::ShmPublisher;
 use tonic::transport::Endpoint;
@@ -28,7 +29,6 @@ use super::metrics::{self, ActorMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::WeightsFetcher;
 use crate::config::RunConfig;
-use crate::experience::{InitialPriority, TransitionSink};
 use crate::train::geometry;
 
 /// Settings of one actor process.
@@ -239,9 +239,12 @@ pub fn run_actor(
             began.elapsed().as_secs_f64()
         );
         let inserting = Instant::now();
-        let priority = t
-            .initial_priority
-            .of(&record, &config.learner, &mut replay)?;
+        let priority = t.initial_priority.of(
+            &record,
+            config.learner.gamma,
+            config.learner.priority_epsilon,
+            &mut replay,
+        )?;
         match &shm {
             Some(publisher) => publisher
                 .publish(&record.transition, priority, &name)

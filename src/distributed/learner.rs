@@ -29,12 +29,12 @@ use super::metrics::{self, LearnerMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::{PublishedWeights, WeightBoard, WeightsService};
 use crate::config::RunConfig;
-use crate::experience::ExperienceSource;
 use crate::systems::System;
 use crate::train::{
     build_learner, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
     restore_learner, write_checkpoint,
 };
+use fa_ddqn_experience::ExperienceSource;
 
 /// What a learner checkpoint's `state.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -11,7 +11,9 @@
 
 use std::time::{Duration, Instant};
 
-use fa_ddqn_experience::{SampledItem, Transition, TransitionShape};
+use fa_ddqn_experience::{
+    ExperienceError, ExperienceSource, SampledItem, Transition, TransitionShape, TransitionSink,
+};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{SampledItemWire, TransitionWire};
 use pb::replay_client::ReplayClient;
@@ -22,7 +24,6 @@ use tonic::{Code, Status, Streaming};
 
 use super::config::Backoff;
 use crate::config::RunConfig;
-use crate::experience::{ExperienceError, ExperienceSource, TransitionSink};
 
 /// Messages the insert stream holds before `insert` waits (backpressure).
 const INSERT_QUEUE: usize = 4;
@@ -148,12 +149,17 @@ impl RemoteReplay {
             .map(|(i, item)| {
                 SampledItem::from_proto(&format!("items[{i}]"), item, &self.shape).map_err(|e| {
                     ExperienceError::Protocol {
-                        endpoint: self.endpoint.clone(),
+                        store: self.store_name(),
                         message: e.to_string(),
                     }
                 })
             })
             .collect()
+    }
+
+    /// How errors name this store.
+    fn store_name(&self) -> String {
+        format!("replay server {}", self.endpoint)
     }
 
     /// Recovery counters so far.
@@ -173,7 +179,7 @@ impl RemoteReplay {
             .into_iter()
             .next()
             .ok_or_else(|| ExperienceError::Protocol {
-                endpoint: self.endpoint.clone(),
+                store: self.store_name(),
                 message: "Info returned no table".into(),
             })
     }
@@ -235,7 +241,7 @@ impl RemoteReplay {
                     self.inserts = None;
                     if self.backoff.give_up.is_some_and(|g| began.elapsed() >= g) {
                         return Err(ExperienceError::Unreachable {
-                            endpoint: self.endpoint.clone(),
+                            store: self.store_name(),
                             waited: began.elapsed(),
                             last: status.to_string(),
                         });
@@ -247,9 +253,13 @@ impl RemoteReplay {
                 }
                 Err(status) => {
                     self.inserts = None;
-                    return Err(ExperienceError::Refused {
-                        endpoint: self.endpoint.clone(),
-                        status,
+                    let store = self.store_name();
+                    let reason = Box::new(status.clone());
+                    // The server's rate limiter answers DEADLINE_EXCEEDED (try again later).
+                    return Err(if status.code() == Code::DeadlineExceeded {
+                        ExperienceError::RateLimited { store, reason }
+                    } else {
+                        ExperienceError::Refused { store, reason }
                     });
                 }
             }
