@@ -33,6 +33,15 @@ impl Default for TransitionShape {
     }
 }
 
+impl TransitionShape {
+    /// Payload bytes of one observation of this shape (RGB, f16 depth, S, F, packed
+    /// occupancy); a transition holds two.
+    pub fn observation_bytes(&self) -> u64 {
+        let n = u64::from(self.height) * u64::from(self.width);
+        3 * n + 2 * n + n + n + n.div_ceil(8)
+    }
+}
+
 /// One observation in stored form.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
@@ -206,6 +215,12 @@ mod tests {
         );
         assert_eq!(o.similarity[6], 255);
         assert_eq!(o.payload_bytes(), 3 * n + 2 * n + n + n + 6);
+        let shape = TransitionShape {
+            height: 8,
+            width: 6,
+            rotations: 1,
+        };
+        assert_eq!(shape.observation_bytes(), o.payload_bytes() as u64);
         let err =
             Observation::encode(8, 6, &rgb[1..], &depth, &unit, &unit, &occupied).unwrap_err();
         assert_eq!(err.field, "rgb");

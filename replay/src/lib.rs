@@ -42,7 +42,7 @@ pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;
 pub use rate_limiter::RateLimiterConfig;
 pub use server::{ReplayServerHandle, ServeError};
-pub use store::{ReplayConfig, ReplayStore};
+pub use store::{ReplayConfig, ReplayStore, RequestLimits};
 pub use table::{ItemOrder, Table, TableConfig, TableInfo, UpdateReport};
 pub use transition::TransitionWire;
 pub use wire::SampledItemWire;

@@ -69,6 +69,8 @@ impl ReplayServerHandle {
             Arc::clone(&store),
             checkpointer.clone(),
             Duration::from_millis(config.insert_timeout_ms),
+            config.limits.clone(),
+            config.max_message_bytes,
         );
         let replay = ReplayServer::new(service)
             .max_decoding_message_size(config.max_message_bytes)

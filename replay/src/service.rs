@@ -16,7 +16,7 @@ use tracing::{debug, warn};
 
 use crate::checkpoint::Checkpointer;
 use crate::error::ReplayError;
-use crate::store::ReplayStore;
+use crate::store::{ReplayStore, RequestLimits};
 use crate::table::ItemOrder;
 use crate::transition::TransitionWire;
 use fa_ddqn_experience::Transition;
@@ -30,21 +30,40 @@ pub struct ReplayService {
     store: Arc<ReplayStore>,
     checkpointer: Option<Checkpointer>,
     insert_timeout: Duration,
+    limits: RequestLimits,
+    max_message_bytes: usize,
 }
 
 impl ReplayService {
     /// Serves `store`; `Checkpoint` requests write under `checkpointer` (FAILED_PRECONDITION
-    /// without one).
+    /// without one). Requests are held to `limits`, and a sampled batch must fit
+    /// `max_message_bytes`.
     pub fn new(
         store: Arc<ReplayStore>,
         checkpointer: Option<Checkpointer>,
         insert_timeout: Duration,
+        limits: RequestLimits,
+        max_message_bytes: usize,
     ) -> Self {
         Self {
             store,
             checkpointer,
             insert_timeout,
+            limits,
+            max_message_bytes,
         }
+    }
+}
+
+/// Checks `value` of request field `field` against this server's `bound` (config key
+/// `replay.<key>`): INVALID_ARGUMENT naming both when it is over.
+fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> {
+    if value > bound {
+        Err(Status::invalid_argument(format!(
+            "field `{field}`: {value} is over this server's limit of {bound} (replay.{key})"
+        )))
+    } else {
+        Ok(())
     }
 }
 
@@ -124,6 +143,28 @@ impl Replay for ReplayService {
     ) -> Result<Response<pb::SampleResponse>, Status> {
         let request = request.into_inner();
         let table = Arc::clone(self.store.table(&request.table)?);
+        let limits = &self.limits;
+        let batch = u64::from(request.batch_size);
+        within(
+            "batch_size",
+            batch,
+            u64::from(limits.max_sample_batch),
+            "limits.max_sample_batch",
+        )?;
+        // Both observations of every item, plus room for the bookkeeping fields.
+        let item_bytes = 2 * table.config().shape.observation_bytes() + 256;
+        within(
+            "batch_size",
+            batch,
+            self.max_message_bytes as u64 / item_bytes,
+            "max_message_bytes / the table's item size",
+        )?;
+        within(
+            "timeout_ms",
+            u64::from(request.timeout_ms),
+            u64::from(limits.max_sample_timeout_ms),
+            "limits.max_sample_timeout_ms",
+        )?;
         let timeout = Duration::from_millis(u64::from(request.timeout_ms));
         let batch = blocking(move || table.sample(request.batch_size as usize, timeout)).await?;
         let items = batch
@@ -144,6 +185,12 @@ impl Replay for ReplayService {
     ) -> Result<Response<pb::UpdatePrioritiesResponse>, Status> {
         let request = request.into_inner();
         let table = self.store.table(&request.table)?;
+        within(
+            "updates",
+            request.updates.len() as u64,
+            self.limits.max_priority_updates as u64,
+            "limits.max_priority_updates",
+        )?;
         let updates: Vec<(u64, f64)> = request
             .updates
             .iter()
@@ -190,8 +237,14 @@ impl Replay for ReplayService {
                 )));
             }
         };
+        within(
+            "limit",
+            u64::from(request.limit),
+            u64::from(self.limits.max_list_items),
+            "limits.max_list_items",
+        )?;
         let limit = if request.limit == 0 {
-            100
+            100.min(self.limits.max_list_items as usize)
         } else {
             request.limit as usize
         };
@@ -208,9 +261,14 @@ impl Replay for ReplayService {
         request: Request<pb::PriorityHistogramRequest>,
     ) -> Result<Response<pb::PriorityHistogramResponse>, Status> {
         let request = request.into_inner();
+        within(
+            "bins",
+            u64::from(request.bins),
+            u64::from(self.limits.max_histogram_bins),
+            "limits.max_histogram_bins",
+        )?;
         let bins = match request.bins {
-            0 => 10,
-            b if b > 10_000 => return Err(Status::invalid_argument("field `bins`: at most 10000")),
+            0 => 10.min(self.limits.max_histogram_bins as usize),
             b => b as usize,
         };
         let bins = self

@@ -25,6 +25,64 @@ pub struct ReplayConfig {
     /// Also receive transitions from same-host actors over iceoryx2 shared memory (one
     /// service per table, `fa-ddqn/replay/<grpc port>/<table>`).
     pub shm_ingest: bool,
+    /// Bounds on what one request may ask for, checked before anything is allocated.
+    pub limits: RequestLimits,
+}
+
+/// Bounds on the counts and sizes a client puts in one request (the `[replay.limits]`
+/// table). The service checks every one of them before it allocates, so no request can make
+/// the server allocate beyond what these and `max_message_bytes` allow; a request over a
+/// bound gets INVALID_ARGUMENT naming the field and the bound.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RequestLimits {
+    /// Largest `Sample.batch_size`; a batch must also fit `max_message_bytes` at the
+    /// table's item size.
+    pub max_sample_batch: u32,
+    /// Largest `Sample.timeout_ms` (a call held by the rate limiter occupies a worker
+    /// thread that long).
+    pub max_sample_timeout_ms: u32,
+    /// Largest number of keys in one `UpdatePriorities` call.
+    pub max_priority_updates: usize,
+    /// Largest `ListItems.limit`.
+    pub max_list_items: u32,
+    /// Largest `PriorityHistogram.bins`.
+    pub max_histogram_bins: u32,
+}
+
+impl Default for RequestLimits {
+    fn default() -> Self {
+        Self {
+            max_sample_batch: 4096,
+            max_sample_timeout_ms: 60_000,
+            max_priority_updates: 65_536,
+            max_list_items: 10_000,
+            max_histogram_bins: 10_000,
+        }
+    }
+}
+
+impl RequestLimits {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let positive = [
+            ("limits.max_sample_batch", u64::from(self.max_sample_batch)),
+            (
+                "limits.max_priority_updates",
+                self.max_priority_updates as u64,
+            ),
+            ("limits.max_list_items", u64::from(self.max_list_items)),
+            (
+                "limits.max_histogram_bins",
+                u64::from(self.max_histogram_bins),
+            ),
+        ];
+        for (field, value) in positive {
+            if value == 0 {
+                return Err(ConfigError::new("-", field, "must be at least 1"));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for ReplayConfig {
@@ -36,6 +94,7 @@ impl Default for ReplayConfig {
             checkpoint_interval_s: 300,
             keep_checkpoints: 3,
             shm_ingest: false,
+            limits: RequestLimits::default(),
         }
     }
 }
@@ -74,7 +133,7 @@ impl ReplayConfig {
                 "must be at least 1",
             ));
         }
-        Ok(())
+        self.limits.validate()
     }
 }
 

@@ -661,3 +661,108 @@ async fn a_server_with_shm_ingest_receives_same_host_transitions() {
     publisher.join().unwrap();
     server.stop().await;
 }
+
+/// Every count a client sends is held to the server's `[replay.limits]` before anything is
+/// allocated: the request of the hardening issue (`Sample` with `batch_size = 4000000000`,
+/// which once made the server try to allocate 256 GB and abort) and its kin get
+/// INVALID_ARGUMENT naming the field and the bound, and the server keeps what it holds.
+#[tokio::test]
+async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
+    let mut replay = config(vec![table_config(100)]);
+    replay.limits = fa_ddqn_replay::RequestLimits {
+        max_sample_batch: 64,
+        max_sample_timeout_ms: 1_000,
+        max_priority_updates: 8,
+        max_list_items: 50,
+        max_histogram_bins: 20,
+    };
+    // A message budget of 10 items of this table's size: 64 items would not fit.
+    let item = 2 * common::SHAPE.height as usize * common::SHAPE.width as usize * 7;
+    replay.max_message_bytes = (10 * (item + 300)).max(1024);
+    let server = TestServer::start(replay, None, false).await;
+    let mut client = server.client().await;
+    let acks = insert_all(
+        &mut client,
+        (0..5).map(|i| insert_request(i, 1.0)).collect(),
+    )
+    .await;
+    assert!(acks.iter().all(Result::is_ok));
+
+    let sample = |batch_size, timeout_ms| pb::SampleRequest {
+        table: String::new(),
+        batch_size,
+        timeout_ms,
+    };
+    let refused = [
+        (
+            client.sample(sample(4_000_000_000, 0)).await.map(|_| ()),
+            "`batch_size`: 4000000000",
+            "limits.max_sample_batch",
+        ),
+        (
+            client.sample(sample(60, 0)).await.map(|_| ()),
+            "`batch_size`: 60",
+            "max_message_bytes",
+        ),
+        (
+            client.sample(sample(1, u32::MAX)).await.map(|_| ()),
+            "`timeout_ms`",
+            "limits.max_sample_timeout_ms",
+        ),
+        (
+            client
+                .update_priorities(pb::UpdatePrioritiesRequest {
+                    table: String::new(),
+                    updates: (1..=9)
+                        .map(|key| pb::PriorityUpdate { key, priority: 2.0 })
+                        .collect(),
+                })
+                .await
+                .map(|_| ()),
+            "`updates`: 9",
+            "limits.max_priority_updates",
+        ),
+        (
+            client
+                .list_items(pb::ListItemsRequest {
+                    limit: u32::MAX,
+                    ..Default::default()
+                })
+                .await
+                .map(|_| ()),
+            "`limit`",
+            "limits.max_list_items",
+        ),
+        (
+            client
+                .priority_histogram(pb::PriorityHistogramRequest {
+                    bins: 21,
+                    ..Default::default()
+                })
+                .await
+                .map(|_| ()),
+            "`bins`: 21",
+            "limits.max_histogram_bins",
+        ),
+    ];
+    for (result, field, key) in refused {
+        let status = result.unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(status.message().contains(field), "{}", status.message());
+        assert!(status.message().contains(key), "{}", status.message());
+    }
+    // Within the bounds every call works, and nothing was lost.
+    let batch = client.sample(sample(10, 1_000)).await.unwrap().into_inner();
+    assert_eq!(batch.items.len(), 10);
+    client
+        .update_priorities(pb::UpdatePrioritiesRequest {
+            table: String::new(),
+            updates: (1..=8)
+                .map(|key| pb::PriorityUpdate { key, priority: 2.0 })
+                .collect(),
+        })
+        .await
+        .unwrap();
+    assert_eq!(size(&mut client).await, 5);
+    server.stop().await;
+}

@@ -111,8 +111,9 @@ impl DistributedConfig {
             self.reconnect_initial_ms
         );
         ensure!(
-            self.weight_chunk_bytes >= 1024,
-            "distributed.weight_chunk_bytes must be at least 1024, got {}",
+            (1024..=super::weights::MAX_CHUNK_BYTES).contains(&self.weight_chunk_bytes),
+            "distributed.weight_chunk_bytes must be between 1024 and {}, got {}",
+            super::weights::MAX_CHUNK_BYTES,
             self.weight_chunk_bytes
         );
         if let Some(e) = &self.apex_epsilon {

@@ -14,6 +14,8 @@ use tonic::{Request, Response, Status};
 
 /// Chunk size when a caller asks for none.
 pub const DEFAULT_CHUNK_BYTES: usize = 1 << 20;
+/// Largest chunk a caller may ask for (each chunk is one message the server encodes).
+pub const MAX_CHUNK_BYTES: u32 = 16 << 20;
 /// Largest weights file a fetcher accepts (the paper's ResNet-34 pair is about 170 MB).
 pub const MAX_WEIGHTS_BYTES: u64 = 2 << 30;
 
@@ -122,9 +124,9 @@ impl Weights for WeightsService {
         let request = request.into_inner();
         let chunk = match request.chunk_bytes {
             0 => DEFAULT_CHUNK_BYTES,
-            n if n < 1024 => {
+            n if !(1024..=MAX_CHUNK_BYTES).contains(&n) => {
                 return Err(Status::invalid_argument(format!(
-                    "chunk_bytes must be 0 (default) or at least 1024, got {n}"
+                    "field `chunk_bytes`: must be 0 (the default, {DEFAULT_CHUNK_BYTES}) or between 1024 and {MAX_CHUNK_BYTES}, got {n}"
                 )));
             }
             n => n as usize,
@@ -295,5 +297,39 @@ mod tests {
         assert_eq!(board.latest().unwrap().version, 2);
         assert!(board.publish(w(3)));
         assert_eq!(board.latest().unwrap().updates, 30);
+    }
+
+    #[tokio::test]
+    async fn fetch_holds_chunk_sizes_to_the_bounds() {
+        let board = Arc::new(WeightBoard::default());
+        board.publish(PublishedWeights {
+            version: 1,
+            updates: 0,
+            bytes: Bytes::from(vec![7u8; 3000]),
+        });
+        let service = WeightsService::new(Arc::clone(&board));
+        let fetch = |chunk_bytes| {
+            service.fetch(Request::new(pb::FetchRequest {
+                have_version: 0,
+                chunk_bytes,
+                have_incarnation: 0,
+            }))
+        };
+        for bad in [1, 1023, MAX_CHUNK_BYTES + 1, u32::MAX] {
+            let Err(status) = fetch(bad).await else {
+                panic!("chunk_bytes {bad} was accepted");
+            };
+            assert_eq!(status.code(), tonic::Code::InvalidArgument);
+            assert!(
+                status.message().contains("`chunk_bytes`"),
+                "{}",
+                status.message()
+            );
+        }
+        let Ok(stream) = fetch(1024).await else {
+            panic!("1024 was refused");
+        };
+        let chunks: Vec<_> = stream.into_inner().collect().await;
+        assert_eq!(chunks.len(), 3, "3000 bytes in chunks of 1024");
     }
 }
