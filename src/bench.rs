@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
-use fa_ddqn_actor::perceiver::Perceived;
+use fa_ddqn_actor::Perceived;
 use fa_ddqn_actor::{Perceiver, Policy};
 use fa_ddqn_experience::{GridAction, ItemInfo, Observation, SampledItem, Transition};
 use fa_ddqn_learner::Learner;

@@ -23,7 +23,7 @@ use std::path::Path;
 use anyhow::{Context, Result, ensure};
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_experience::{GridAction, Observation as Stored};
-use fa_ddqn_learner::dqn::masked_loss;
+use fa_ddqn_learner::masked_loss;
 use fa_ddqn_learner::{Optimiser, OptimiserConfig};
 use fa_ddqn_models::TrunkKind;
 use fa_ddqn_models::input::{

@@ -710,7 +710,7 @@ fn replay_priorities(run: &Path) -> Vec<(f64, f32)> {
     .unwrap();
     let table = store.tables().next().unwrap();
     table
-        .list(fa_ddqn_replay::table::ItemOrder::Insertion, 1000)
+        .list(fa_ddqn_replay::ItemOrder::Insertion, 1000)
         .into_iter()
         .map(|item| {
             assert_eq!(item.times_sampled, 0, "nothing learns in this run");

@@ -6,12 +6,12 @@
 //! This crate owns acting. It must not depend on gRPC, shared memory or the learner:
 //! transports and the training loop sit above it and move its [`StepRecord`]s.
 
-pub mod error;
+mod error;
 pub mod eval;
-pub mod perceiver;
-pub mod policy;
-pub mod priority;
-pub mod rollout;
+mod perceiver;
+mod policy;
+mod priority;
+mod rollout;
 pub mod siamese_data;
 
 pub use error::ActorError;

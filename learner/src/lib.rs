@@ -7,12 +7,12 @@
 //! on perception, on the replay server or on a transport (no gRPC, async runtime or shared
 //! memory at the Cargo level): the training loop hands it batches however they were sampled.
 
-pub mod dqn;
-pub mod error;
-pub mod learner;
-pub mod optimiser;
+mod dqn;
+mod error;
+mod learner;
+mod optimiser;
 
-pub use dqn::{TargetRule, TargetUpdate};
+pub use dqn::{TargetRule, TargetUpdate, gather_cells, masked_loss};
 pub use error::LearnerError;
 pub use learner::{LearnStep, Learner, LearnerConfig};
 pub use optimiser::{Optimiser, OptimiserConfig};

@@ -21,7 +21,7 @@ use crate::table::{Table, TableConfig};
 use fa_ddqn_experience::{GridAction, Observation, Transition, TransitionShape};
 
 use crate::transition::TransitionWire;
-use crate::{ReplayServerHandle, ServeError};
+use crate::{ReplayServer, ServeError};
 
 /// What to measure with.
 #[derive(Debug, Clone)]
@@ -250,7 +250,7 @@ async fn bench_grpc(
         .local_addr()
         .map_err(|e| ServeError::Bench(e.to_string()))?;
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let handle = ReplayServerHandle {
+    let handle = ReplayServer {
         store,
         config,
         checkpointer: None,

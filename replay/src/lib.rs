@@ -8,41 +8,49 @@
 //! process for the embedded single-machine mode and through gRPC in distributed mode.
 //!
 //! # Layout
-//! - [`sum_tree`]: the sum/min tree behind proportional sampling.
-//! - [`rate_limiter`]: Reverb's samples-per-insert limiter.
-//! - [`transition`]: the wire form of transitions ([`TransitionWire`]), validated at the edge.
-//! - [`table`]: one prioritized table ([`Table`]).
+//! - [`SumTree`]: the sum/min tree behind proportional sampling.
+//! - [`RateLimiterConfig`]: Reverb's samples-per-insert limiter.
+//! - [`TransitionWire`], [`SampledItemWire`]: the wire forms of the experience types,
+//!   validated at the edge.
+//! - [`Table`]: one prioritized table.
 //! - [`LocalReplay`]: a table used in process through the experience interfaces
 //!   (`TransitionSink`, `ExperienceSource`), as the embedded mode does.
-//! - [`store`]: the server's tables and settings ([`ReplayConfig`]).
-//! - [`checkpoint`]: atomic, verified checkpoints.
-//! - [`service`], [`server`]: the gRPC service with health and reflection.
+//! - [`ReplayStore`], [`ReplayConfig`], [`RequestLimits`]: the server's tables, settings and
+//!   the bounds on one request.
+//! - [`Checkpointer`]: atomic, verified checkpoints.
+//! - [`ReplayService`], [`ReplayServer`]: the gRPC service, and the server that runs it with
+//!   health and reflection.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
 //! - [`metrics`]: Prometheus metrics of the tables and the `GET /metrics` endpoint that
 //!   every role serves.
 //! - [`bench`](mod@bench): throughput figures of these paths, side by side.
+//!
+//! Modules are private except those that are namespaces of functions (`bench`, `metrics`,
+//! `shm`); every type has one path, at the crate root.
 
 pub mod bench;
-pub mod checkpoint;
+mod checkpoint;
 mod error;
 mod local;
 pub mod metrics;
-pub mod rate_limiter;
-pub mod server;
-pub mod service;
+mod rate_limiter;
+mod server;
+mod service;
 pub mod shm;
-pub mod store;
-pub mod sum_tree;
-pub mod table;
-pub mod transition;
+mod store;
+mod sum_tree;
+mod table;
+mod transition;
 mod wire;
 
-pub use checkpoint::{CheckpointSummary, Checkpointer, RestoreReport};
+pub use checkpoint::{CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport};
 pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;
-pub use rate_limiter::RateLimiterConfig;
-pub use server::{ReplayServerHandle, ServeError};
+pub use rate_limiter::{LimiterCounters, RateLimiterConfig};
+pub use server::{ReplayServer, ServeError};
 pub use store::{ReplayConfig, ReplayStore, RequestLimits};
-pub use table::{ItemOrder, Table, TableConfig, TableInfo, UpdateReport};
+pub use service::ReplayService;
+pub use sum_tree::SumTree;
+pub use table::{ItemOrder, Table, TableConfig, TableInfo, TableSnapshot, UpdateReport, WaitStats};
 pub use transition::TransitionWire;
 pub use wire::SampledItemWire;

@@ -7,7 +7,7 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
-use fa_ddqn_proto::replay::v1::replay_server::ReplayServer;
+use fa_ddqn_proto::replay::v1::replay_server::ReplayServer as ReplayGrpc;
 use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
@@ -43,8 +43,9 @@ pub enum ServeError {
     Listener(#[from] std::io::Error),
 }
 
-/// A replay server ready to run: tables, settings and where checkpoints go.
-pub struct ReplayServerHandle {
+/// A replay server ready to run: tables, settings and where checkpoints go; [`serve`](Self::serve)
+/// runs it.
+pub struct ReplayServer {
     /// The tables.
     pub store: Arc<ReplayStore>,
     /// Settings.
@@ -53,7 +54,7 @@ pub struct ReplayServerHandle {
     pub checkpointer: Option<Checkpointer>,
 }
 
-impl ReplayServerHandle {
+impl ReplayServer {
     /// Serves on `listener` until `shutdown` completes.
     pub async fn serve(
         self,
@@ -72,12 +73,12 @@ impl ReplayServerHandle {
             config.limits.clone(),
             config.max_message_bytes,
         );
-        let replay = ReplayServer::new(service)
+        let replay = ReplayGrpc::new(service)
             .max_decoding_message_size(config.max_message_bytes)
             .max_encoding_message_size(config.max_message_bytes);
 
         let (health, health_service) = tonic_health::server::health_reporter();
-        health.set_serving::<ReplayServer<ReplayService>>().await;
+        health.set_serving::<ReplayGrpc<ReplayService>>().await;
         let reflection = || {
             tonic_reflection::server::Builder::configure()
                 .register_encoded_file_descriptor_set(fa_ddqn_proto::FILE_DESCRIPTOR_SET)
@@ -140,7 +141,7 @@ impl ReplayServerHandle {
                 shutdown.await;
                 info!("replay server shutting down");
                 closing_health
-                    .set_not_serving::<ReplayServer<ReplayService>>()
+                    .set_not_serving::<ReplayGrpc<ReplayService>>()
                     .await;
                 closing_store.close();
             })

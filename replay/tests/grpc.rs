@@ -9,7 +9,7 @@ use std::sync::Arc;
 use common::{table_config, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{
-    Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServerHandle, ReplayStore, TableConfig,
+    Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServer, ReplayStore, TableConfig,
 };
 use pb::replay_client::ReplayClient;
 use tokio::net::TcpListener;
@@ -39,7 +39,7 @@ impl TestServer {
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (stop, stopped) = oneshot::channel::<()>();
-        let handle = ReplayServerHandle {
+        let handle = ReplayServer {
             store: Arc::clone(&store),
             config,
             checkpointer,

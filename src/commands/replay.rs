@@ -8,7 +8,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::bench::BenchSettings;
-use fa_ddqn_replay::{CheckpointError, Checkpointer, ReplayServerHandle, ReplayStore};
+use fa_ddqn_replay::{CheckpointError, Checkpointer, ReplayServer, ReplayStore};
 use pb::replay_client::ReplayClient;
 use tracing::{info, warn};
 
@@ -208,7 +208,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
     // One machine-readable line, printed last, for scripts and tests that start the server
     // on port 0: once it appears, every listener is bound and signals are handled.
     println!("replay server listening on {addr}");
-    let handle = ReplayServerHandle {
+    let handle = ReplayServer {
         store,
         config: config.replay_config(),
         checkpointer,

@@ -143,6 +143,15 @@ class ReplayClientTest(unittest.TestCase):
         self.assertIn("transition.reward", caught.exception.details())
         self.assertEqual(self.stub.Info(pb.InfoRequest()).tables[0].size, 3)
 
+        # The hardening issue's request: a batch of 4e9 items once made the server try to
+        # allocate 256 GB and abort. Now it is refused before allocating, and the server
+        # keeps serving what it holds.
+        with self.assertRaises(grpc.RpcError) as caught:
+            self.stub.Sample(pb.SampleRequest(batch_size=4_000_000_000, timeout_ms=0))
+        self.assertEqual(caught.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertIn("replay.limits.max_sample_batch", caught.exception.details())
+        self.assertEqual(self.stub.Info(pb.InfoRequest()).tables[0].size, 3)
+
     def test_3_a_generic_client_discovers_the_service_by_reflection(self):
         database = ProtoReflectionDescriptorDatabase(self.channel)
         self.assertIn("fa_ddqn.replay.v1.Replay", database.get_services())
