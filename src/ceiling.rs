@@ -22,7 +22,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, ensure};
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
-use fa_ddqn_experience::{GridAction, Observation as Stored};
+use fa_ddqn_experience::{GridAction, Observation};
 use fa_ddqn_learner::masked_loss;
 use fa_ddqn_learner::{Optimiser, OptimiserConfig};
 use fa_ddqn_models::TrunkKind;
@@ -165,7 +165,7 @@ pub fn run_ceiling(
     )
     .discount(config.learner.gamma);
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-    let mut states: Vec<Stored> = Vec::new();
+    let mut states: Vec<Observation> = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
     let mut labels = Vec::new();
     for phase in PHASES {
@@ -218,7 +218,7 @@ fn label_phase(
     rollout: &mut Rollout,
     phase: SceneGenerator,
     rng: &mut ChaCha8Rng,
-) -> Result<(PhaseLabels, Vec<Stored>, Vec<Sample>)> {
+) -> Result<(PhaseLabels, Vec<Observation>, Vec<Sample>)> {
     let sim = &config.sim;
     let angles = sim.rotations.angles_deg();
     let footprint = config.descent_footprint();
@@ -352,7 +352,7 @@ fn fit(
     config: &RunConfig,
     settings: &CeilingSettings,
     trunk: TrunkKind,
-    states: &[Stored],
+    states: &[Observation],
     samples: &[Sample],
     rng: &mut ChaCha8Rng,
 ) -> Result<(QNetwork, f64)> {

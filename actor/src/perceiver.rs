@@ -1,13 +1,13 @@
 //! The perception step of one actor: segmentation, Λ_F tracking and the Siamese S channel,
 //! packed into the stored observation that the policy and the replay see.
 
-use fa_ddqn_experience::Observation as StoredObservation;
+use fa_ddqn_experience::Observation;
 use fa_ddqn_models::TargetSimilarity;
 use fa_ddqn_perception::{
     FixtureTracker, FixtureUpdate, ObjectMask, PerceptionConfig, Segmenter, object_crop,
     paint_channels, segmenter,
 };
-use fa_ddqn_sim::{Action, Observation, SimConfig};
+use fa_ddqn_sim::{Action, Heightmap, SimConfig};
 
 use crate::error::ActorError;
 
@@ -15,7 +15,7 @@ use crate::error::ActorError;
 #[derive(Debug, Clone)]
 pub struct Perceived {
     /// The network's view: RGB, height, S, F and 𝒢 in stored (quantised) form.
-    pub stored: StoredObservation,
+    pub stored: Observation,
     /// The segmented objects.
     pub objects: Vec<ObjectMask>,
     /// Each object's target similarity (eq. 6).
@@ -76,7 +76,7 @@ impl Perceiver {
     }
 
     /// Starts an episode from its first observation: every object at likelihood 0.5.
-    pub fn reset(&mut self, obs: &Observation) -> Result<Perceived, ActorError> {
+    pub fn reset(&mut self, obs: &Heightmap) -> Result<Perceived, ActorError> {
         let objects = self.segmenter.segment(obs)?;
         self.tracker.reset(objects);
         self.perceive(obs)
@@ -86,7 +86,7 @@ impl Perceiver {
     pub fn after_action(
         &mut self,
         action: &Action,
-        obs: &Observation,
+        obs: &Heightmap,
     ) -> Result<(Perceived, FixtureUpdate), ActorError> {
         let objects = self.segmenter.segment(obs)?;
         let update = self.tracker.update(action, objects);
@@ -95,11 +95,11 @@ impl Perceiver {
 
     /// Re-reads an observation without new evidence (after a refused action): the tracked
     /// objects and likelihoods stay as they were.
-    pub fn refresh(&self, obs: &Observation) -> Result<Perceived, ActorError> {
+    pub fn refresh(&self, obs: &Heightmap) -> Result<Perceived, ActorError> {
         self.perceive(obs)
     }
 
-    fn perceive(&self, obs: &Observation) -> Result<Perceived, ActorError> {
+    fn perceive(&self, obs: &Heightmap) -> Result<Perceived, ActorError> {
         let objects = self.tracker.objects().to_vec();
         let crops: Vec<Vec<f32>> = objects
             .iter()
@@ -109,7 +109,7 @@ impl Perceiver {
         let likelihoods = self.tracker.likelihoods().to_vec();
         let channels = paint_channels(self.resolution, &objects, &similarities, &likelihoods)?;
         let side = self.resolution as u32;
-        let stored = StoredObservation::encode(
+        let stored = Observation::encode(
             side,
             side,
             &obs.rgb,

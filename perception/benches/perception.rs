@@ -14,10 +14,10 @@ use fa_ddqn_perception::{
     ClassicalSegmenter, FixtureTracker, PerceptionConfig, Segmenter, match_objects, object_crop,
     paint_channels,
 };
-use fa_ddqn_sim::{Action, Env, Observation, SceneGenerator, SimConfig};
+use fa_ddqn_sim::{Action, Env, Heightmap, SceneGenerator, SimConfig};
 
 /// A phase 3 scene before and after a push at the target, and the action.
-fn scene() -> (Observation, Observation, Action) {
+fn scene() -> (Heightmap, Heightmap, Action) {
     let sim = SimConfig::default();
     let mut env = Env::generate(&sim, SceneGenerator::Phase3, 3).unwrap();
     let before = env.observe();

@@ -1,7 +1,7 @@
 //! The extra input channels of FA-DDQN (S, F and the occupancy 𝒢) and the object crops the
 //! Siamese network Ψ_T compares with the target's anchor image.
 
-use fa_ddqn_sim::Observation;
+use fa_ddqn_sim::Heightmap;
 
 use crate::config::PerceptionConfig;
 use crate::error::PerceptionError;
@@ -86,7 +86,7 @@ pub fn crop_side(config: &PerceptionConfig) -> usize {
 /// `crop_stride × crop_stride` block is averaged into one value. Channels: R, G, B in
 /// `[0, 1]` (`/255`), height `/0.1 m` clamped to `[0, 1]`. Layout CHW, `f32`,
 /// [`CROP_CHANNELS`] × [`crop_side`] × [`crop_side`].
-pub fn object_crop(obs: &Observation, mask: &ObjectMask, config: &PerceptionConfig) -> Vec<f32> {
+pub fn object_crop(obs: &Heightmap, mask: &ObjectMask, config: &PerceptionConfig) -> Vec<f32> {
     let window = config.crop_px;
     let stride = config.crop_stride.max(1);
     let side = crop_side(config);
@@ -168,7 +168,7 @@ mod tests {
     #[test]
     fn crop_layout_is_chw_centred_masked_and_pooled() {
         let n = 8;
-        let mut obs = Observation {
+        let mut obs = Heightmap {
             resolution: n,
             rgb: vec![0; 3 * n * n],
             height: vec![0.0; n * n],
@@ -219,7 +219,7 @@ mod tests {
     #[test]
     fn crops_near_the_border_are_zero_outside_the_image() {
         let n = 8;
-        let obs = Observation {
+        let obs = Heightmap {
             resolution: n,
             rgb: vec![255; 3 * n * n],
             height: vec![0.1; n * n],

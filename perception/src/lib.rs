@@ -17,7 +17,7 @@
 //! simulator's ground truth (instance ids, roles, poses) — except in the explicit
 //! [`OracleSegmenter`] (`segmenter = "oracle"`, for ablations and tests) and in
 //! [`segmentation_report`], whose purpose is to compare with it. It sees the simulator only
-//! through [`Observation`](fa_ddqn_sim::Observation)'s colour and height images, actions
+//! through [`Heightmap`](fa_ddqn_sim::Heightmap)'s colour and height images, actions
 //! and configuration.
 //!
 //! # The segmenter

@@ -6,7 +6,7 @@
 //! segmenter can implement later. [`OracleSegmenter`] reads the simulator's instance image
 //! (ground truth) for ablations and tests.
 
-use fa_ddqn_sim::{Observation, WorkspaceConfig};
+use fa_ddqn_sim::{Heightmap, WorkspaceConfig};
 
 use crate::config::{PerceptionConfig, SegmenterKind};
 use crate::error::PerceptionError;
@@ -16,7 +16,7 @@ use crate::mask::ObjectMask;
 pub trait Segmenter: Send + Sync {
     /// The objects in `obs`, disjoint masks in a deterministic order. An empty table gives
     /// `Ok(vec![])`; an observation of the wrong size is an error.
-    fn segment(&self, obs: &Observation) -> Result<Vec<ObjectMask>, PerceptionError>;
+    fn segment(&self, obs: &Heightmap) -> Result<Vec<ObjectMask>, PerceptionError>;
 }
 
 /// The segmenter `config.segmenter` names, for observations of workspace `ws`.
@@ -31,7 +31,7 @@ pub fn segmenter(config: &PerceptionConfig, ws: &WorkspaceConfig) -> Box<dyn Seg
 /// whose colour and height buffers — and, with `instance`, its instance buffer — match its
 /// side.
 fn check_observation(
-    obs: &Observation,
+    obs: &Heightmap,
     expected: Option<usize>,
     instance: bool,
 ) -> Result<(), PerceptionError> {
@@ -68,7 +68,7 @@ fn check_observation(
 pub struct OracleSegmenter;
 
 impl Segmenter for OracleSegmenter {
-    fn segment(&self, obs: &Observation) -> Result<Vec<ObjectMask>, PerceptionError> {
+    fn segment(&self, obs: &Heightmap) -> Result<Vec<ObjectMask>, PerceptionError> {
         check_observation(obs, None, true)?;
         let ids = usize::from(obs.instance.iter().copied().max().unwrap_or(0));
         let mut pixels: Vec<Vec<u32>> = vec![Vec::new(); ids];
@@ -125,7 +125,7 @@ impl ClassicalSegmenter {
     }
 
     /// Whether neighbouring pixels `a` and `b` (both foreground) belong to one object.
-    fn joins(&self, obs: &Observation, a: usize, b: usize) -> bool {
+    fn joins(&self, obs: &Heightmap, a: usize, b: usize) -> bool {
         if (obs.height[a] - obs.height[b]).abs() >= self.height_step {
             return false;
         }
@@ -143,7 +143,7 @@ impl ClassicalSegmenter {
 
     /// Labels every foreground pixel with a segment id (`NONE` elsewhere); returns the
     /// labels and the number of segments.
-    fn grow_regions(&self, obs: &Observation) -> (Vec<u32>, usize) {
+    fn grow_regions(&self, obs: &Heightmap) -> (Vec<u32>, usize) {
         let n = self.resolution;
         let mut labels = vec![NONE; n * n];
         let foreground = |i: usize| obs.height[i].is_finite() && obs.height[i] > self.min_height;
@@ -252,7 +252,7 @@ impl ClassicalSegmenter {
 }
 
 impl Segmenter for ClassicalSegmenter {
-    fn segment(&self, obs: &Observation) -> Result<Vec<ObjectMask>, PerceptionError> {
+    fn segment(&self, obs: &Heightmap) -> Result<Vec<ObjectMask>, PerceptionError> {
         // The instance image is ground truth: a camera image has none, and none is read.
         check_observation(obs, Some(self.resolution), false)?;
         let (labels, count) = self.grow_regions(obs);
@@ -303,8 +303,8 @@ mod tests {
 
     const N: usize = 32;
 
-    fn blank() -> Observation {
-        Observation {
+    fn blank() -> Heightmap {
+        Heightmap {
             resolution: N,
             rgb: vec![150; 3 * N * N],
             height: vec![0.0; N * N],
@@ -313,7 +313,7 @@ mod tests {
     }
 
     fn paint(
-        obs: &mut Observation,
+        obs: &mut Heightmap,
         rows: std::ops::Range<usize>,
         cols: std::ops::Range<usize>,
         h: f32,

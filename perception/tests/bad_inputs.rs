@@ -6,10 +6,10 @@ use fa_ddqn_perception::{
     ClassicalSegmenter, FixtureTracker, ObjectMask, PerceptionConfig, PerceptionError, Segmenter,
     SegmenterKind, crop_side, object_crop, paint_channels, segmenter,
 };
-use fa_ddqn_sim::{Action, Observation, SimConfig, WorkspaceConfig};
+use fa_ddqn_sim::{Action, Heightmap, SimConfig, WorkspaceConfig};
 
-fn empty_table(resolution: usize) -> Observation {
-    Observation {
+fn empty_table(resolution: usize) -> Heightmap {
+    Heightmap {
         resolution,
         rgb: vec![150; 3 * resolution * resolution],
         height: vec![0.0; resolution * resolution],

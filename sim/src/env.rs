@@ -11,7 +11,7 @@ use crate::config::SimConfig;
 use crate::error::{ActionError, SimError};
 use crate::generators::SceneGenerator;
 use crate::grasp::{Action, SagResult, shovel_and_grasp};
-use crate::render::{Observation, render};
+use crate::render::{Heightmap, render};
 use crate::scene::{Role, SceneSpec};
 use crate::world::World;
 
@@ -186,7 +186,7 @@ impl Env {
 
     /// Renders the current state. Noise, when configured, is drawn from the episode seed and
     /// the step count, so the same run renders the same images.
-    pub fn observe(&self) -> Observation {
+    pub fn observe(&self) -> Heightmap {
         let noise_seed = self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ u64::from(self.steps);
         render(&self.world, &self.config, noise_seed)
     }

@@ -5,14 +5,14 @@ use std::io::BufWriter;
 use std::path::Path;
 
 use crate::error::SimError;
-use crate::render::Observation;
+use crate::render::Heightmap;
 
 /// Heights at or above this many metres are drawn white in the height image.
 pub const HEIGHT_IMAGE_MAX_M: f32 = 0.1;
 
 /// Writes `color.png`, `height.png` (8-bit, 0 → black, [`HEIGHT_IMAGE_MAX_M`] → white) and
 /// `instance.png` (one distinct colour per object, the table black) into `dir` with `prefix`.
-pub fn write_observation_pngs(obs: &Observation, dir: &Path, prefix: &str) -> Result<(), SimError> {
+pub fn write_observation_pngs(obs: &Heightmap, dir: &Path, prefix: &str) -> Result<(), SimError> {
     let n = obs.resolution;
     write_png(
         &dir.join(format!("{prefix}color.png")),

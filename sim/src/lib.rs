@@ -4,7 +4,7 @@
 //!
 //! This crate owns the task's physics and its ground truth. It must not depend on torch,
 //! gRPC or an async runtime: learning, perception and transport live in other crates and
-//! see the simulator only through [`Env`], [`Observation`] and [`StepOutcome`].
+//! see the simulator only through [`Env`], [`Heightmap`] and [`StepOutcome`].
 //!
 //! # Layout
 //! - [`config`]: every parameter and threshold ([`SimConfig`]), with defaults.
@@ -41,5 +41,5 @@ pub use env::{Env, EpisodeEnd, ObjectId, ObjectState, Refusal, StepOutcome};
 pub use error::{ActionError, ConfigError, SceneError, SimError};
 pub use generators::SceneGenerator;
 pub use grasp::Action;
-pub use render::Observation;
+pub use render::Heightmap;
 pub use scene::{ObjectSpec, Placement, Role, SceneSpec, Shape};

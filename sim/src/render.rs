@@ -12,10 +12,10 @@ use crate::world::World;
 /// Height the vertical camera rays start from (metres above the table).
 const RAY_ORIGIN_Z: f32 = 1.0;
 
-/// One observation: three row-major images of `resolution × resolution` pixels, laid out as
+/// One rendered observation, the orthographic RGB-D heightmap: three row-major images of `resolution × resolution` pixels, laid out as
 /// described in [`WorkspaceConfig`](crate::config::WorkspaceConfig).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Observation {
+pub struct Heightmap {
     /// Image side in pixels.
     pub resolution: usize,
     /// Colour, RGB interleaved.
@@ -27,7 +27,7 @@ pub struct Observation {
     pub instance: Vec<u16>,
 }
 
-impl Observation {
+impl Heightmap {
     /// Height at pixel `(row, col)`.
     pub fn height_at(&self, row: usize, col: usize) -> f32 {
         self.height[row * self.resolution + col]
@@ -45,12 +45,12 @@ impl Observation {
 }
 
 /// Renders the world. `noise_seed` seeds the optional depth and colour noise.
-pub(crate) fn render(world: &World, config: &SimConfig, noise_seed: u64) -> Observation {
+pub(crate) fn render(world: &World, config: &SimConfig, noise_seed: u64) -> Heightmap {
     let ws = &config.workspace;
     let n = ws.resolution_px;
     let px = ws.pixel_size();
     let half = ws.half_size();
-    let mut obs = Observation {
+    let mut obs = Heightmap {
         resolution: n,
         rgb: config.render.table_color.repeat(n * n),
         height: vec![0.0; n * n],
@@ -101,7 +101,7 @@ pub(crate) fn render(world: &World, config: &SimConfig, noise_seed: u64) -> Obse
     obs
 }
 
-fn add_noise(obs: &mut Observation, config: &SimConfig, seed: u64) {
+fn add_noise(obs: &mut Heightmap, config: &SimConfig, seed: u64) {
     let depth_sigma = config.render.depth_noise_m;
     let color_sigma = config.render.color_jitter;
     if depth_sigma == 0.0 && color_sigma == 0.0 {
