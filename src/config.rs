@@ -47,6 +47,13 @@ pub struct RunConfig {
 impl RunConfig {
     /// Reads the config at `path`, or the defaults when there is none; validates it.
     pub fn load(path: Option<&Path>) -> Result<Self> {
+        Self::load_with(path, |_| {})
+    }
+
+    /// Reads the config at `path` (or the defaults), applies `overrides` (a command's
+    /// flags), derives what is derived and validates the result once: a flag is checked like
+    /// the key it sets.
+    pub fn load_with(path: Option<&Path>, overrides: impl FnOnce(&mut Self)) -> Result<Self> {
         let mut config: RunConfig = match path {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
@@ -56,10 +63,14 @@ impl RunConfig {
             }
             None => RunConfig::default(),
         };
+        overrides(&mut config);
         config.derive_replay_shapes();
         let context = || match path {
-            Some(path) => format!("invalid config file `{}`", path.display()),
-            None => "invalid default config".to_owned(),
+            Some(path) => format!(
+                "invalid config (file `{}` with the command's flags)",
+                path.display()
+            ),
+            None => "invalid config (the defaults with the command's flags)".to_owned(),
         };
         config.sim.validate().with_context(context)?;
         config.replay.validate().with_context(context)?;

@@ -101,8 +101,9 @@ pub struct BenchClusterArgs {
 
 /// Runs `fa-ddqn bench-cluster`.
 pub fn run_cluster(args: &BenchClusterArgs) -> Result<()> {
-    let mut config = RunConfig::load(args.config.config.as_deref())?;
-    config.train.system.apply(&mut config);
+    let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
+        config.train.system.apply(config);
+    })?;
     let temporary;
     let work = match &args.work_dir {
         Some(dir) => dir.clone(),

@@ -98,10 +98,11 @@ fn evaluate_all(
 
 /// Runs the command.
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let mut config = RunConfig::load(args.config.config.as_deref())?;
-    if let Some(seed) = args.seed {
-        config.eval.seed = seed;
-    }
+    let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
+        if let Some(seed) = args.seed {
+            config.eval.seed = seed;
+        }
+    })?;
     let learning = args.systems.iter().filter(|s| s.learns()).count();
     ensure!(
         args.checkpoints.len() == learning,

@@ -138,18 +138,15 @@ pub fn run(command: ReplayCommand) -> Result<()> {
 }
 
 async fn serve(args: ServeArgs) -> Result<()> {
-    let mut config = RunConfig::load(args.config.config.as_deref())?;
-    if let Some(s) = args.checkpoint_interval_s {
-        config.replay.checkpoint_interval_s = s;
-    }
-    if let Some(b) = args.max_message_bytes {
-        config.replay.max_message_bytes = b;
-    }
-    config.replay.shm_ingest |= args.shm;
-    config
-        .replay
-        .validate()
-        .context("invalid replay settings")?;
+    let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
+        if let Some(s) = args.checkpoint_interval_s {
+            config.replay.checkpoint_interval_s = s;
+        }
+        if let Some(b) = args.max_message_bytes {
+            config.replay.max_message_bytes = b;
+        }
+        config.replay.shm_ingest |= args.shm;
+    })?;
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);
     let restore_from = match (&args.restore, args.resume_if_present) {
         (Some(path), _) => Some((path, false)),

@@ -3,7 +3,6 @@
 use std::net::SocketAddr;
 
 use anyhow::Result;
-use fa_ddqn::config::RunConfig;
 use fa_ddqn::distributed::actor::{ActorSettings, run_actor};
 use fa_ddqn::distributed::config::Transport;
 use fa_ddqn::distributed::learner::{LearnerSettings, Resume, run_learner};
@@ -84,22 +83,16 @@ fn actor_id_of_host(host: &str) -> u32 {
     (hash % 1_000_000) as u32
 }
 
-/// Re-checks `config` after flags changed it.
-fn checked(config: RunConfig) -> Result<RunConfig> {
-    config.distributed.validate()?;
-    Ok(config)
-}
-
 /// Runs `fa-ddqn learner`.
 pub fn learner(args: &LearnerArgs) -> Result<()> {
-    let mut config = args.run.load()?;
-    if let Some(replay) = &args.replay {
-        config.distributed.replay = replay.clone();
-    }
-    if let Some(listen) = args.listen {
-        config.distributed.learner_listen = listen;
-    }
-    let config = checked(config)?;
+    let config = args.run.load_with(|config| {
+        if let Some(replay) = &args.replay {
+            config.distributed.replay = replay.clone();
+        }
+        if let Some(listen) = args.listen {
+            config.distributed.learner_listen = listen;
+        }
+    })?;
     let stop = stop_on_signal()?;
     let settings = LearnerSettings {
         resume: match (args.resume, args.resume_if_present) {
@@ -126,17 +119,17 @@ pub fn learner(args: &LearnerArgs) -> Result<()> {
 
 /// Runs `fa-ddqn actor`.
 pub fn actor(args: &ActorArgs) -> Result<()> {
-    let mut config = args.run.load()?;
-    if let Some(replay) = &args.replay {
-        config.distributed.replay = replay.clone();
-    }
-    if let Some(learner) = &args.learner {
-        config.distributed.learner = learner.clone();
-    }
-    if let Some(transport) = args.transport {
-        config.distributed.transport = transport;
-    }
-    let config = checked(config)?;
+    let config = args.run.load_with(|config| {
+        if let Some(replay) = &args.replay {
+            config.distributed.replay = replay.clone();
+        }
+        if let Some(learner) = &args.learner {
+            config.distributed.learner = learner.clone();
+        }
+        if let Some(transport) = args.transport {
+            config.distributed.transport = transport;
+        }
+    })?;
     let stop = stop_on_signal()?;
     let settings = ActorSettings {
         id: args.id,

@@ -36,26 +36,28 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
-    /// The config file with the system's preset and the flags applied.
-    pub fn load(&self) -> Result<RunConfig> {
-        let mut config = RunConfig::load(self.config.config.as_deref())?;
-        if let Some(system) = self.system {
-            config.train.system = system;
-        }
-        config.train.system.apply(&mut config);
-        if let Some(dir) = &self.run_dir {
-            config.train.run_dir = dir.clone();
-        }
-        if let Some(n) = self.iterations {
-            config.train.iterations = n;
-        }
-        if let Some(seed) = self.seed {
-            config.train.seed = seed;
-        }
-        if let Some(threads) = self.threads {
-            config.train.threads = threads;
-        }
-        Ok(config)
+    /// The config file with the system's preset, these flags and a command's own (`more`)
+    /// applied, validated once after all of them.
+    pub fn load_with(&self, more: impl FnOnce(&mut RunConfig)) -> Result<RunConfig> {
+        RunConfig::load_with(self.config.config.as_deref(), |config| {
+            if let Some(system) = self.system {
+                config.train.system = system;
+            }
+            config.train.system.apply(config);
+            if let Some(dir) = &self.run_dir {
+                config.train.run_dir = dir.clone();
+            }
+            if let Some(n) = self.iterations {
+                config.train.iterations = n;
+            }
+            if let Some(seed) = self.seed {
+                config.train.seed = seed;
+            }
+            if let Some(threads) = self.threads {
+                config.train.threads = threads;
+            }
+            more(config);
+        })
     }
 }
 
@@ -117,10 +119,11 @@ impl Progress for Reporter {
 
 /// Runs the command.
 pub fn run(args: &TrainArgs) -> Result<()> {
-    let mut config = args.run.load()?;
-    if let Some(transport) = args.transport {
-        config.distributed.transport = transport;
-    }
+    let config = args.run.load_with(|config| {
+        if let Some(transport) = args.transport {
+            config.distributed.transport = transport;
+        }
+    })?;
     let stop = stop_on_signal()?;
     if args.actors > 0 {
         let settings = ClusterSettings {
