@@ -5,77 +5,15 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result};
 use fa_ddqn_actor::eval::{TrialResult, run_trial, success_summary};
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::{QNetGeometry, QNetwork, TargetSimilarity};
 use fa_ddqn_sim::{SceneGenerator, SceneSpec};
-use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
+use crate::config::{EvalConfig, RunConfig};
 use crate::siamese::{WEIGHTS_FILE, load_or_train, load_siamese};
 use crate::systems::System;
-
-/// The `[eval]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct EvalConfig {
-    /// Trials on the known-fixture scenes.
-    pub known_trials: usize,
-    /// Episodes per known-fixture trial.
-    pub known_episodes: usize,
-    /// Trials with the novel (cylindrical) fixture.
-    pub novel_trials: usize,
-    /// Episodes per novel-fixture trial.
-    pub novel_episodes: usize,
-    /// Seed of the evaluation scenes (shared by all systems).
-    pub seed: u64,
-    /// Exploration during evaluation (0: greedy).
-    pub epsilon: f64,
-}
-
-impl Default for EvalConfig {
-    fn default() -> Self {
-        Self {
-            known_trials: 4,
-            known_episodes: 50,
-            novel_trials: 1,
-            novel_episodes: 50,
-            seed: 1000,
-            epsilon: 0.0,
-        }
-    }
-}
-
-impl EvalConfig {
-    /// Checks ranges, naming the field.
-    pub fn validate(&self) -> Result<()> {
-        ensure!(
-            (0.0..=1.0).contains(&self.epsilon),
-            "eval.epsilon must be in [0, 1], got {}",
-            self.epsilon
-        );
-        Ok(())
-    }
-
-    /// The two sets of Table I.
-    pub fn table_sets(&self) -> Vec<EvalSet> {
-        vec![
-            EvalSet {
-                name: "Known Fixture".into(),
-                scenes: SceneSource::Generator(SceneGenerator::Known),
-                trials: self.known_trials,
-                episodes: self.known_episodes,
-            },
-            EvalSet {
-                name: "Novel Fixture".into(),
-                scenes: SceneSource::Generator(SceneGenerator::NovelFixture),
-                trials: self.novel_trials,
-                episodes: self.novel_episodes,
-            },
-        ]
-    }
-}
 
 /// One column of the table: a scene family and its trials.
 #[derive(Debug, Clone)]
@@ -91,6 +29,24 @@ pub struct EvalSet {
 }
 
 impl EvalSet {
+    /// The two sets of Table I under `eval`.
+    pub fn table(eval: &EvalConfig) -> Vec<EvalSet> {
+        vec![
+            EvalSet {
+                name: "Known Fixture".into(),
+                scenes: SceneSource::Generator(SceneGenerator::Known),
+                trials: eval.known_trials,
+                episodes: eval.known_episodes,
+            },
+            EvalSet {
+                name: "Novel Fixture".into(),
+                scenes: SceneSource::Generator(SceneGenerator::NovelFixture),
+                trials: eval.novel_trials,
+                episodes: eval.novel_episodes,
+            },
+        ]
+    }
+
     /// A set of trials on a user's scene file.
     pub fn from_scene_file(path: &Path, trials: usize, episodes: usize) -> Result<Self> {
         let spec = SceneSpec::from_file(path)?;

@@ -2,51 +2,21 @@
 //! matrix on held-out crops, and loading it for a run.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
 use fa_ddqn_actor::siamese_data::{self, CLASSES, CropSet};
 use fa_ddqn_models::siamese::similarity_matrix;
-use fa_ddqn_models::{SiameseConfig, SiameseNet, TargetSimilarity};
+use fa_ddqn_models::{SiameseNet, TargetSimilarity};
 use fa_ddqn_perception::crop_side;
 use fa_ddqn_sim::SceneGenerator;
 use fa_ddqn_sim::export::write_png;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use tch::Device;
 
 use crate::config::RunConfig;
 use crate::images::grey_levels;
-
-/// The `[siamese]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SiameseSection {
-    /// Trained weights to use. Unset: `train` looks for `siamese.safetensors` in the run
-    /// directory and trains one there when it is missing.
-    pub weights: Option<PathBuf>,
-    /// Training crops per class (3 classes: 60 gives the paper's 180 images).
-    pub train_per_class: usize,
-    /// Held-out crops per class for the similarity matrix.
-    pub heldout_per_class: usize,
-    /// Seed of the dataset and of the initial weights.
-    pub seed: u64,
-    /// The network and its optimisation.
-    pub net: SiameseConfig,
-}
-
-impl Default for SiameseSection {
-    fn default() -> Self {
-        Self {
-            weights: None,
-            train_per_class: 60,
-            heldout_per_class: 30,
-            seed: 0,
-            net: SiameseConfig::default(),
-        }
-    }
-}
 
 /// The file name of Siamese weights in a run directory.
 pub const WEIGHTS_FILE: &str = "siamese.safetensors";

@@ -7,8 +7,6 @@ use fa_ddqn_learner::TargetRule;
 use fa_ddqn_models::input::{ActionMask, InputChannels};
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
-
 /// A system of Table I.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -102,13 +100,6 @@ impl System {
     pub fn curriculum(self) -> bool {
         self != Self::FaDdqnNoCurriculum
     }
-
-    /// Applies the preset to `config` (so the resolved config shows what ran).
-    pub fn apply(self, config: &mut RunConfig) {
-        config.train.system = self;
-        config.learner.target_rule = self.target_rule();
-        config.train.curriculum.enabled = self.curriculum();
-    }
 }
 
 impl fmt::Display for System {
@@ -149,10 +140,10 @@ mod tests {
 
     #[test]
     fn presets_set_what_distinguishes_the_ablations() {
-        let mut config = RunConfig::default();
-        System::FaDqn.apply(&mut config);
+        let mut config = crate::config::RunConfig::default();
+        config.apply_system(System::FaDqn);
         assert_eq!(config.learner.target_rule, TargetRule::Dqn);
-        System::FaDdqnNoCurriculum.apply(&mut config);
+        config.apply_system(System::FaDdqnNoCurriculum);
         assert_eq!(config.learner.target_rule, TargetRule::DoubleDqn);
         assert!(!config.train.curriculum.enabled);
         assert_eq!(System::FaDdqnZero.channels(), InputChannels::RgbdOnly);

@@ -102,7 +102,7 @@ pub struct BenchClusterArgs {
 /// Runs `fa-ddqn bench-cluster`.
 pub fn run_cluster(args: &BenchClusterArgs) -> Result<()> {
     let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
-        config.train.system.apply(config);
+        config.apply_system(config.train.system);
     })?;
     let temporary;
     let work = match &args.work_dir {

@@ -110,7 +110,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         args.checkpoints.len()
     );
     let sets = if args.scenes.is_empty() {
-        config.eval.table_sets()
+        EvalSet::table(&config.eval)
     } else {
         args.scenes
             .iter()

@@ -43,7 +43,7 @@ impl RunArgs {
             if let Some(system) = self.system {
                 config.train.system = system;
             }
-            config.train.system.apply(config);
+            config.apply_system(config.train.system);
             if let Some(dir) = &self.run_dir {
                 config.train.run_dir = dir.clone();
             }

@@ -1,4 +1,6 @@
-//! The run config file: one TOML document whose tables configure each library.
+//! The run config file: one TOML document whose tables configure each library. The
+//! sections of this crate's own loops live in its submodules; this module imports nothing
+//! from the modules that use the config (no cycles between them).
 
 use std::path::Path;
 
@@ -13,9 +15,15 @@ use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::distributed::config::DistributedConfig;
-use crate::evaluation::EvalConfig;
-use crate::siamese::SiameseSection;
-use crate::train::TrainConfig;
+use crate::systems::System;
+
+mod eval;
+mod siamese;
+mod train;
+
+pub use eval::EvalConfig;
+pub use siamese::SiameseSection;
+pub use train::{CurriculumConfig, DeviceChoice, EpsilonConfig, TrainConfig};
 
 /// The whole run config. Every table and key is optional; defaults are the paper's settings
 /// where the paper gives them.
@@ -83,6 +91,14 @@ impl RunConfig {
         config.distributed.validate().with_context(context)?;
         config.check_consistency().with_context(context)?;
         Ok(config)
+    }
+
+    /// Applies `system`'s preset (its target rule and curriculum), so the resolved config
+    /// shows what ran.
+    pub fn apply_system(&mut self, system: System) {
+        self.train.system = system;
+        self.learner.target_rule = system.target_rule();
+        self.train.curriculum.enabled = system.curriculum();
     }
 
     /// Sets every replay table's transition shape from the simulator (the one place the

@@ -1,0 +1,47 @@
+//! The `[eval]` section: Table I's protocol (trials, episodes, the seed of its scenes).
+
+use anyhow::{Result, ensure};
+use serde::{Deserialize, Serialize};
+
+/// The `[eval]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Trials on the known-fixture scenes.
+    pub known_trials: usize,
+    /// Episodes per known-fixture trial.
+    pub known_episodes: usize,
+    /// Trials with the novel (cylindrical) fixture.
+    pub novel_trials: usize,
+    /// Episodes per novel-fixture trial.
+    pub novel_episodes: usize,
+    /// Seed of the evaluation scenes (shared by all systems).
+    pub seed: u64,
+    /// Exploration during evaluation (0: greedy).
+    pub epsilon: f64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            known_trials: 4,
+            known_episodes: 50,
+            novel_trials: 1,
+            novel_episodes: 50,
+            seed: 1000,
+            epsilon: 0.0,
+        }
+    }
+}
+
+impl EvalConfig {
+    /// Checks ranges, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            (0.0..=1.0).contains(&self.epsilon),
+            "eval.epsilon must be in [0, 1], got {}",
+            self.epsilon
+        );
+        Ok(())
+    }
+}

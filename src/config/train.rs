@@ -1,0 +1,271 @@
+//! The `[train]` section: the training loop's schedule (iterations, curriculum, ε), where it
+//! runs, its run directory, and the acting choices that the embedded loop and the actors
+//! share.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, ensure};
+use fa_ddqn_actor::{AvoidRepeats, Exploration, InitialPriority, StepLimit};
+use fa_ddqn_sim::SceneGenerator;
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::systems::System;
+
+/// The three-phase curriculum (Section V-A.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurriculumConfig {
+    /// Phases switch at fixed iterations; off: every episode draws one of the three phases'
+    /// scene families uniformly (FA-DDQN-no-curriculum).
+    pub enabled: bool,
+    /// First iteration of phase 2 (two fixtures).
+    pub phase2_at: u64,
+    /// First iteration of phase 3 (anchored box and decoy).
+    pub phase3_at: u64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            phase2_at: 1000,
+            phase3_at: 2000,
+        }
+    }
+}
+
+const PHASES: [SceneGenerator; 3] = [
+    SceneGenerator::Phase1,
+    SceneGenerator::Phase2,
+    SceneGenerator::Phase3,
+];
+
+impl CurriculumConfig {
+    /// The scene family of an episode starting at `iteration` (`draw` picks the phase when
+    /// the curriculum is off).
+    pub fn generator(&self, iteration: u64, draw: u64) -> SceneGenerator {
+        if !self.enabled {
+            PHASES[(draw % 3) as usize]
+        } else if iteration >= self.phase3_at {
+            SceneGenerator::Phase3
+        } else if iteration >= self.phase2_at {
+            SceneGenerator::Phase2
+        } else {
+            SceneGenerator::Phase1
+        }
+    }
+}
+
+/// ε-greedy exploration: ε = max(floor, start · decay^(t − decay_after)) once t > decay_after.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EpsilonConfig {
+    /// ε for the first iterations.
+    pub start: f64,
+    /// Factor per iteration (paper: 0.997).
+    pub decay: f64,
+    /// Iterations before decay starts (paper: 100).
+    pub decay_after: u64,
+    /// Lower bound.
+    pub floor: f64,
+}
+
+impl Default for EpsilonConfig {
+    fn default() -> Self {
+        Self {
+            start: 0.5,
+            decay: 0.997,
+            decay_after: 100,
+            floor: 0.05,
+        }
+    }
+}
+
+impl EpsilonConfig {
+    /// ε at `iteration`.
+    pub fn at(&self, iteration: u64) -> f64 {
+        let decays = iteration.saturating_sub(self.decay_after);
+        (self.start * self.decay.powf(decays as f64)).max(self.floor)
+    }
+}
+
+/// Where the networks run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeviceChoice {
+    /// The CPU (reproducible).
+    Cpu,
+    /// The first CUDA GPU (an error when there is none).
+    Cuda,
+    /// CUDA when available, else the CPU.
+    Auto,
+}
+
+impl DeviceChoice {
+    /// The libtorch device.
+    pub fn device(self) -> Result<Device> {
+        Ok(match self {
+            Self::Cpu => Device::Cpu,
+            Self::Cuda => {
+                ensure!(
+                    tch::Cuda::is_available(),
+                    "`train.device = \"cuda\"` but libtorch sees no CUDA GPU"
+                );
+                Device::Cuda(0)
+            }
+            Self::Auto => Device::cuda_if_available(),
+        })
+    }
+}
+
+/// The `[train]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Which system of Table I to train.
+    pub system: System,
+    /// Iterations (env steps) in all (paper: 4000).
+    pub iterations: u64,
+    /// Seed of the run: scenes, exploration, initial weights, replay sampling.
+    pub seed: u64,
+    /// The curriculum.
+    pub curriculum: CurriculumConfig,
+    /// Exploration.
+    pub epsilon: EpsilonConfig,
+    /// Learning starts once the replay holds this many transitions.
+    pub learning_starts: usize,
+    /// Learning steps per env step.
+    pub updates_per_step: usize,
+    /// Copy the learner's weights to the actor's policy every this many iterations.
+    pub weight_sync_every: u64,
+    /// Checkpoint every this many iterations (0: only at the end and on Ctrl-C).
+    pub checkpoint_every: u64,
+    /// Checkpoints kept.
+    pub keep_checkpoints: usize,
+    /// Iterations per window of the learning curves (`learning-curves.png` and the
+    /// TensorBoard scalars under `tensorboard/`), drawn at every checkpoint.
+    pub curve_window: u64,
+    /// Where the networks run.
+    pub device: DeviceChoice,
+    /// libtorch intra-op threads (0: libtorch's default).
+    pub threads: usize,
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Leave out actions whose finger would come down on an object (the simulator refuses
+    /// them, so they change nothing) when acting and when bootstrapping.
+    pub mask_refused_actions: bool,
+    /// How the actor sets a new transition's priority: `replay-max` or `local-td`.
+    pub initial_priority: InitialPriority,
+    /// How an exploring step draws its action: `uniform-valid` (every valid pixel and
+    /// rotation alike) or `per-object` (an object first, so walls do not take most of them).
+    pub exploration: Exploration,
+    /// Which actions the actor leaves out after they changed nothing: `off`, `refused`
+    /// (refused by the simulator) or `no-effect` (also those that moved nothing).
+    pub avoid_repeats: AvoidRepeats,
+    /// What the step limit K is to the learner: `bootstrap` (a truncation; the last
+    /// transition bootstraps from its next state) or `terminal` (the end of the task).
+    pub step_limit: StepLimit,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            system: System::FaDdqn,
+            iterations: 4000,
+            seed: 0,
+            curriculum: CurriculumConfig::default(),
+            epsilon: EpsilonConfig::default(),
+            learning_starts: 4,
+            updates_per_step: 1,
+            weight_sync_every: 1,
+            checkpoint_every: 500,
+            keep_checkpoints: 3,
+            curve_window: 100,
+            device: DeviceChoice::Cpu,
+            threads: 0,
+            run_dir: PathBuf::from("runs/fa-ddqn"),
+            mask_refused_actions: true,
+            initial_priority: InitialPriority::ReplayMax,
+            exploration: Exploration::UniformValid,
+            avoid_repeats: AvoidRepeats::Refused,
+            step_limit: StepLimit::Bootstrap,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks ranges, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let e = &self.epsilon;
+        for (field, v) in [
+            ("train.epsilon.start", e.start),
+            ("train.epsilon.floor", e.floor),
+            ("train.epsilon.decay", e.decay),
+        ] {
+            ensure!(
+                (0.0..=1.0).contains(&v),
+                "{field} must be in [0, 1], got {v}"
+            );
+        }
+        ensure!(
+            e.floor <= e.start,
+            "train.epsilon.floor ({}) must not exceed train.epsilon.start ({})",
+            e.floor,
+            e.start
+        );
+        let c = &self.curriculum;
+        ensure!(
+            c.phase2_at <= c.phase3_at,
+            "train.curriculum.phase2_at ({}) must not come after phase3_at ({})",
+            c.phase2_at,
+            c.phase3_at
+        );
+        ensure!(
+            self.curve_window >= 1,
+            "train.curve_window must be at least 1, got 0"
+        );
+        ensure!(
+            self.updates_per_step >= 1,
+            "train.updates_per_step must be at least 1"
+        );
+        ensure!(
+            self.weight_sync_every >= 1,
+            "train.weight_sync_every must be at least 1"
+        );
+        ensure!(
+            self.keep_checkpoints >= 1,
+            "train.keep_checkpoints must be at least 1"
+        );
+        ensure!(
+            self.learning_starts >= 1,
+            "train.learning_starts must be at least 1"
+        );
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epsilon_decays_after_the_first_iterations_down_to_the_floor() {
+        let e = EpsilonConfig::default();
+        assert_eq!(e.at(0), 0.5);
+        assert_eq!(e.at(100), 0.5);
+        assert!((e.at(101) - 0.5 * 0.997).abs() < 1e-12);
+        assert_eq!(e.at(100_000), 0.05);
+    }
+
+    #[test]
+    fn curriculum_switches_at_fixed_iterations_or_mixes_when_off() {
+        let mut c = CurriculumConfig::default();
+        assert_eq!(c.generator(0, 0), SceneGenerator::Phase1);
+        assert_eq!(c.generator(1000, 0), SceneGenerator::Phase2);
+        assert_eq!(c.generator(3999, 0), SceneGenerator::Phase3);
+        c.enabled = false;
+        let drawn: std::collections::HashSet<_> = (0..3).map(|d| c.generator(0, d)).collect();
+        assert_eq!(drawn.len(), 3);
+    }
+}
