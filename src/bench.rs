@@ -10,7 +10,7 @@ use fa_ddqn_actor::Perceived;
 use fa_ddqn_actor::{Perceiver, Policy};
 use fa_ddqn_experience::{GridAction, ItemInfo, Observation, SampledItem, Transition};
 use fa_ddqn_learner::Learner;
-use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork, SiameseNet, TargetSimilarity, TrunkKind};
+use fa_ddqn_models::{QNetConfig, QNetwork, SiameseNet, TargetSimilarity, TrunkKind};
 use fa_ddqn_perception::crop_side;
 use fa_ddqn_sim::{Action, Env, SceneGenerator};
 use rand::SeedableRng;
@@ -104,10 +104,7 @@ pub fn iteration_times(
     device: Device,
 ) -> Result<Vec<IterationTiming>> {
     let sim = &config.sim;
-    let geometry = QNetGeometry {
-        heightmap: sim.workspace.resolution_px,
-        angles_deg: sim.rotations.angles_deg(),
-    };
+    let geometry = config.qnet_geometry();
     let env = Env::generate(sim, SceneGenerator::Phase3, 0)?;
     let state = stored(&env)?;
     let perceived = Perceived {

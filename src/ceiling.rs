@@ -38,7 +38,6 @@ use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::RunConfig;
-use crate::train::geometry;
 
 /// What `fa-ddqn ceiling` does.
 #[derive(Debug, Clone)]
@@ -361,7 +360,7 @@ fn fit(
         trunk,
         ..config.model.clone()
     };
-    let net = QNetwork::new(&model, &geometry(config), device)?;
+    let net = QNetwork::new(&model, &config.qnet_geometry(), device)?;
     let mut optimiser = Optimiser::new(
         &OptimiserConfig::Adam {
             learning_rate: settings.learning_rate,

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use fa_ddqn_actor::eval::{TrialResult, run_trial, success_summary};
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
-use fa_ddqn_models::{QNetGeometry, QNetwork, TargetSimilarity};
+use fa_ddqn_models::{QNetwork, TargetSimilarity};
 use fa_ddqn_sim::{SceneGenerator, SceneSpec};
 
 use crate::config::{EvalConfig, RunConfig};
@@ -110,10 +110,7 @@ pub fn evaluate(
 ) -> Result<SystemResult> {
     let policy = if system.learns() {
         let checkpoint = checkpoint.with_context(|| format!("system `{system}` needs --checkpoint (a run's checkpoint directory or policy.safetensors)"))?;
-        let geometry = QNetGeometry {
-            heightmap: config.sim.workspace.resolution_px,
-            angles_deg: config.sim.rotations.angles_deg(),
-        };
+        let geometry = config.qnet_geometry();
         let mut net = QNetwork::new(&config.model, &geometry, config.train.device.device()?)?;
         let file = policy_file(checkpoint);
         net.load(&file).with_context(|| {

@@ -13,6 +13,7 @@ pub mod distributed;
 pub mod evaluation;
 pub mod images;
 pub mod qmap;
+pub mod run_dir;
 pub mod scenes;
 pub mod siamese;
 pub mod systems;

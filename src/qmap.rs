@@ -14,8 +14,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use fa_ddqn_actor::{Perceiver, Policy};
+use fa_ddqn_models::QNetwork;
 use fa_ddqn_models::input::{masks_to_grid, valid_actions};
-use fa_ddqn_models::{QNetGeometry, QNetwork};
 use fa_ddqn_sim::Env;
 use fa_ddqn_sim::export::write_png;
 use plotters::coord::Shift;
@@ -53,10 +53,7 @@ pub fn write_qmaps(
     out: &Path,
 ) -> Result<QmapSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
-    let geometry = QNetGeometry {
-        heightmap: config.sim.workspace.resolution_px,
-        angles_deg: config.sim.rotations.angles_deg(),
-    };
+    let geometry = config.qnet_geometry();
     let mut net = QNetwork::new(&config.model, &geometry, config.train.device.device()?)?;
     let file = policy_file(checkpoint);
     net.load(&file)

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use fa_ddqn_actor::RewardConfig;
 use fa_ddqn_experience::TransitionShape;
 use fa_ddqn_learner::LearnerConfig;
-use fa_ddqn_models::{DescentFootprint, QNetConfig};
+use fa_ddqn_models::{DescentFootprint, QNetConfig, QNetGeometry};
 use fa_ddqn_perception::PerceptionConfig;
 use fa_ddqn_replay::{ReplayConfig, TableConfig};
 use fa_ddqn_sim::SimConfig;
@@ -91,6 +91,14 @@ impl RunConfig {
         config.distributed.validate().with_context(context)?;
         config.check_consistency().with_context(context)?;
         Ok(config)
+    }
+
+    /// The Q-network's geometry: the heightmap side and the push directions of `[sim]`.
+    pub fn qnet_geometry(&self) -> QNetGeometry {
+        QNetGeometry {
+            heightmap: self.sim.workspace.resolution_px,
+            angles_deg: self.sim.rotations.angles_deg(),
+        }
     }
 
     /// Applies `system`'s preset (its target rule and curriculum), so the resolved config

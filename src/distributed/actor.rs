@@ -29,7 +29,6 @@ use super::metrics::{self, ActorMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::WeightsFetcher;
 use crate::config::RunConfig;
-use crate::train::geometry;
 
 /// Settings of one actor process.
 #[derive(Debug, Clone, PartialEq)]
@@ -145,7 +144,7 @@ pub fn run_actor(
         .connect_timeout(Duration::from_secs(2))
         .connect_lazy();
     let mut fetcher = WeightsFetcher::new(channel, d.weight_chunk_bytes);
-    let mut net = QNetwork::new(&config.model, &geometry(config), device)?;
+    let mut net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
     let origin = PathBuf::from(format!("{} (weight service)", d.learner));
     // Wait for the learner's first version: acting on random weights would waste steps.
     let backoff = d.backoff();
@@ -235,7 +234,7 @@ pub fn run_actor(
             record.end.map(|e| e.to_string()).unwrap_or_default(),
             u8::from(record.grasp_success),
             record.reward_cause.name(),
-            crate::train::acted_on_name(&record),
+            crate::run_dir::acted_on_name(&record),
             began.elapsed().as_secs_f64()
         );
         let inserting = Instant::now();

@@ -20,7 +20,7 @@ use nix::unistd::Pid;
 
 use super::config::Transport;
 use crate::config::RunConfig;
-use crate::train::prepare_run_dir;
+use crate::run_dir::prepare_run_dir;
 
 /// How long a role may take to exit after SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(60);

@@ -1,0 +1,178 @@
+//! What every role writes into a run directory and reads back from it: the resolved
+//! config, `metrics.csv`, atomic `checkpoints/iter-N/` directories and their `state.json`,
+//! and the learner they restore. The embedded loop and the distributed roles share these.
+
+use std::fs;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, ensure};
+use fa_ddqn_learner::Learner;
+use serde::Serialize;
+use tch::Device;
+
+use crate::config::RunConfig;
+use crate::systems::System;
+
+/// The directory of the newest complete checkpoint of `run_dir`.
+pub fn latest_checkpoint(run_dir: &Path) -> Result<Option<PathBuf>> {
+    Ok(checkpoint_dirs(&run_dir.join("checkpoints"))
+        .into_iter()
+        .rev()
+        .map(|(_, path)| path)
+        .find(|path| path.join("state.json").exists()))
+}
+
+/// The `iter-N` directories under `root`, oldest first (none when `root` is missing).
+fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
+    let Ok(entries) = fs::read_dir(root) else {
+        return Vec::new();
+    };
+    let mut found: Vec<(u64, PathBuf)> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let n = e
+                .file_name()
+                .to_str()?
+                .strip_prefix("iter-")?
+                .parse()
+                .ok()?;
+            Some((n, e.path()))
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+/// Writes checkpoint `iter-<iteration>` of `run_dir` atomically: `fill` writes the files
+/// into a temporary directory, `state` goes to its `state.json` (which marks it complete),
+/// and the directory is renamed into place; only the newest `keep` are kept.
+pub fn write_checkpoint(
+    run_dir: &Path,
+    iteration: u64,
+    keep: usize,
+    state: &impl Serialize,
+    fill: impl FnOnce(&Path) -> Result<()>,
+) -> Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    let name = format!("iter-{iteration:08}");
+    let tmp = root.join(format!("{name}.tmp"));
+    let done = root.join(&name);
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).with_context(|| format!("cannot clear `{}`", tmp.display()))?;
+    }
+    fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
+    fill(&tmp)?;
+    fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state)?)?;
+    if done.exists() {
+        fs::remove_dir_all(&done)
+            .with_context(|| format!("cannot replace `{}`", done.display()))?;
+    }
+    fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
+    prune(&root, keep)?;
+    tracing::info!(checkpoint = %done.display(), "checkpoint written");
+    Ok(done)
+}
+
+/// Opens the run's `metrics.csv`: appended to when resuming, else started anew; `header`
+/// is written first into an empty file.
+pub fn open_metrics(run_dir: &Path, resume: bool, header: &str) -> Result<fs::File> {
+    let path = run_dir.join("metrics.csv");
+    let mut file = fs::OpenOptions::new()
+        .create(true)
+        .append(resume)
+        .write(true)
+        .truncate(!resume)
+        .open(&path)
+        .with_context(|| format!("cannot open `{}`", path.display()))?;
+    if file.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+        writeln!(file, "{header}")?;
+    }
+    Ok(file)
+}
+
+/// Reads the `state.json` of checkpoint `dir`, which must be `what` (named in the error).
+pub fn read_checkpoint_state<T: serde::de::DeserializeOwned>(dir: &Path, what: &str) -> Result<T> {
+    let path = dir.join("state.json");
+    let text =
+        fs::read_to_string(&path).with_context(|| format!("cannot read `{}`", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("`{}` is not {what}", path.display()))
+}
+
+/// Restores `learner` from checkpoint `dir`, written for `checkpoint_system`, into a run of
+/// `system`.
+pub fn restore_learner(
+    learner: &mut Learner,
+    dir: &Path,
+    checkpoint_system: System,
+    system: System,
+) -> Result<()> {
+    ensure!(
+        checkpoint_system == system,
+        "--resume: the checkpoint is of system `{checkpoint_system}`, the config trains `{system}`"
+    );
+    learner
+        .restore(dir)
+        .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))
+}
+
+/// Creates the run directory, fixes libtorch's thread count and seed, and writes the
+/// resolved config (with the thread count used, which results depend on) into it.
+pub fn prepare_run_dir(config: &RunConfig) -> Result<()> {
+    let t = &config.train;
+    fs::create_dir_all(&t.run_dir)
+        .with_context(|| format!("cannot create run directory `{}`", t.run_dir.display()))?;
+    let mut resolved = config.clone();
+    if t.threads > 0 {
+        tch::set_num_threads(t.threads as i32);
+    } else {
+        resolved.train.threads = tch::get_num_threads().max(1) as usize;
+    }
+    resolved.write_resolved(&t.run_dir.join("config.toml"))?;
+    tch::manual_seed(t.seed as i64);
+    Ok(())
+}
+
+/// The learner of `config`'s system.
+pub fn build_learner(config: &RunConfig, device: Device) -> Result<Learner> {
+    let system = config.train.system;
+    Ok(Learner::new(
+        &config.learner,
+        &config.model,
+        &config.qnet_geometry(),
+        system.channels(),
+        system.action_mask(),
+        config.descent_footprint(),
+        device,
+    )?)
+}
+
+fn prune(root: &Path, keep: usize) -> Result<()> {
+    let found = checkpoint_dirs(root);
+    let excess = found.len().saturating_sub(keep);
+    for (_, path) in found.into_iter().take(excess) {
+        fs::remove_dir_all(&path)
+            .with_context(|| format!("cannot remove old checkpoint `{}`", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The `acted_on` column of a step.
+pub fn acted_on_name(record: &fa_ddqn_actor::StepRecord) -> &'static str {
+    acted_on_label(record.refused, record.acted_on)
+}
+
+/// [`acted_on_name`] from its parts.
+pub fn acted_on_label(refused: bool, acted_on: Option<fa_ddqn_sim::Role>) -> &'static str {
+    use fa_ddqn_sim::Role;
+    if refused {
+        return "refused";
+    }
+    match acted_on {
+        Some(Role::Target) => "target",
+        Some(Role::Fixture) => "fixture",
+        Some(Role::Decoy) => "decoy",
+        Some(Role::Clutter) => "clutter",
+        None => "none",
+    }
+}
