@@ -12,6 +12,7 @@ pub mod curves;
 pub mod distributed;
 pub mod evaluation;
 pub mod images;
+pub mod parts;
 pub mod qmap;
 pub mod run_dir;
 pub mod scenes;

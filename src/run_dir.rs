@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, ensure};
 use fa_ddqn_learner::Learner;
 use serde::Serialize;
-use tch::Device;
 
 use crate::config::RunConfig;
 use crate::systems::System;
@@ -131,20 +130,6 @@ pub fn prepare_run_dir(config: &RunConfig) -> Result<()> {
     resolved.write_resolved(&t.run_dir.join("config.toml"))?;
     tch::manual_seed(t.seed as i64);
     Ok(())
-}
-
-/// The learner of `config`'s system.
-pub fn build_learner(config: &RunConfig, device: Device) -> Result<Learner> {
-    let system = config.train.system;
-    Ok(Learner::new(
-        &config.learner,
-        &config.model,
-        &config.qnet_geometry(),
-        system.channels(),
-        system.action_mask(),
-        config.descent_footprint(),
-        device,
-    )?)
 }
 
 fn prune(root: &Path, keep: usize) -> Result<()> {

@@ -13,6 +13,8 @@
 //!     state.json                   iteration, episode, ε, random-generator states
 //! ```
 
+use std::collections::VecDeque;
+use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -20,7 +22,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use fa_ddqn_actor::{InitialPriority, Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_actor::{
+    Acting, ActorDriver, Perceiver, Rollout, SceneSource, Stepped, run_actor_loop,
+};
 use fa_ddqn_experience::{ExperienceSource, TransitionSink};
 use fa_ddqn_learner::Learner;
 use fa_ddqn_models::QNetwork;
@@ -31,9 +35,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
+use crate::parts::{self, build_learner};
 use crate::run_dir::{
-    acted_on_label, build_learner, latest_checkpoint, open_metrics, prepare_run_dir,
-    read_checkpoint_state, restore_learner, write_checkpoint,
+    acted_on_name, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
+    restore_learner, write_checkpoint,
 };
 use crate::systems::System;
 
@@ -206,13 +211,9 @@ pub fn train(
     let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
     let mut learner = build_learner(config, device)?;
     let mut policy_net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
-    let mut rollout = Rollout::new(&config.sim, perceiver, &config.reward, t.seed, "actor-0")
-        .estimate_values(t.initial_priority == InitialPriority::LocalTd)
-        .discount(config.learner.gamma)
-        .avoid_repeats(t.avoid_repeats)
-        .step_limit(t.step_limit);
+    let mut rollout = parts::rollout(config, perceiver, t.seed, "actor-0");
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);
-    let mut replay = LocalReplay::new(
+    let replay = LocalReplay::new(
         Arc::clone(&store),
         Duration::from_millis(config.replay.insert_timeout_ms),
     )?;
@@ -229,88 +230,116 @@ pub fn train(
         tracing::info!(checkpoint = %dir.display(), iteration = start, "resumed");
     }
     copy_variables(learner.online().var_store(), policy_net.var_store_mut())?;
-    let mut policy = Policy::q_network(
-        policy_net,
-        system.channels(),
-        system.action_mask(),
-        config.descent_footprint(),
-    )
-    .with_exploration(t.exploration);
-
-    let mut metrics = open_metrics(run_dir, resume, CSV_HEADER)?;
-
-    let began = Instant::now();
-    let mut episodes_done = 0u64;
-    let mut successes = 0u64;
-    let mut recent: std::collections::VecDeque<bool> = std::collections::VecDeque::new();
-    let mut scenes = SceneSource::Generator(t.curriculum.generator(start, rollout.episodes()));
-    let checkpoints = CheckpointPlan {
-        run_dir,
-        system,
-        keep: t.keep_checkpoints,
+    let mut acting = Acting {
+        rollout,
+        policy: parts::policy(config, policy_net),
     };
-    let mut interrupted = false;
-    let mut iteration = start;
-    while iteration < t.iterations {
-        if stop.load(Ordering::SeqCst) {
-            interrupted = true;
-            break;
-        }
-        if rollout.current().is_none() {
-            scenes = SceneSource::Generator(t.curriculum.generator(iteration, rollout.episodes()));
-        }
-        let epsilon = t.epsilon.at(iteration);
-        let record = rollout.step(&policy, epsilon, &scenes)?;
-        let (episode, step, reward) = (
-            record.transition.episode,
-            record.transition.step,
-            record.transition.reward,
-        );
-        let priority = t.initial_priority.of(
-            &record,
-            config.learner.gamma,
-            config.learner.priority_epsilon,
-            &mut replay,
-        )?;
-        replay.insert(record.transition, priority)?;
-        let mut loss = None;
-        let mut mean_q = None;
-        let mut grad_norm = None;
-        let replay_size = replay.stored()?;
+
+    let mut driver = Embedded {
+        config,
+        learner,
+        replay,
+        metrics: open_metrics(run_dir, resume, CSV_HEADER)?,
+        progress,
+        checkpoints: CheckpointPlan {
+            run_dir,
+            system,
+            keep: t.keep_checkpoints,
+        },
+        iteration: start,
+        began: Instant::now(),
+        recent: VecDeque::new(),
+    };
+    let epsilon = |at: u64| t.epsilon.at(at);
+    let acted = run_actor_loop(
+        &mut acting,
+        &parts::rules(config, &epsilon),
+        &mut driver,
+        stop,
+    )?;
+    driver.metrics.flush()?;
+    let iteration = driver.iteration;
+    let last_checkpoint =
+        driver
+            .checkpoints
+            .write(iteration, &driver.learner, &driver.replay, &acting.rollout)?;
+    write_curves(run_dir, config, !acted.interrupted);
+    driver.progress.finish();
+    Ok(TrainSummary {
+        run_dir: run_dir.clone(),
+        iterations: iteration,
+        episodes: acted.episodes,
+        successes: acted.successes,
+        checkpoint: last_checkpoint,
+        interrupted: acted.interrupted,
+    })
+}
+
+/// The embedded loop between actor steps: learning on the in-process replay, copying the
+/// weights into the actor's policy, a metrics row per step, periodic checkpoints.
+struct Embedded<'a> {
+    config: &'a RunConfig,
+    learner: Learner,
+    replay: LocalReplay,
+    metrics: fs::File,
+    progress: &'a mut dyn Progress,
+    checkpoints: CheckpointPlan<'a>,
+    iteration: u64,
+    began: Instant,
+    /// Successes of the last 20 episodes, for the progress display.
+    recent: VecDeque<bool>,
+}
+
+impl ActorDriver for Embedded<'_> {
+    type Error = anyhow::Error;
+
+    fn sink(&mut self) -> &mut dyn TransitionSink {
+        &mut self.replay
+    }
+
+    fn next_step(&mut self) -> Result<Option<u64>> {
+        Ok((self.iteration < self.config.train.iterations).then_some(self.iteration))
+    }
+
+    fn stepped(&mut self, acting: &mut Acting, stepped: &Stepped<'_>) -> Result<()> {
+        let (config, t) = (self.config, &self.config.train);
+        let record = stepped.record;
+        let (mut loss, mut mean_q, mut grad_norm) = (None, None, None);
+        let replay_size = self.replay.stored()?;
         if replay_size >= t.learning_starts {
             for _ in 0..t.updates_per_step {
-                let batch = replay.sample(config.learner.batch_size)?;
-                let step = learner.learn(&batch)?;
-                replay.update_priorities(&step.priorities)?;
+                let batch = self.replay.sample(config.learner.batch_size)?;
+                let step = self.learner.learn(&batch)?;
+                self.replay.update_priorities(&step.priorities)?;
                 loss = Some(step.loss);
                 mean_q = Some(step.mean_q);
                 grad_norm = Some(step.grad_norm);
             }
         }
+        let iteration = self.iteration;
         if (iteration + 1) % t.weight_sync_every == 0
-            && let Some(net) = policy.network_mut()
+            && let Some(net) = acting.policy.network_mut()
         {
-            copy_variables(learner.online().var_store(), net.var_store_mut())?;
-            rollout.weights_changed();
+            copy_variables(self.learner.online().var_store(), net.var_store_mut())?;
+            acting.rollout.weights_changed();
         }
         if record.end.is_some() {
-            episodes_done += 1;
-            successes += u64::from(record.grasp_success);
-            recent.push_back(record.grasp_success);
-            if recent.len() > 20 {
-                recent.pop_front();
+            self.recent.push_back(record.grasp_success);
+            if self.recent.len() > 20 {
+                self.recent.pop_front();
             }
         }
+        let tr = &record.transition;
         let row = MetricsRow {
             iteration,
-            scenes: match &scenes {
+            scenes: match stepped.scenes {
                 SceneSource::Generator(g) => g.name(),
                 SceneSource::Spec(_) => "file",
             },
-            epsilon,
-            episode,
-            step,
-            reward,
+            epsilon: stepped.epsilon,
+            episode: tr.episode,
+            step: tr.step,
+            reward: tr.reward,
             explored: record.choice.explored,
             end: record
                 .end
@@ -318,40 +347,30 @@ pub fn train(
                 .unwrap_or_default(),
             grasp_success: record.grasp_success,
             reward_cause: record.reward_cause.name(),
-            acted_on: acted_on_label(record.refused, record.acted_on),
+            acted_on: acted_on_name(record),
             q_chosen: record.choice.q.map(f64::from),
             loss,
             grad_norm,
             mean_q,
             replay_size,
-            recent_success: if recent.is_empty() {
+            recent_success: if self.recent.is_empty() {
                 0.0
             } else {
-                recent.iter().filter(|&&s| s).count() as f64 / recent.len() as f64
+                self.recent.iter().filter(|&&s| s).count() as f64 / self.recent.len() as f64
             },
-            elapsed_s: began.elapsed().as_secs_f64(),
+            elapsed_s: self.began.elapsed().as_secs_f64(),
         };
-        writeln!(metrics, "{}", row.csv())?;
-        progress.iteration(&row);
-        iteration += 1;
-        if t.checkpoint_every > 0 && iteration % t.checkpoint_every == 0 && iteration < t.iterations
-        {
-            checkpoints.write(iteration, &learner, &replay, &rollout)?;
-            write_curves(run_dir, config, false);
+        writeln!(self.metrics, "{}", row.csv())?;
+        self.progress.iteration(&row);
+        self.iteration += 1;
+        let done = self.iteration;
+        if t.checkpoint_every > 0 && done % t.checkpoint_every == 0 && done < t.iterations {
+            self.checkpoints
+                .write(done, &self.learner, &self.replay, &acting.rollout)?;
+            write_curves(&t.run_dir, config, false);
         }
+        Ok(())
     }
-    metrics.flush()?;
-    let last_checkpoint = checkpoints.write(iteration, &learner, &replay, &rollout)?;
-    write_curves(run_dir, config, !interrupted);
-    progress.finish();
-    Ok(TrainSummary {
-        run_dir: run_dir.clone(),
-        iterations: iteration,
-        episodes: episodes_done,
-        successes,
-        checkpoint: last_checkpoint,
-        interrupted,
-    })
 }
 
 /// The run's learning curves from its `metrics.csv`: `learning-curves.png` and the

@@ -6,14 +6,17 @@
 //! This crate owns acting. It must not depend on gRPC, shared memory or the learner:
 //! transports and the training loop sit above it and move its [`StepRecord`]s.
 
+mod acting;
 mod error;
 pub mod eval;
 mod perceiver;
 mod policy;
 mod priority;
 mod rollout;
+mod schedule;
 pub mod siamese_data;
 
+pub use acting::{Acting, ActingRules, ActingSummary, ActorDriver, Stepped, run_actor_loop};
 pub use error::ActorError;
 pub use perceiver::{Perceived, Perceiver};
 pub use policy::{Choice, Exploration, Policy};
@@ -22,3 +25,4 @@ pub use rollout::{
     AvoidRepeats, DEFAULT_GAMMA, RewardCause, RewardConfig, RewardInputs, Rollout, SceneSource,
     Shaping, StepLimit, StepRecord, StepValues,
 };
+pub use schedule::{CurriculumConfig, EpsilonConfig};

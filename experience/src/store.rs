@@ -62,8 +62,13 @@ impl ExperienceError {
 
 /// Where an actor's transitions go.
 pub trait TransitionSink {
-    /// Stores `transition` with an initial `priority`; returns its key.
-    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError>;
+    /// Stores `transition` with an initial `priority`; returns its key where the store
+    /// reports one (shared memory acknowledges none).
+    fn insert(
+        &mut self,
+        transition: Transition,
+        priority: f64,
+    ) -> Result<Option<u64>, ExperienceError>;
     /// The priority new transitions get when the actor computes none (PER: the max so far).
     fn initial_priority(&mut self) -> Result<f64, ExperienceError>;
 }

@@ -61,9 +61,14 @@ impl LocalReplay {
 }
 
 impl TransitionSink for LocalReplay {
-    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError> {
+    fn insert(
+        &mut self,
+        transition: Transition,
+        priority: f64,
+    ) -> Result<Option<u64>, ExperienceError> {
         self.table
             .insert(transition, priority, self.timeout)
+            .map(Some)
             .map_err(|e| self.error(e))
     }
 

@@ -332,12 +332,12 @@ fn local_replay_moves_experience_through_the_interfaces() {
     let store = Arc::new(ReplayStore::new(&config).unwrap());
     let mut replay = LocalReplay::new(store, Duration::from_millis(10)).unwrap();
     assert_eq!(replay.initial_priority().unwrap(), 1.0, "an empty table");
-    let first = replay.insert(transition(0), 3.0).unwrap();
+    let first = replay.insert(transition(0), 3.0).unwrap().unwrap();
     let held = replay.sample(1).unwrap_err();
     assert!(held.is_rate_limited(), "{held}");
     assert!(held.to_string().contains("replay table"), "{held}");
     replay.insert(transition(1), 0.5).unwrap();
-    let third = replay.insert(transition(2), 0.5).unwrap();
+    let third = replay.insert(transition(2), 0.5).unwrap().unwrap();
     assert_eq!(replay.stored().unwrap(), 2, "capacity 2 evicted the oldest");
     assert_eq!(
         replay.initial_priority().unwrap(),

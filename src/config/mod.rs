@@ -23,7 +23,7 @@ mod train;
 
 pub use eval::EvalConfig;
 pub use siamese::SiameseSection;
-pub use train::{CurriculumConfig, DeviceChoice, EpsilonConfig, TrainConfig};
+pub use train::{DeviceChoice, TrainConfig};
 
 /// The whole run config. Every table and key is optional; defaults are the paper's settings
 /// where the paper gives them.

@@ -13,13 +13,13 @@
 use std::fs;
 use std::io::Write as _;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use fa_ddqn_actor::{InitialPriority, Perceiver, Policy, Rollout, SceneSource};
-use fa_ddqn_experience::TransitionSink;
+use fa_ddqn_actor::{Acting, ActorDriver, Perceiver, Stepped, run_actor_loop};
+use fa_ddqn_experience::{ExperienceError, Transition, TransitionSink};
 use fa_ddqn_models::QNetwork;
 use fa_ddqn_replay::shm::ShmPublisher;
 use tonic::transport::Endpoint;
@@ -27,8 +27,9 @@ use tonic::transport::Endpoint;
 use super::config::Transport;
 use super::metrics::{self, ActorMetrics, count_to};
 use super::remote::RemoteReplay;
-use super::weights::WeightsFetcher;
+use super::weights::{WeightsFetcher, WeightsId};
 use crate::config::RunConfig;
+use crate::parts;
 
 /// Settings of one actor process.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,7 +44,7 @@ pub struct ActorSettings {
 }
 
 /// What a finished actor did.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct ActorSummary {
     /// Steps taken.
     pub steps: u64,
@@ -75,28 +76,15 @@ pub fn run_actor(
         bail!("system `{system}` has no network for an actor to fetch");
     }
     let name = format!("actor-{}", settings.id);
-    let run_dir = &t.run_dir;
-    let actors_dir = run_dir.join("actors");
-    fs::create_dir_all(&actors_dir)
-        .with_context(|| format!("cannot create `{}`", actors_dir.display()))?;
+    let csv = open_csv(config, &name)?;
     if t.threads > 0 {
         tch::set_num_threads(t.threads as i32);
     }
     tch::manual_seed(actor_seed(t.seed, settings.id) as i64);
     let device = t.device.device()?;
-    let similarity = crate::siamese::load_or_train(config, run_dir)?;
+    let similarity = crate::siamese::load_or_train(config, &t.run_dir)?;
     let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
-    let mut rollout = Rollout::new(
-        &config.sim,
-        perceiver,
-        &config.reward,
-        actor_seed(t.seed, settings.id),
-        &name,
-    )
-    .estimate_values(t.initial_priority == InitialPriority::LocalTd)
-    .discount(config.learner.gamma)
-    .avoid_repeats(t.avoid_repeats)
-    .step_limit(t.step_limit);
+    let rollout = parts::rollout(config, perceiver, actor_seed(t.seed, settings.id), &name);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -104,67 +92,153 @@ pub fn run_actor(
         .build()
         .context("cannot start the async runtime")?;
     let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
-    let shm = match d.transport {
-        Transport::Grpc => None,
-        Transport::Shm => {
-            let table = config
-                .default_table()
-                .map(|t| t.name.clone())
-                .unwrap_or_default();
-            // The replay server names its service after the gRPC port it listens on.
-            let port = d
-                .replay
-                .parse::<tonic::transport::Uri>()
-                .ok()
-                .and_then(|uri| uri.port_u16())
-                .with_context(|| {
-                    format!(
-                        "the shared-memory transport needs the replay address with its port, got `{}`",
-                        d.replay
-                    )
-                })?;
-            let shape = config.transition_shape();
-            Some(
-                ShmPublisher::new(
-                    &fa_ddqn_replay::shm::service_name(port, &table),
-                    shape.height,
-                    shape.width,
-                    Duration::from_millis(config.replay.insert_timeout_ms),
-                )
-                .context(
-                    "cannot open the iceoryx2 publisher (is the replay serving with --shm?)",
-                )?,
-            )
-        }
-    };
+    let shm = shm_publisher(config)?;
 
     let _runtime_context = runtime.enter();
+    let mut fetcher = weights_fetcher(config)?;
+    let mut net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
+    let origin = PathBuf::from(format!("{} (weight service)", d.learner));
+    let Some(held) = first_weights(config, &runtime, &mut fetcher, &mut net, &origin, stop)? else {
+        tracing::info!(actor = %name, "stopped before the learner published weights");
+        return Ok(ActorSummary {
+            interrupted: true,
+            ..ActorSummary::default()
+        });
+    };
+    let stats = ActorMetrics::new(&name);
+    let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
+    stats.weight_version.set(held.version);
+    let first_version = held.version;
+    tracing::info!(actor = %name, version = held.version, "acting with the learner's weights");
+    let mut acting = Acting {
+        rollout,
+        policy: parts::policy(config, net),
+    };
+
+    let cluster_step = replay.info()?.inserts;
+    let mut driver = RemoteActor {
+        config,
+        settings,
+        name: &name,
+        sink: ActorSink {
+            replay,
+            shm,
+            actor: name.clone(),
+        },
+        runtime: &runtime,
+        fetcher,
+        origin,
+        held,
+        stats,
+        csv,
+        began: Instant::now(),
+        steps: 0,
+        cluster_step,
+    };
+    act(&mut acting, &mut driver, first_version, stop)
+}
+
+/// Runs the actor loop with `driver` and reports what it did.
+fn act(
+    acting: &mut Acting,
+    driver: &mut RemoteActor<'_>,
+    first_version: u64,
+    stop: &AtomicBool,
+) -> Result<ActorSummary> {
+    let (config, id) = (driver.config, driver.settings.id);
+    let epsilon = |at: u64| match &config.distributed.apex_epsilon {
+        Some(apex) => apex.for_actor(id),
+        None => config.train.epsilon.at(at),
+    };
+    let acted = run_actor_loop(acting, &parts::rules(config, &epsilon), driver, stop)?;
+    driver.csv.flush()?;
+    let held = driver.held;
+    tracing::info!(actor = %driver.name, steps = acted.steps, episodes = acted.episodes, successes = acted.successes, version = held.version, "actor finished");
+    Ok(ActorSummary {
+        steps: acted.steps,
+        episodes: acted.episodes,
+        successes: acted.successes,
+        versions: (first_version, held.version),
+        interrupted: acted.interrupted,
+    })
+}
+
+/// `actors/<name>.csv` in the run directory, with its header.
+fn open_csv(config: &RunConfig, name: &str) -> Result<fs::File> {
+    let dir = config.train.run_dir.join("actors");
+    fs::create_dir_all(&dir).with_context(|| format!("cannot create `{}`", dir.display()))?;
+    let path = dir.join(format!("{name}.csv"));
+    let mut csv =
+        fs::File::create(&path).with_context(|| format!("cannot create `{}`", path.display()))?;
+    writeln!(csv, "{CSV_HEADER}")?;
+    Ok(csv)
+}
+
+/// A client of the learner's weight service (connecting when first used).
+fn weights_fetcher(config: &RunConfig) -> Result<WeightsFetcher> {
+    let d = &config.distributed;
     let channel = Endpoint::from_shared(d.learner.clone())
         .with_context(|| format!("bad learner address `{}`", d.learner))?
         .connect_timeout(Duration::from_secs(2))
         .connect_lazy();
-    let mut fetcher = WeightsFetcher::new(channel, d.weight_chunk_bytes);
-    let mut net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
-    let origin = PathBuf::from(format!("{} (weight service)", d.learner));
-    // Wait for the learner's first version: acting on random weights would waste steps.
+    Ok(WeightsFetcher::new(channel, d.weight_chunk_bytes))
+}
+
+/// The shared-memory publisher of `distributed.transport = "shm"` (none over gRPC).
+fn shm_publisher(config: &RunConfig) -> Result<Option<ShmPublisher>> {
+    let d = &config.distributed;
+    if d.transport == Transport::Grpc {
+        return Ok(None);
+    }
+    let table = config
+        .default_table()
+        .map(|t| t.name.clone())
+        .unwrap_or_default();
+    // The replay server names its service after the gRPC port it listens on.
+    let port = d
+        .replay
+        .parse::<tonic::transport::Uri>()
+        .ok()
+        .and_then(|uri| uri.port_u16())
+        .with_context(|| {
+            format!(
+                "the shared-memory transport needs the replay address with its port, got `{}`",
+                d.replay
+            )
+        })?;
+    let shape = config.transition_shape();
+    let publisher = ShmPublisher::new(
+        &fa_ddqn_replay::shm::service_name(port, &table),
+        shape.height,
+        shape.width,
+        Duration::from_millis(config.replay.insert_timeout_ms),
+    )
+    .context("cannot open the iceoryx2 publisher (is the replay serving with --shm?)")?;
+    Ok(Some(publisher))
+}
+
+/// Waits for the learner's first weights and loads them into `net` (acting on random
+/// weights would waste steps); `None` when `stop` was raised first.
+fn first_weights(
+    config: &RunConfig,
+    runtime: &tokio::runtime::Runtime,
+    fetcher: &mut WeightsFetcher,
+    net: &mut QNetwork,
+    origin: &Path,
+    stop: &AtomicBool,
+) -> Result<Option<WeightsId>> {
+    let d = &config.distributed;
     let backoff = d.backoff();
     let waiting = Instant::now();
     let mut attempt = 0;
-    let mut held = loop {
+    loop {
         if stop.load(Ordering::SeqCst) {
-            tracing::info!(actor = %name, "stopped before the learner published weights");
-            return Ok(ActorSummary {
-                steps: 0,
-                episodes: 0,
-                successes: 0,
-                versions: (0, 0),
-                interrupted: true,
-            });
+            return Ok(None);
         }
         match runtime.block_on(fetcher.fetch_newer(None)) {
             Ok(Some(weights)) => {
-                net.load_bytes(&weights.bytes, &origin)?;
-                break weights.id;
+                net.load_bytes(&weights.bytes, origin)?;
+                return Ok(Some(weights.id));
             }
             Ok(None) => {}
             Err(e) => tracing::debug!(error = %e, "learner not ready"),
@@ -178,130 +252,148 @@ pub fn run_actor(
         }
         std::thread::sleep(backoff.delay(attempt));
         attempt += 1;
-    };
-    let stats = ActorMetrics::new(&name);
-    let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
-    stats.weight_version.set(held.version);
-    let first_version = held.version;
-    tracing::info!(actor = %name, version = held.version, "acting with the learner's weights");
-    let mut policy = Policy::q_network(
-        net,
-        system.channels(),
-        system.action_mask(),
-        config.descent_footprint(),
-    )
-    .with_exploration(t.exploration);
+    }
+}
 
-    let csv_path = actors_dir.join(format!("{name}.csv"));
-    let mut csv = fs::File::create(&csv_path)
-        .with_context(|| format!("cannot create `{}`", csv_path.display()))?;
-    writeln!(
-        csv,
-        "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,reward_cause,acted_on,elapsed_s"
-    )?;
+const CSV_HEADER: &str = "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,reward_cause,acted_on,elapsed_s";
 
-    let began = Instant::now();
-    let mut cluster_step = replay.info()?.inserts;
-    let (mut steps, mut episodes, mut successes) = (0u64, 0u64, 0u64);
-    let mut interrupted = false;
-    let mut scenes =
-        SceneSource::Generator(t.curriculum.generator(cluster_step, rollout.episodes()));
-    loop {
-        if settings.max_steps.is_some_and(|m| steps >= m) || cluster_step >= t.iterations {
-            break;
+/// Where an actor's transitions go: the replay server over gRPC, or its shared-memory
+/// service on the same host (priorities still come from the server).
+struct ActorSink {
+    replay: RemoteReplay,
+    shm: Option<ShmPublisher>,
+    actor: String,
+}
+
+impl TransitionSink for ActorSink {
+    fn insert(
+        &mut self,
+        transition: Transition,
+        priority: f64,
+    ) -> Result<Option<u64>, ExperienceError> {
+        match &self.shm {
+            Some(publisher) => {
+                publisher
+                    .publish(&transition, priority, &self.actor)
+                    .map_err(|e| ExperienceError::Refused {
+                        store: "the replay's shared-memory service".into(),
+                        reason: Box::new(e),
+                    })?;
+                Ok(None)
+            }
+            None => self.replay.insert(transition, priority),
         }
-        if stop.load(Ordering::SeqCst) {
-            interrupted = true;
-            break;
-        }
-        if rollout.current().is_none() {
-            scenes =
-                SceneSource::Generator(t.curriculum.generator(cluster_step, rollout.episodes()));
-        }
-        let epsilon = match &d.apex_epsilon {
-            Some(apex) => apex.for_actor(settings.id),
-            None => t.epsilon.at(cluster_step),
-        };
-        let record = rollout.step(&policy, epsilon, &scenes)?;
-        let tr = &record.transition;
-        let row = format!(
-            "{steps},{cluster_step},{},{},{epsilon:.4},{},{},{},{},{},{},{},{:.3}",
+    }
+
+    fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
+        self.replay.initial_priority()
+    }
+}
+
+/// The actor role between steps: a CSV row and metrics per step, the cluster's step count,
+/// and newer weights from the learner every `distributed.weight_poll_every` steps.
+struct RemoteActor<'a> {
+    config: &'a RunConfig,
+    settings: &'a ActorSettings,
+    name: &'a str,
+    sink: ActorSink,
+    runtime: &'a tokio::runtime::Runtime,
+    fetcher: WeightsFetcher,
+    origin: PathBuf,
+    held: WeightsId,
+    stats: ActorMetrics,
+    csv: fs::File,
+    began: Instant,
+    steps: u64,
+    cluster_step: u64,
+}
+
+impl ActorDriver for RemoteActor<'_> {
+    type Error = anyhow::Error;
+
+    fn sink(&mut self) -> &mut dyn TransitionSink {
+        &mut self.sink
+    }
+
+    fn next_step(&mut self) -> Result<Option<u64>> {
+        let done = self.settings.max_steps.is_some_and(|m| self.steps >= m)
+            || self.cluster_step >= self.config.train.iterations;
+        Ok((!done).then_some(self.cluster_step))
+    }
+
+    fn stepped(&mut self, acting: &mut Acting, stepped: &Stepped<'_>) -> Result<()> {
+        let (record, tr) = (stepped.record, &stepped.record.transition);
+        writeln!(
+            self.csv,
+            "{},{},{},{},{:.4},{},{},{},{},{},{},{},{:.3}",
+            self.steps,
+            stepped.at,
             tr.episode,
             tr.step,
-            held.version,
+            stepped.epsilon,
+            self.held.version,
             tr.reward,
             u8::from(record.choice.explored),
             record.end.map(|e| e.to_string()).unwrap_or_default(),
             u8::from(record.grasp_success),
             record.reward_cause.name(),
-            crate::run_dir::acted_on_name(&record),
-            began.elapsed().as_secs_f64()
-        );
-        let inserting = Instant::now();
-        let priority = t.initial_priority.of(
-            &record,
-            config.learner.gamma,
-            config.learner.priority_epsilon,
-            &mut replay,
+            crate::run_dir::acted_on_name(record),
+            self.began.elapsed().as_secs_f64()
         )?;
-        match &shm {
-            Some(publisher) => publisher
-                .publish(&record.transition, priority, &name)
-                .context("cannot push the transition over shared memory")?,
-            None => {
-                replay.insert(record.transition, priority)?;
+        let stats = &self.stats;
+        stats.insert_seconds.inc_by(stepped.storing.as_secs_f64());
+        self.steps += 1;
+        self.cluster_step += 1;
+        stats.steps.inc();
+        if record.end.is_some() {
+            stats.episodes.inc();
+            if record.grasp_success {
+                stats.grasps.inc();
             }
         }
-        stats
-            .insert_seconds
-            .inc_by(inserting.elapsed().as_secs_f64());
-        writeln!(csv, "{row}")?;
-        steps += 1;
-        cluster_step += 1;
-        if record.end.is_some() {
-            episodes += 1;
-            successes += u64::from(record.grasp_success);
-        }
-        let recovered = replay.stats();
-        count_to(&stats.steps, steps);
-        count_to(&stats.episodes, episodes);
-        count_to(&stats.grasps, successes);
+        let recovered = self.sink.replay.stats();
         stats.weight_staleness_steps.inc();
         count_to(&stats.replay_reconnects, recovered.reconnects);
         count_to(&stats.resent, recovered.resent);
-        if steps.is_multiple_of(d.weight_poll_every) {
-            cluster_step = cluster_step.max(replay.info()?.inserts);
-            match runtime.block_on(fetcher.fetch_newer(Some(held))) {
-                Ok(Some(weights)) => {
-                    if let Some(net) = policy.network_mut() {
-                        net.load_bytes(&weights.bytes, &origin)?;
-                        rollout.weights_changed();
-                        if weights.id.incarnation != held.incarnation {
-                            tracing::info!(actor = %name, version = weights.id.version, "a new learner process publishes; following it");
-                        }
-                        held = weights.id;
-                        stats.weight_version.set(held.version);
-                        stats.weight_staleness_steps.set(0);
-                    }
-                }
-                Ok(None) => {}
-                // A learner that is away (restarting) costs staleness, not the actor.
-                Err(e) => tracing::warn!(
-                    actor = %name,
-                    error = %e,
-                    "cannot refresh weights; acting on version {}",
-                    held.version
-                ),
-            }
+        if self
+            .steps
+            .is_multiple_of(self.config.distributed.weight_poll_every)
+        {
+            self.cluster_step = self.cluster_step.max(self.sink.replay.info()?.inserts);
+            self.refresh_weights(acting)?;
         }
+        Ok(())
     }
-    csv.flush()?;
-    tracing::info!(actor = %name, steps, episodes, successes, version = held.version, "actor finished");
-    Ok(ActorSummary {
-        steps,
-        episodes,
-        successes,
-        versions: (first_version, held.version),
-        interrupted,
-    })
+}
+
+impl RemoteActor<'_> {
+    /// Loads the learner's newest weights if they are newer than the ones held.
+    fn refresh_weights(&mut self, acting: &mut Acting) -> Result<()> {
+        match self
+            .runtime
+            .block_on(self.fetcher.fetch_newer(Some(self.held)))
+        {
+            Ok(Some(weights)) => {
+                if let Some(net) = acting.policy.network_mut() {
+                    net.load_bytes(&weights.bytes, &self.origin)?;
+                    acting.rollout.weights_changed();
+                    if weights.id.incarnation != self.held.incarnation {
+                        tracing::info!(actor = %self.name, version = weights.id.version, "a new learner process publishes; following it");
+                    }
+                    self.held = weights.id;
+                    self.stats.weight_version.set(self.held.version);
+                    self.stats.weight_staleness_steps.set(0);
+                }
+            }
+            Ok(None) => {}
+            // A learner that is away (restarting) costs staleness, not the actor.
+            Err(e) => tracing::warn!(
+                actor = %self.name,
+                error = %e,
+                "cannot refresh weights; acting on version {}",
+                self.held.version
+            ),
+        }
+        Ok(())
+    }
 }

@@ -29,9 +29,10 @@ use super::metrics::{self, LearnerMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::{PublishedWeights, WeightBoard, WeightsService};
 use crate::config::RunConfig;
+use crate::parts::build_learner;
 use crate::run_dir::{
-    build_learner, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
-    restore_learner, write_checkpoint,
+    latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state, restore_learner,
+    write_checkpoint,
 };
 use crate::systems::System;
 use fa_ddqn_experience::ExperienceSource;

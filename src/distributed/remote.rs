@@ -291,7 +291,11 @@ impl RemoteReplay {
 }
 
 impl TransitionSink for RemoteReplay {
-    fn insert(&mut self, transition: Transition, priority: f64) -> Result<u64, ExperienceError> {
+    fn insert(
+        &mut self,
+        transition: Transition,
+        priority: f64,
+    ) -> Result<Option<u64>, ExperienceError> {
         let request = pb::InsertRequest {
             table: self.table.clone(),
             transition: Some(transition.to_proto()),
@@ -301,7 +305,7 @@ impl TransitionSink for RemoteReplay {
         // A transition whose ack never came went out again on the new connection.
         self.stats.resent += u64::from(failures > 0);
         self.max_priority = self.max_priority.max(priority);
-        Ok(key)
+        Ok(Some(key))
     }
 
     fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
