@@ -4,7 +4,7 @@
 
 use anyhow::Result;
 use fa_ddqn_actor::{ActingRules, InitialPriority, Perceiver, Policy, Rollout};
-use fa_ddqn_learner::Learner;
+use fa_ddqn_learner::{Learner, Pace};
 use fa_ddqn_models::QNetwork;
 use tch::Device;
 
@@ -28,6 +28,17 @@ pub fn rules<'a>(config: &'a RunConfig, epsilon: &'a dyn Fn(u64) -> f64) -> Acti
         initial_priority: config.train.initial_priority,
         gamma: config.learner.gamma,
         priority_epsilon: config.learner.priority_epsilon,
+    }
+}
+
+/// How many updates the stored transitions allow (`train.learning_starts`,
+/// `train.updates_per_step`, `train.iterations`), in every mode.
+pub fn pace(config: &RunConfig) -> Pace {
+    let t = &config.train;
+    Pace {
+        learning_starts: t.learning_starts as u64,
+        updates_per_step: t.updates_per_step as u64,
+        iterations: t.iterations,
     }
 }
 

@@ -26,7 +26,7 @@ use fa_ddqn_actor::{
     Acting, ActorDriver, Perceiver, Rollout, SceneSource, Stepped, run_actor_loop,
 };
 use fa_ddqn_experience::{ExperienceSource, TransitionSink};
-use fa_ddqn_learner::Learner;
+use fa_ddqn_learner::{Learner, catch_up};
 use fa_ddqn_models::QNetwork;
 use fa_ddqn_models::weights::copy_variables;
 use fa_ddqn_replay::{Checkpointer, LocalReplay, ReplayStore};
@@ -304,19 +304,21 @@ impl ActorDriver for Embedded<'_> {
     fn stepped(&mut self, acting: &mut Acting, stepped: &Stepped<'_>) -> Result<()> {
         let (config, t) = (self.config, &self.config.train);
         let record = stepped.record;
-        let (mut loss, mut mean_q, mut grad_norm) = (None, None, None);
-        let replay_size = self.replay.stored()?;
-        if replay_size >= t.learning_starts {
-            for _ in 0..t.updates_per_step {
-                let batch = self.replay.sample(config.learner.batch_size)?;
-                let step = self.learner.learn(&batch)?;
-                self.replay.update_priorities(&step.priorities)?;
-                loss = Some(step.loss);
-                mean_q = Some(step.mean_q);
-                grad_norm = Some(step.grad_norm);
-            }
-        }
         let iteration = self.iteration;
+        let mut last = None;
+        catch_up::<anyhow::Error>(
+            &mut self.learner,
+            &mut self.replay,
+            &parts::pace(config),
+            iteration + 1,
+            config.learner.batch_size,
+            &mut |_, update| {
+                last = Some((update.step.loss, update.step.mean_q, update.step.grad_norm));
+                Ok(true)
+            },
+        )?;
+        let (loss, mean_q, grad_norm) = (last.map(|l| l.0), last.map(|l| l.1), last.map(|l| l.2));
+        let replay_size = self.replay.stored()?;
         if (iteration + 1) % t.weight_sync_every == 0
             && let Some(net) = acting.policy.network_mut()
         {

@@ -81,6 +81,11 @@ pub trait ExperienceSource {
     fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError>;
     /// New priorities by key; returns the keys no longer stored.
     fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<Vec<u64>, ExperienceError>;
+    /// A hint that a batch of `size` will be asked for next: a remote source may start
+    /// fetching it while the current one is learned (the in-process table ignores it).
+    fn prefetch(&mut self, size: usize) {
+        let _ = size;
+    }
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! Errors of the learner.
 
+use fa_ddqn_experience::ExperienceError;
 use fa_ddqn_models::ModelError;
 
 /// What can go wrong in a learning step, in the configuration or with a checkpoint.
@@ -30,6 +31,9 @@ pub enum LearnerError {
     /// From libtorch.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// Sampling or sending priorities failed.
+    #[error(transparent)]
+    Experience(#[from] ExperienceError),
 }
 
 impl LearnerError {

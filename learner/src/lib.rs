@@ -11,8 +11,10 @@ mod dqn;
 mod error;
 mod learner;
 mod optimiser;
+mod updates;
 
 pub use dqn::{TargetRule, TargetUpdate, gather_cells, masked_loss};
 pub use error::LearnerError;
 pub use learner::{LearnStep, Learner, LearnerConfig};
 pub use optimiser::{Optimiser, OptimiserConfig};
+pub use updates::{Pace, Update, catch_up};

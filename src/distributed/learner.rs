@@ -29,13 +29,13 @@ use super::metrics::{self, LearnerMetrics, count_to};
 use super::remote::RemoteReplay;
 use super::weights::{PublishedWeights, WeightBoard, WeightsService};
 use crate::config::RunConfig;
-use crate::parts::build_learner;
+use crate::parts::{self, build_learner};
 use crate::run_dir::{
     latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state, restore_learner,
     write_checkpoint,
 };
 use crate::systems::System;
-use fa_ddqn_experience::ExperienceSource;
+use fa_ddqn_learner::{Learner, Update, catch_up};
 
 /// What a learner checkpoint's `state.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,13 +59,6 @@ pub struct LearnerSummary {
     pub checkpoint: PathBuf,
     /// Whether it stopped early on request.
     pub interrupted: bool,
-}
-
-/// The update count `config` trains for: `updates_per_step` per transition from the one
-/// that brings the replay to `learning_starts` up to `iterations`.
-pub fn planned_updates(config: &RunConfig) -> u64 {
-    let t = &config.train;
-    (t.iterations + 1).saturating_sub(t.learning_starts as u64) * t.updates_per_step as u64
 }
 
 const METRICS_HEADER: &str = "update,loss,mean_q,mean_target,priorities_updated,weight_version,inserts,replay_size,sample_ms,learn_ms,elapsed_s";
@@ -99,14 +92,56 @@ pub fn run_learner(
     stop: &AtomicBool,
 ) -> Result<LearnerSummary> {
     let t = &config.train;
-    let d = &config.distributed;
     let system = t.system;
     ensure!(
         system.learns(),
         "system `{system}` has nothing to learn; evaluate it with `fa-ddqn eval --system {system}`"
     );
+    let (mut learner, version, resume) = restored_learner(config, settings.resume)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let service = WeightService::start(&runtime, config.distributed.learner_listen)?;
+    let stats = LearnerMetrics::default();
+    let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
+    let mut role = LearnerRole {
+        config,
+        board: Arc::clone(&service.board),
+        stats,
+        version,
+        metrics: open_metrics(&t.run_dir, resume, METRICS_HEADER)?,
+        began: Instant::now(),
+    };
+    role.publish(&learner)?;
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
+    role.learn(&mut learner, &mut replay, stop)?;
+    role.metrics.flush()?;
+    // The last weights are published before the service closes, so actors may pick them up.
+    if !learner
+        .updates()
+        .is_multiple_of(config.distributed.publish_every)
+    {
+        role.publish(&learner)?;
+    }
+    let last = role.checkpoint(&learner)?;
+    service.stop(&runtime);
+    let updates = learner.updates();
+    Ok(LearnerSummary {
+        updates,
+        weight_version: role.version,
+        checkpoint: last,
+        interrupted: updates < parts::pace(config).planned(),
+    })
+}
+
+/// The learner of the run, restored from its newest checkpoint where `resume` asks, with
+/// the last weight version published and whether it was restored.
+fn restored_learner(config: &RunConfig, resume: Resume) -> Result<(Learner, u64, bool)> {
+    let t = &config.train;
     let run_dir = &t.run_dir;
-    let resume_from = match settings.resume {
+    let resume_from = match resume {
         Resume::Fresh => None,
         Resume::Required => Some(latest_checkpoint(run_dir)?.with_context(|| {
             format!(
@@ -116,177 +151,206 @@ pub fn run_learner(
         })?),
         Resume::IfPresent => latest_checkpoint(run_dir)?,
     };
-    let resume = resume_from.is_some();
     prepare_run_dir(config)?;
     // The actors load the run's Siamese weights: make sure they are there before serving.
     crate::siamese::load_or_train(config, run_dir)?;
-    let device = t.device.device()?;
-    let mut learner = build_learner(config, device)?;
+    let mut learner = build_learner(config, t.device.device()?)?;
     let mut version = 0;
     if let Some(dir) = &resume_from {
         let state: LearnerState = read_checkpoint_state(dir, "a learner checkpoint's state")?;
-        restore_learner(&mut learner, dir, state.system, system)?;
+        restore_learner(&mut learner, dir, state.system, t.system)?;
         version = state.weight_version;
         tracing::info!(checkpoint = %dir.display(), updates = state.updates, version, "learner resumed");
     }
+    Ok((learner, version, resume_from.is_some()))
+}
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")?;
-    let board = Arc::new(WeightBoard::default());
-    let listener = runtime
-        .block_on(TcpListener::bind(d.learner_listen))
-        .with_context(|| format!("cannot listen on {}", d.learner_listen))?;
-    let bound = listener.local_addr()?;
-    let (closing, closed) = oneshot::channel::<()>();
-    let (health, health_service) = runtime.block_on(async {
-        let (health, service) = tonic_health::server::health_reporter();
-        health.set_serving::<WeightsServer<WeightsService>>().await;
-        (health, service)
-    });
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(fa_ddqn_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
-    let server = runtime.spawn(
-        tonic::transport::Server::builder()
-            .add_service(health_service)
-            .add_service(reflection)
-            .add_service(WeightsServer::new(WeightsService::new(Arc::clone(&board))))
-            .serve_with_incoming_shutdown(
-                tokio_stream::wrappers::TcpListenerStream::new(listener),
-                async {
-                    let _ = closed.await;
-                },
-            ),
-    );
-    tracing::info!(addr = %bound, "learner weight service listening");
-    let stats = LearnerMetrics::default();
-    let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
+/// The learner's `Weights` service (with health and reflection) on its own task.
+struct WeightService {
+    board: Arc<WeightBoard>,
+    health: tonic_health::server::HealthReporter,
+    closing: oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+}
 
-    let publish = |learner: &fa_ddqn_learner::Learner, version: u64| -> Result<()> {
+impl WeightService {
+    /// Listens on `listen` and serves the board's newest weights.
+    fn start(runtime: &tokio::runtime::Runtime, listen: SocketAddr) -> Result<Self> {
+        let board = Arc::new(WeightBoard::default());
+        let listener = runtime
+            .block_on(TcpListener::bind(listen))
+            .with_context(|| format!("cannot listen on {listen}"))?;
+        let bound = listener.local_addr()?;
+        let (closing, closed) = oneshot::channel::<()>();
+        let (health, health_service) = runtime.block_on(async {
+            let (health, service) = tonic_health::server::health_reporter();
+            health.set_serving::<WeightsServer<WeightsService>>().await;
+            (health, service)
+        });
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(fa_ddqn_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1()?;
+        let task = runtime.spawn(
+            tonic::transport::Server::builder()
+                .add_service(health_service)
+                .add_service(reflection)
+                .add_service(WeightsServer::new(WeightsService::new(Arc::clone(&board))))
+                .serve_with_incoming_shutdown(
+                    tokio_stream::wrappers::TcpListenerStream::new(listener),
+                    async {
+                        let _ = closed.await;
+                    },
+                ),
+        );
+        tracing::info!(addr = %bound, "learner weight service listening");
+        Ok(Self {
+            board,
+            health,
+            closing,
+            task,
+        })
+    }
+
+    /// Reports NOT_SERVING, then stops the server.
+    fn stop(self, runtime: &tokio::runtime::Runtime) {
+        let Self {
+            health,
+            closing,
+            task,
+            ..
+        } = self;
+        runtime.block_on(async {
+            health
+                .set_not_serving::<WeightsServer<WeightsService>>()
+                .await;
+        });
+        let _ = closing.send(());
+        match runtime.block_on(task) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::warn!(error = %e, "weight service ended with an error"),
+            Err(e) => tracing::warn!(error = %e, "weight service task failed"),
+        }
+    }
+}
+
+/// The learner role around the learner loop: metrics, publications, checkpoints.
+struct LearnerRole<'a> {
+    config: &'a RunConfig,
+    board: Arc<WeightBoard>,
+    stats: LearnerMetrics,
+    /// The last weight version published.
+    version: u64,
+    metrics: std::fs::File,
+    began: Instant,
+}
+
+impl LearnerRole<'_> {
+    /// Publishes the online weights as the next version.
+    fn publish(&mut self, learner: &Learner) -> Result<()> {
+        self.version += 1;
         let bytes = learner.online().to_bytes()?;
-        board.publish(PublishedWeights {
-            version,
+        self.board.publish(PublishedWeights {
+            version: self.version,
             updates: learner.updates(),
             bytes: Bytes::from(bytes),
         });
-        stats.weight_version.set(version);
-        tracing::debug!(version, updates = learner.updates(), "weights published");
+        self.stats.weight_version.set(self.version);
+        tracing::debug!(
+            version = self.version,
+            updates = learner.updates(),
+            "weights published"
+        );
         Ok(())
-    };
-    version += 1;
-    publish(&learner, version)?;
+    }
 
-    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
-
-    let mut metrics = open_metrics(run_dir, resume, METRICS_HEADER)?;
-
-    let planned = planned_updates(config);
-    let checkpoint = |learner: &fa_ddqn_learner::Learner, version: u64| {
+    /// Writes checkpoint `iter-<updates>`.
+    fn checkpoint(&self, learner: &Learner) -> Result<PathBuf> {
+        let t = &self.config.train;
         let state = LearnerState {
             updates: learner.updates(),
-            weight_version: version,
-            system,
+            weight_version: self.version,
+            system: t.system,
         };
         write_checkpoint(
-            run_dir,
+            &t.run_dir,
             learner.updates(),
             t.keep_checkpoints,
             &state,
             |dir| Ok(learner.save(dir)?),
         )
-    };
-    let began = Instant::now();
-    let mut interrupted = false;
-    let mut allowed = 0u64;
-    let mut info = replay.info()?;
-    while learner.updates() < planned {
-        if stop.load(Ordering::SeqCst) {
-            interrupted = true;
-            break;
-        }
-        if learner.updates() >= allowed {
-            info = replay.info()?;
-            let usable = (info.inserts + 1).saturating_sub(t.learning_starts as u64);
-            allowed = usable.min(t.iterations) * t.updates_per_step as u64;
-            stats.replay_items.set(info.size);
-            if learner.updates() >= allowed || (info.size as usize) < t.learning_starts {
-                let waiting = Instant::now();
-                std::thread::sleep(Duration::from_millis(20));
-                stats.wait_seconds.inc_by(waiting.elapsed().as_secs_f64());
-                continue;
-            }
-        }
-        let sampling = Instant::now();
-        let batch = match replay.sample(config.learner.batch_size) {
-            Ok(batch) => batch,
-            Err(e) if e.is_rate_limited() => continue,
-            Err(e) => return Err(e.into()),
-        };
-        let sample_ms = sampling.elapsed().as_secs_f64() * 1e3;
-        if learner.updates() + 1 < allowed.min(planned) {
-            replay.prefetch(config.learner.batch_size);
-        }
-        let learning = Instant::now();
-        let step = learner.learn(&batch)?;
-        let learn_ms = learning.elapsed().as_secs_f64() * 1e3;
-        let unknown = replay.update_priorities(&step.priorities)?;
-        let priorities_updated = step.priorities.len().saturating_sub(unknown.len());
-        let updates = learner.updates();
-        count_to(&stats.updates, updates);
-        stats.loss.set(step.loss);
-        stats.mean_q.set(step.mean_q);
-        stats.sample_seconds.inc_by(sample_ms / 1e3);
-        stats.learn_seconds.inc_by(learn_ms / 1e3);
-        count_to(&stats.replay_reconnects, replay.stats().reconnects);
-        if updates.is_multiple_of(d.publish_every) {
-            version += 1;
-            publish(&learner, version)?;
-            // A learner that keeps up never runs out of allowance: look at the replay here
-            // too, so that the gauge and the metrics rows follow its size.
-            info = replay.info()?;
-            stats.replay_items.set(info.size);
+    }
+
+    /// After each update: metrics, a `metrics.csv` row, publications and checkpoints when
+    /// due; whether to go on.
+    fn updated(
+        &mut self,
+        learner: &Learner,
+        update: &Update,
+        info: &fa_ddqn_proto::replay::v1::TableInfo,
+        stop: &AtomicBool,
+    ) -> Result<bool> {
+        let (t, updates) = (&self.config.train, learner.updates());
+        count_to(&self.stats.updates, updates);
+        self.stats.loss.set(update.step.loss);
+        self.stats.mean_q.set(update.step.mean_q);
+        self.stats.sample_seconds.inc_by(update.sample_ms / 1e3);
+        self.stats.learn_seconds.inc_by(update.learn_ms / 1e3);
+        if updates.is_multiple_of(self.config.distributed.publish_every) {
+            self.publish(learner)?;
         }
         writeln!(
-            metrics,
-            "{updates},{:.6},{:.6},{:.6},{priorities_updated},{version},{},{},{sample_ms:.2},{learn_ms:.2},{:.3}",
-            step.loss,
-            step.mean_q,
-            step.mean_target,
+            self.metrics,
+            "{updates},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{:.2},{:.3}",
+            update.step.loss,
+            update.step.mean_q,
+            update.step.mean_target,
+            update.priorities_updated,
+            self.version,
             info.inserts,
             info.size,
-            began.elapsed().as_secs_f64()
+            update.sample_ms,
+            update.learn_ms,
+            self.began.elapsed().as_secs_f64()
         )?;
+        let planned = parts::pace(self.config).planned();
         if t.checkpoint_every > 0 && updates.is_multiple_of(t.checkpoint_every) && updates < planned
         {
-            checkpoint(&learner, version)?;
+            self.checkpoint(learner)?;
         }
+        Ok(!stop.load(Ordering::SeqCst))
     }
-    metrics.flush()?;
-    // The last weights are published before the service closes, so actors may pick them up.
-    if !learner.updates().is_multiple_of(d.publish_every) {
-        version += 1;
-        publish(&learner, version)?;
+
+    /// The learner loop against the replay server: catches up with the cluster's inserts
+    /// whenever the replay has grown, until the planned updates are done or `stop`.
+    fn learn(
+        &mut self,
+        learner: &mut Learner,
+        replay: &mut RemoteReplay,
+        stop: &AtomicBool,
+    ) -> Result<()> {
+        let config = self.config;
+        let pace = parts::pace(config);
+        while learner.updates() < pace.planned() && !stop.load(Ordering::SeqCst) {
+            let info = replay.info()?;
+            self.stats.replay_items.set(info.size);
+            let done = catch_up(
+                learner,
+                replay,
+                &pace,
+                info.inserts,
+                config.learner.batch_size,
+                &mut |learner, update| self.updated(learner, update, &info, stop),
+            )?;
+            count_to(&self.stats.replay_reconnects, replay.stats().reconnects);
+            if done == 0 {
+                let waiting = Instant::now();
+                std::thread::sleep(Duration::from_millis(20));
+                self.stats
+                    .wait_seconds
+                    .inc_by(waiting.elapsed().as_secs_f64());
+            }
+        }
+        Ok(())
     }
-    let last = checkpoint(&learner, version)?;
-    runtime.block_on(async {
-        health
-            .set_not_serving::<WeightsServer<WeightsService>>()
-            .await;
-    });
-    let _ = closing.send(());
-    match runtime.block_on(server) {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => tracing::warn!(error = %e, "weight service ended with an error"),
-        Err(e) => tracing::warn!(error = %e, "weight service task failed"),
-    }
-    Ok(LearnerSummary {
-        updates: learner.updates(),
-        weight_version: version,
-        checkpoint: last,
-        interrupted,
-    })
 }

@@ -121,7 +121,7 @@ impl RemoteReplay {
     /// Starts sampling a batch of `size` in the background, so that the next
     /// [`sample`](ExperienceSource::sample) of that size finds it ready (the learner asks for
     /// batch t + 1 while it learns on batch t). Without a connection it does nothing.
-    pub fn prefetch(&mut self, size: usize) {
+    fn start_prefetch(&mut self, size: usize) {
         let Some(mut client) = self.client.clone() else {
             return;
         };
@@ -362,5 +362,9 @@ impl ExperienceSource for RemoteReplay {
             self.max_priority = self.max_priority.max(max);
         }
         Ok(response.unknown_keys)
+    }
+
+    fn prefetch(&mut self, size: usize) {
+        self.start_prefetch(size);
     }
 }
