@@ -319,7 +319,7 @@ impl ActorDriver for Embedded<'_> {
         )?;
         let (loss, mean_q, grad_norm) = (last.map(|l| l.0), last.map(|l| l.1), last.map(|l| l.2));
         let replay_size = self.replay.stored()?;
-        if (iteration + 1) % t.weight_sync_every == 0
+        if (iteration + 1).is_multiple_of(t.weight_sync_every)
             && let Some(net) = acting.policy.network_mut()
         {
             copy_variables(self.learner.online().var_store(), net.var_store_mut())?;
@@ -366,7 +366,8 @@ impl ActorDriver for Embedded<'_> {
         self.progress.iteration(&row);
         self.iteration += 1;
         let done = self.iteration;
-        if t.checkpoint_every > 0 && done % t.checkpoint_every == 0 && done < t.iterations {
+        if t.checkpoint_every > 0 && done.is_multiple_of(t.checkpoint_every) && done < t.iterations
+        {
             self.checkpoints
                 .write(done, &self.learner, &self.replay, &acting.rollout)?;
             write_curves(&t.run_dir, config, false);
