@@ -54,14 +54,11 @@ train_one() {
   echo "[table1] $system seed $seed: $((SECONDS - began)) s"
 }
 
-# One libtorch thread per run; the last run, which would leave the other cores idle once
-# its peers end, takes them all (a run is reproducible for a given thread count).
-for i in "${!runs[@]}"; do
+# One libtorch thread per run (a run is reproducible for a given thread count, and the
+# table's runs all used one).
+for run in "${runs[@]}"; do
   while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n; done
-  mkdir -p "$out"
-  threads=1
-  if [ "$i" -eq $((${#runs[@]} - 1)) ] && [ "${#runs[@]}" -gt 1 ]; then threads=$jobs; fi
-  train_one "${runs[$i]}" "$threads" &
+  train_one "$run" 1 &
 done
 wait
 
