@@ -144,16 +144,11 @@ fn prune(root: &Path, keep: usize) -> Result<()> {
 
 /// The `acted_on` column of a step.
 pub fn acted_on_name(record: &fa_ddqn_actor::StepRecord) -> &'static str {
-    acted_on_label(record.refused, record.acted_on)
-}
-
-/// [`acted_on_name`] from its parts.
-pub fn acted_on_label(refused: bool, acted_on: Option<fa_ddqn_sim::Role>) -> &'static str {
     use fa_ddqn_sim::Role;
-    if refused {
+    if record.refused {
         return "refused";
     }
-    match acted_on {
+    match record.acted_on {
         Some(Role::Target) => "target",
         Some(Role::Fixture) => "fixture",
         Some(Role::Decoy) => "decoy",

@@ -254,9 +254,10 @@ impl RemoteReplay {
                 Err(status) => {
                     self.inserts = None;
                     let store = self.store_name();
-                    let reason = Box::new(status.clone());
                     // The server's rate limiter answers DEADLINE_EXCEEDED (try again later).
-                    return Err(if status.code() == Code::DeadlineExceeded {
+                    let rate_limited = status.code() == Code::DeadlineExceeded;
+                    let reason = Box::new(status);
+                    return Err(if rate_limited {
                         ExperienceError::RateLimited { store, reason }
                     } else {
                         ExperienceError::Refused { store, reason }
