@@ -34,7 +34,34 @@ fi
 [ -x "$binary" ] || { log "error: '$binary' is not an executable"; exit 1; }
 command -v docker >/dev/null || { log "error: docker not found"; exit 1; }
 
-stage=$(mktemp -d "${TMPDIR:-/tmp}/fa-ddqn-image.XXXXXX")
+libs=$(ldd "$binary")
+if grep -q 'not found' <<<"$libs"; then
+  log "error: ldd cannot resolve every library of $binary:"; grep 'not found' <<<"$libs" >&2; exit 1
+fi
+lib_paths=$(awk '/=> \// { print $3 } /^\t\// { print $1 }' <<<"$libs")
+
+# The stage holds the binary and the libraries once (stripped in the copy, never beside it);
+# refuse early, naming the folder, where it cannot: a full disk half-way through reads as a
+# broken strip.
+stage_parent=${TMPDIR:-/tmp}
+# shellcheck disable=SC2086 # one path per line, none with spaces (ldd's own output)
+need_mb=$(( ($(du -cbL "$binary" $lib_paths | tail -1 | cut -f1) + 999999) / 1000000 ))
+free_mb() { df -Pm "$1" | awk 'NR == 2 { print $4 }'; }
+if [ "$(free_mb "$stage_parent")" -lt "$need_mb" ]; then
+  log "error: staging the image needs up to $need_mb MB in $stage_parent (TMPDIR), which has $(free_mb "$stage_parent") MB free"
+  exit 1
+fi
+# The engine stores the image as well (as much again, on the same disk on one-disk machines).
+docker_root=$(docker info -f '{{.DockerRootDir}}' 2>/dev/null || true)
+if [ -d "$docker_root" ]; then
+  want=$need_mb
+  [ "$(stat -c %d "$docker_root")" = "$(stat -c %d "$stage_parent")" ] && want=$((2 * need_mb))
+  if [ "$(free_mb "$docker_root")" -lt "$want" ]; then
+    log "error: Docker's data root $docker_root has $(free_mb "$docker_root") MB free; the image needs up to $want MB there (the stage included where they share a disk)"
+    exit 1
+  fi
+fi
+stage=$(mktemp -d "$stage_parent/fa-ddqn-image.XXXXXX")
 trap 'rm -rf "$stage"' EXIT
 rootfs=$stage/rootfs
 mkdir -p "$rootfs/usr/local/bin" "$rootfs/opt/fa-ddqn/lib" "$rootfs/tmp" \
@@ -51,19 +78,14 @@ printf 'root:x:0:\n' >"$rootfs/etc/group"
 # Every library ldd resolves: system ones at their own path (the loader's default search
 # and the ELF interpreter path), the others (libtorch, its CUDA runtime stubs, libgomp)
 # under /opt/fa-ddqn/lib, which the image's LD_LIBRARY_PATH names.
-libs=$(ldd "$binary")
-if grep -q 'not found' <<<"$libs"; then
-  log "error: ldd cannot resolve every library of $binary:"; grep 'not found' <<<"$libs" >&2; exit 1
-fi
+# The wheel's libraries carry full symbol tables (libtorch_cpu: 431 MB, 358 MB without):
+# they are stripped on the way in, keeping the dynamic symbols the loader needs.
 while read -r path; do
   case "$path" in
     /lib/*|/lib64/*|/usr/lib/*) cp -L --parents "$path" "$rootfs" ;;
-    *) cp -L "$path" "$rootfs/opt/fa-ddqn/lib/" ;;
+    *) strip --strip-unneeded -o "$rootfs/opt/fa-ddqn/lib/$(basename "$path")" "$path" ;;
   esac
-done < <(awk '/=> \// { print $3 } /^\t\// { print $1 }' <<<"$libs")
-# The wheel's libraries carry full symbol tables (libtorch_cpu: 431 MB, 358 MB without);
-# the dynamic symbols the loader needs stay.
-strip --strip-unneeded "$rootfs"/opt/fa-ddqn/lib/*
+done <<<"$lib_paths"
 count=$(find "$rootfs" -name '*.so*' | wc -l)
 log "staged the binary and $count shared libraries ($(du -sh "$rootfs" | cut -f1))"
 
