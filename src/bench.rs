@@ -17,8 +17,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::Device;
 
-use crate::config::RunConfig;
-use crate::systems::System;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::systems::System;
 
 /// One measured configuration.
 #[derive(Debug, Clone, PartialEq)]

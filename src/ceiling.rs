@@ -26,7 +26,7 @@ use fa_ddqn_experience::{GridAction, Observation};
 use fa_ddqn_learner::masked_loss;
 use fa_ddqn_learner::{Optimiser, OptimiserConfig};
 use fa_ddqn_models::TrunkKind;
-use fa_ddqn_models::input::{
+use fa_ddqn_models::{
     ActionMask, InputChannels, action_mask, mask_to_grid, state_tensor, valid_actions,
 };
 use fa_ddqn_models::{QNetConfig, QNetwork, TargetSimilarity};
@@ -37,7 +37,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
-use crate::config::RunConfig;
+use fa_ddqn_training::config::RunConfig;
 
 /// What `fa-ddqn ceiling` does.
 #[derive(Debug, Clone)]

@@ -11,9 +11,9 @@ use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::{QNetwork, TargetSimilarity};
 use fa_ddqn_sim::{SceneGenerator, SceneSpec};
 
-use crate::config::{EvalConfig, RunConfig};
-use crate::siamese::{WEIGHTS_FILE, load_or_train, load_siamese};
-use crate::systems::System;
+use fa_ddqn_training::config::{EvalConfig, RunConfig};
+use fa_ddqn_training::siamese::{WEIGHTS_FILE, load_or_train, load_siamese};
+use fa_ddqn_training::systems::System;
 
 /// One column of the table: a scene family and its trials.
 #[derive(Debug, Clone)]

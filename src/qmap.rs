@@ -15,7 +15,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use fa_ddqn_actor::{Perceiver, Policy};
 use fa_ddqn_models::QNetwork;
-use fa_ddqn_models::input::{masks_to_grid, valid_actions};
+use fa_ddqn_models::{masks_to_grid, valid_actions};
 use fa_ddqn_sim::Env;
 use fa_ddqn_sim::export::write_png;
 use plotters::coord::Shift;
@@ -24,11 +24,11 @@ use plotters::style::colors::colormaps::ViridisRGB;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::RunConfig;
-use crate::curves::{FONT, register_font};
 use crate::evaluation::{policy_file, siamese_for};
-use crate::images::grey_levels;
-use crate::systems::System;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::curves::{FONT, register_font};
+use fa_ddqn_training::images::grey_levels;
+use fa_ddqn_training::systems::System;
 
 /// What `qmap` wrote.
 #[derive(Debug, Clone, PartialEq)]

@@ -132,6 +132,68 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
     assert!(eval.status.success(), "{}", stderr(&eval));
 }
 
+/// With the replay's rate limiter at the learner's own ratio (batch 2 × 1 update per
+/// insert) and an insert timeout of 1 ms, every insert the learner is not ready for comes
+/// back RATE_LIMITED to the actor, which offers it again: the run finishes with every
+/// transition stored and every update done, the actor never more than the error buffer
+/// ahead of the learner. The services require a token (`[auth] token_file`), which every
+/// role reads from the same config.
+#[test]
+fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut text = fs::read_to_string(cluster_config(dir.path())).unwrap();
+    let token = dir.path().join("token");
+    fs::write(&token, "cluster-s3cret\n").unwrap();
+    text.push_str(&format!(
+        "\n[auth]\ntoken_file = \"{}\"\n\n[replay]\ninsert_timeout_ms = 1\n\n\
+         [[replay.tables]]\nname = \"transitions\"\n\
+         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n",
+        token.display()
+    ));
+    let config = dir.path().join("paced.toml");
+    fs::write(&config, text).unwrap();
+    let run = dir.path().join("run");
+    let iterations = 16u64;
+    let output = fa_ddqn(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--iterations",
+        &iterations.to_string(),
+        "--actors",
+        "1",
+    ]);
+    let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
+    assert!(
+        output.status.success(),
+        "{}\n--- learner ---\n{}\n--- actor ---\n{}",
+        stderr(&output),
+        logs("learner.log"),
+        logs("actor-0.log")
+    );
+    let learner = csv_rows(&run.join("metrics.csv"));
+    assert_eq!(
+        learner.len() as u64,
+        iterations + 1 - 2,
+        "every update was done"
+    );
+    let actor = csv_rows(&run.join("actors").join("actor-0.csv"));
+    assert_eq!(actor.len() as u64, iterations, "every step was stored");
+    assert!(
+        logs("replay.log").contains("authenticated=true"),
+        "{}",
+        logs("replay.log")
+    );
+    // diff = 2·inserts − samples stays within min_size·2 ± 4, so the replay never held
+    // more than 3 transitions the learner had not yet caught up with.
+    for row in &learner {
+        let (inserts, update) = (column(row, "inserts"), column(row, "update"));
+        assert!(inserts <= update + 2 + 3, "{row:?}");
+    }
+}
+
 #[test]
 fn one_actor_cluster_over_grpc_learns_and_broadcasts_weights() {
     one_actor_cluster_learns_and_broadcasts("grpc");

@@ -1,10 +1,10 @@
 //! Action selection: ε-greedy over masked Q-maps (eq. 7) or the Random baseline.
 
 use fa_ddqn_experience::GridAction;
-use fa_ddqn_models::input::{
+use fa_ddqn_models::argmax_valid;
+use fa_ddqn_models::{
     ActionMask, DescentFootprint, InputChannels, masks_to_grid, state_tensor, valid_actions,
 };
-use fa_ddqn_models::qnet::argmax_valid;
 use fa_ddqn_models::{ModelError, QNetwork};
 use rand::Rng;
 use serde::{Deserialize, Serialize};

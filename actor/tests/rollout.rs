@@ -6,7 +6,7 @@
 
 use fa_ddqn_actor::siamese_data::{self, target_reference};
 use fa_ddqn_actor::{Perceiver, Policy, RewardConfig, Rollout, SceneSource};
-use fa_ddqn_models::input::{ActionMask, InputChannels};
+use fa_ddqn_models::{ActionMask, InputChannels};
 use fa_ddqn_models::{
     QNetConfig, QNetGeometry, QNetwork, SiameseConfig, SiameseNet, TargetSimilarity,
 };

@@ -16,7 +16,7 @@ use tch::{Kind, Reduction, Tensor};
 
 use crate::error::LearnerError;
 #[cfg(test)]
-use fa_ddqn_models::qnet::argmax_valid;
+use fa_ddqn_models::argmax_valid;
 
 /// How the bootstrap value of s' is formed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

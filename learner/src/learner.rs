@@ -4,12 +4,12 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use fa_ddqn_experience::SampledItem;
-use fa_ddqn_models::input::{
+use fa_ddqn_models::argmax_valid;
+use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
+use fa_ddqn_models::{
     ActionMask, DescentFootprint, InputChannels, action_mask, mask_to_grid, masks_to_grid,
     state_tensor, valid_actions,
 };
-use fa_ddqn_models::qnet::argmax_valid;
-use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
 use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};

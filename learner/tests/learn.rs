@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use fa_ddqn_experience::{GridAction, ItemInfo, Observation, SampledItem, Transition};
 use fa_ddqn_learner::{Learner, LearnerConfig, OptimiserConfig, TargetRule};
-use fa_ddqn_models::input::{ActionMask, InputChannels};
+use fa_ddqn_models::{ActionMask, InputChannels};
 use fa_ddqn_models::{QNetConfig, QNetGeometry};
 use tch::Device;
 

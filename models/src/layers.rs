@@ -151,7 +151,6 @@ impl Module for BasicBlock {
 /// A feature trunk of the given kind over `input` channels.
 #[derive(Debug)]
 pub struct Trunk {
-    kind: TrunkKind,
     layers: nn::Sequential,
 }
 
@@ -209,12 +208,7 @@ impl Trunk {
                 }
             }
         }
-        Self { kind, layers }
-    }
-
-    /// The trunk's kind.
-    pub fn kind(&self) -> TrunkKind {
-        self.kind
+        Self { layers }
     }
 }
 

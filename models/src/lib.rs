@@ -1,24 +1,30 @@
 //! The neural networks of FA-DDQN, in one place for the actor (inference) and the learner
-//! (training): the affordance Q-network Ψ_A ([`qnet`]), the Siamese target-similarity net
-//! Ψ_T ([`siamese`]), their shared layers ([`layers`]), the conversion of stored replay
-//! observations into network inputs ([`input`]) and checked safetensors files ([`weights`]).
+//! (training): the affordance Q-network Ψ_A ([`QNetwork`]), the Siamese target-similarity
+//! net Ψ_T ([`SiameseNet`], [`TargetSimilarity`]), their shared trunks ([`TrunkKind`]), the
+//! conversion of stored replay observations into network inputs ([`state_tensor`],
+//! [`valid_actions`]) and checked safetensors files ([`weights`]).
 //!
 //! This crate owns tensors and libtorch. It must not depend on the simulator's physics, on
 //! gRPC services or on an async runtime; it reads the experience types of
 //! `fa-ddqn-experience` only.
 
-pub mod error;
-pub mod input;
-pub mod layers;
-pub mod qnet;
-pub mod siamese;
+mod error;
+mod input;
+mod layers;
+mod qnet;
+mod siamese;
 pub mod weights;
 
 pub use error::ModelError;
 pub use input::{
-    ActionMask, DescentFootprint, InputChannels, action_mask, mask_to_grid, state_tensor,
-    valid_actions,
+    ActionMask, DEPTH_SCALE_M, DescentFootprint, InputChannels, action_mask, mask_tensor,
+    mask_to_grid, masks_to_grid, state_tensor, valid_actions,
 };
 pub use layers::TrunkKind;
-pub use qnet::{QNetConfig, QNetGeometry, QNetwork};
-pub use siamese::{SiameseConfig, SiameseNet, TargetSimilarity};
+pub use qnet::{
+    INPUT_CHANNELS, QNetConfig, QNetGeometry, QNetwork, argmax_valid, rotate, zero_states,
+};
+pub use siamese::{
+    CROP_CHANNELS, CROP_STATISTICS, REFERENCE_KEY, SiameseConfig, SiameseNet, TargetSimilarity,
+    similarity_matrix,
+};

@@ -14,6 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio_stream::StreamExt;
 
+use crate::auth::Tokens;
 use crate::shm::{ShmIngest, ShmPublisher, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 use crate::sum_tree::SumTree;
@@ -254,6 +255,7 @@ async fn bench_grpc(
         store,
         config,
         checkpointer: None,
+        tokens: Tokens::default(),
     };
     let server = tokio::spawn(handle.serve(listener, async {
         let _ = stopped.await;

@@ -20,6 +20,7 @@
 //! - [`Checkpointer`]: atomic, verified checkpoints.
 //! - [`ReplayService`], [`ReplayServer`]: the gRPC service, and the server that runs it with
 //!   health and reflection.
+//! - [`Tokens`], [`AuthConfig`], [`BearerToken`]: bearer-token access to the gRPC services.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
 //! - [`metrics`]: Prometheus metrics of the tables and the `GET /metrics` endpoint that
 //!   every role serves.
@@ -28,6 +29,7 @@
 //! Modules are private except those that are namespaces of functions (`bench`, `metrics`,
 //! `shm`); every type has one path, at the crate root.
 
+mod auth;
 pub mod bench;
 mod checkpoint;
 mod error;
@@ -43,6 +45,10 @@ mod table;
 mod transition;
 mod wire;
 
+pub use auth::{
+    Access, AuthConfig, AuthError, BearerToken, MAX_TOKEN_BYTES, READ_TOKEN_ENV, TOKEN_ENV, Tokens,
+    client_token,
+};
 pub use checkpoint::{CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport};
 pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;

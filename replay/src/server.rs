@@ -14,6 +14,7 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::Server;
 use tracing::{error, info};
 
+use crate::auth::Tokens;
 use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
 use crate::shm::{ShmIngest, service_name};
@@ -52,6 +53,8 @@ pub struct ReplayServer {
     pub config: ReplayConfig,
     /// Checkpoints, when a directory was given.
     pub checkpointer: Option<Checkpointer>,
+    /// The tokens calls must carry (none: open, the default on loopback).
+    pub tokens: Tokens,
 }
 
 impl ReplayServer {
@@ -65,13 +68,16 @@ impl ReplayServer {
             store,
             config,
             checkpointer,
+            tokens,
         } = self;
+        let authenticated = tokens.required();
         let service = ReplayService::new(
             Arc::clone(&store),
             checkpointer.clone(),
             Duration::from_millis(config.insert_timeout_ms),
             config.limits.clone(),
             config.max_message_bytes,
+            tokens,
         );
         let replay = ReplayGrpc::new(service)
             .max_decoding_message_size(config.max_message_bytes)
@@ -118,7 +124,7 @@ impl ReplayServer {
             Vec::new()
         };
 
-        info!(%addr, tables = store.tables().count(), "replay server listening");
+        info!(%addr, tables = store.tables().count(), authenticated, "replay server listening");
         let closing_store = Arc::clone(&store);
         let closing_health = health.clone();
         // Large messages need small HTTP/2 control frames answered at once: Nagle's

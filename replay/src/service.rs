@@ -14,6 +14,7 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{debug, warn};
 
+use crate::auth::{Access, Tokens};
 use crate::checkpoint::Checkpointer;
 use crate::error::ReplayError;
 use crate::store::{ReplayStore, RequestLimits};
@@ -32,18 +33,20 @@ pub struct ReplayService {
     insert_timeout: Duration,
     limits: RequestLimits,
     max_message_bytes: usize,
+    tokens: Tokens,
 }
 
 impl ReplayService {
     /// Serves `store`; `Checkpoint` requests write under `checkpointer` (FAILED_PRECONDITION
-    /// without one). Requests are held to `limits`, and a sampled batch must fit
-    /// `max_message_bytes`.
+    /// without one). Requests are held to `limits`, a sampled batch must fit
+    /// `max_message_bytes`, and every call needs a token of `tokens` when they are set.
     pub fn new(
         store: Arc<ReplayStore>,
         checkpointer: Option<Checkpointer>,
         insert_timeout: Duration,
         limits: RequestLimits,
         max_message_bytes: usize,
+        tokens: Tokens,
     ) -> Self {
         Self {
             store,
@@ -51,6 +54,7 @@ impl ReplayService {
             insert_timeout,
             limits,
             max_message_bytes,
+            tokens,
         }
     }
 }
@@ -94,6 +98,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<Streaming<pb::InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         let mut inbound = request.into_inner();
         let (acks, rx) = mpsc::channel(INSERT_ACK_BUFFER);
         let store = Arc::clone(&self.store);
@@ -141,6 +146,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::SampleRequest>,
     ) -> Result<Response<pb::SampleResponse>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         let request = request.into_inner();
         let table = Arc::clone(self.store.table(&request.table)?);
         let limits = &self.limits;
@@ -183,6 +189,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::UpdatePrioritiesRequest>,
     ) -> Result<Response<pb::UpdatePrioritiesResponse>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         let request = request.into_inner();
         let table = self.store.table(&request.table)?;
         within(
@@ -207,6 +214,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::InfoRequest>,
     ) -> Result<Response<pb::InfoResponse>, Status> {
+        self.tokens.admit(&request, Access::Read)?;
         let request = request.into_inner();
         let tables = if request.table.is_empty() {
             self.store
@@ -225,6 +233,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::ListItemsRequest>,
     ) -> Result<Response<pb::ListItemsResponse>, Status> {
+        self.tokens.admit(&request, Access::Read)?;
         let request = request.into_inner();
         let table = self.store.table(&request.table)?;
         let order = match pb::list_items_request::Order::try_from(request.order) {
@@ -260,6 +269,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::PriorityHistogramRequest>,
     ) -> Result<Response<pb::PriorityHistogramResponse>, Status> {
+        self.tokens.admit(&request, Access::Read)?;
         let request = request.into_inner();
         within(
             "bins",
@@ -289,6 +299,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::GetItemRequest>,
     ) -> Result<Response<pb::GetItemResponse>, Status> {
+        self.tokens.admit(&request, Access::Read)?;
         let request = request.into_inner();
         let (info, transition) = self.store.table(&request.table)?.get(request.key)?;
         Ok(Response::new(pb::GetItemResponse {
@@ -299,8 +310,9 @@ impl Replay for ReplayService {
 
     async fn checkpoint(
         &self,
-        _request: Request<pb::CheckpointRequest>,
+        request: Request<pb::CheckpointRequest>,
     ) -> Result<Response<pb::CheckpointResponse>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         let Some(checkpointer) = self.checkpointer.clone() else {
             return Err(Status::failed_precondition(
                 "the server runs without a checkpoint directory",
@@ -318,6 +330,7 @@ impl Replay for ReplayService {
         &self,
         request: Request<pb::ResetRequest>,
     ) -> Result<Response<pb::ResetResponse>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         self.store.table(&request.into_inner().table)?.reset();
         Ok(Response::new(pb::ResetResponse {}))
     }

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use common::{table_config, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{
-    Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServer, ReplayStore, TableConfig,
+    Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServer, ReplayStore, TableConfig, Tokens,
 };
 use pb::replay_client::ReplayClient;
 use tokio::net::TcpListener;
@@ -31,6 +31,15 @@ impl TestServer {
         checkpoints: Option<&std::path::Path>,
         restore: bool,
     ) -> Self {
+        Self::start_with(config, checkpoints, restore, Tokens::default()).await
+    }
+
+    async fn start_with(
+        config: ReplayConfig,
+        checkpoints: Option<&std::path::Path>,
+        restore: bool,
+        tokens: Tokens,
+    ) -> Self {
         let store = Arc::new(ReplayStore::new(&config).unwrap());
         let checkpointer = checkpoints.map(|dir| Checkpointer::new(dir, config.keep_checkpoints));
         if restore {
@@ -43,6 +52,7 @@ impl TestServer {
             store: Arc::clone(&store),
             config,
             checkpointer,
+            tokens,
         };
         let task = tokio::spawn(async move {
             handle
@@ -764,5 +774,106 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
         .await
         .unwrap();
     assert_eq!(size(&mut client).await, 5);
+    server.stop().await;
+}
+
+/// With tokens set, every call of the `Replay` service needs one: none or a wrong one is
+/// UNAUTHENTICATED and changes nothing, the read-only token inspects but may not write
+/// (PERMISSION_DENIED), the read-write token does everything; health stays open.
+#[tokio::test]
+async fn calls_without_the_right_token_are_refused_and_change_nothing() {
+    let tokens = Tokens::new(Some("s3cret-write".into()), Some("look-only".into())).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let server = TestServer::start_with(
+        config(vec![table_config(100)]),
+        Some(dir.path()),
+        false,
+        tokens.clone(),
+    )
+    .await;
+    let channel = Channel::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let open =
+        ReplayClient::with_interceptor(channel.clone(), fa_ddqn_replay::BearerToken::default());
+    let wrong = ReplayClient::with_interceptor(
+        channel.clone(),
+        Tokens::new(Some("guess".into()), None)
+            .unwrap()
+            .client(false),
+    );
+    let reader = ReplayClient::with_interceptor(channel.clone(), tokens.client(true));
+    let writer = ReplayClient::with_interceptor(channel.clone(), tokens.client(false));
+    let insert = || {
+        tokio_stream::iter(vec![pb::InsertRequest {
+            table: String::new(),
+            transition: Some(wire_transition(8)),
+            priority: 1.0,
+        }])
+    };
+    let info = || pb::InfoRequest {
+        table: String::new(),
+    };
+    let reset = || pb::ResetRequest {
+        table: String::new(),
+    };
+
+    for (name, mut client, want) in [
+        ("no token", open, Code::Unauthenticated),
+        ("a wrong token", wrong, Code::Unauthenticated),
+    ] {
+        assert_eq!(
+            client.info(info()).await.unwrap_err().code(),
+            want,
+            "{name}"
+        );
+        assert_eq!(
+            client.insert(insert()).await.err().map(|s| s.code()),
+            Some(want),
+            "{name}"
+        );
+        assert_eq!(
+            client.reset(reset()).await.unwrap_err().code(),
+            want,
+            "{name}"
+        );
+        let checkpoint = client.checkpoint(pb::CheckpointRequest {}).await;
+        assert_eq!(checkpoint.unwrap_err().code(), want, "{name}");
+    }
+    let mut reader = reader;
+    assert_eq!(
+        reader.info(info()).await.unwrap().into_inner().tables[0].size,
+        0
+    );
+    let refused = reader.insert(insert()).await.err().map(|s| s.code());
+    assert_eq!(refused, Some(Code::PermissionDenied));
+    assert_eq!(
+        reader.reset(reset()).await.unwrap_err().code(),
+        Code::PermissionDenied
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "no refused call wrote a checkpoint"
+    );
+
+    let mut writer = writer;
+    let mut acks = writer.insert(insert()).await.unwrap().into_inner();
+    assert!(acks.next().await.unwrap().is_ok());
+    assert_eq!(
+        reader.info(info()).await.unwrap().into_inner().tables[0].size,
+        1
+    );
+    // Health stays open to orchestrators.
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let serving = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: String::new(),
+        })
+        .await
+        .unwrap();
+    assert_eq!(serving.into_inner().status, 1);
     server.stop().await;
 }

@@ -21,15 +21,16 @@ use anyhow::{Context, Result, bail};
 use fa_ddqn_actor::{Acting, ActorDriver, Perceiver, Stepped, run_actor_loop};
 use fa_ddqn_experience::{ExperienceError, Transition, TransitionSink};
 use fa_ddqn_models::QNetwork;
+use fa_ddqn_replay::Tokens;
 use fa_ddqn_replay::shm::ShmPublisher;
 use tonic::transport::Endpoint;
 
-use super::config::Transport;
-use super::metrics::{self, ActorMetrics, count_to};
-use super::remote::RemoteReplay;
-use super::weights::{WeightsFetcher, WeightsId};
-use crate::config::RunConfig;
-use crate::parts;
+use crate::metrics::{self, ActorMetrics, count_to};
+use crate::remote::RemoteReplay;
+use crate::weights::{WeightsFetcher, WeightsId};
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::config::Transport;
+use fa_ddqn_training::parts;
 
 /// Settings of one actor process.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,7 +83,7 @@ pub fn run_actor(
     }
     tch::manual_seed(actor_seed(t.seed, settings.id) as i64);
     let device = t.device.device()?;
-    let similarity = crate::siamese::load_or_train(config, &t.run_dir)?;
+    let similarity = fa_ddqn_training::siamese::load_or_train(config, &t.run_dir)?;
     let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
     let rollout = parts::rollout(config, perceiver, actor_seed(t.seed, settings.id), &name);
 
@@ -91,11 +92,12 @@ pub fn run_actor(
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
+    let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &tokens)?;
     let shm = shm_publisher(config)?;
 
     let _runtime_context = runtime.enter();
-    let mut fetcher = weights_fetcher(config)?;
+    let mut fetcher = weights_fetcher(config, &tokens)?;
     let mut net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
     let origin = PathBuf::from(format!("{} (weight service)", d.learner));
     let Some(held) = first_weights(config, &runtime, &mut fetcher, &mut net, &origin, stop)? else {
@@ -124,6 +126,7 @@ pub fn run_actor(
             replay,
             shm,
             actor: name.clone(),
+            stop,
         },
         runtime: &runtime,
         fetcher,
@@ -175,13 +178,17 @@ fn open_csv(config: &RunConfig, name: &str) -> Result<fs::File> {
 }
 
 /// A client of the learner's weight service (connecting when first used).
-fn weights_fetcher(config: &RunConfig) -> Result<WeightsFetcher> {
+fn weights_fetcher(config: &RunConfig, tokens: &Tokens) -> Result<WeightsFetcher> {
     let d = &config.distributed;
     let channel = Endpoint::from_shared(d.learner.clone())
         .with_context(|| format!("bad learner address `{}`", d.learner))?
         .connect_timeout(Duration::from_secs(2))
         .connect_lazy();
-    Ok(WeightsFetcher::new(channel, d.weight_chunk_bytes))
+    Ok(WeightsFetcher::new(
+        channel,
+        d.weight_chunk_bytes,
+        tokens.client(false),
+    ))
 }
 
 /// The shared-memory publisher of `distributed.transport = "shm"` (none over gRPC).
@@ -259,13 +266,14 @@ const CSV_HEADER: &str = "step,cluster_step,episode,episode_step,epsilon,weight_
 
 /// Where an actor's transitions go: the replay server over gRPC, or its shared-memory
 /// service on the same host (priorities still come from the server).
-struct ActorSink {
+struct ActorSink<'a> {
     replay: RemoteReplay,
     shm: Option<ShmPublisher>,
     actor: String,
+    stop: &'a AtomicBool,
 }
 
-impl TransitionSink for ActorSink {
+impl TransitionSink for ActorSink<'_> {
     fn insert(
         &mut self,
         transition: Transition,
@@ -281,7 +289,19 @@ impl TransitionSink for ActorSink {
                     })?;
                 Ok(None)
             }
-            None => self.replay.insert(transition, priority),
+            // The replay's rate limiter held the insert back for its whole timeout (the
+            // learner is behind `samples_per_insert`): backpressure, not a failure, so the
+            // same transition is offered again until it is taken or the actor is stopped.
+            None => loop {
+                match self.replay.insert(transition.clone(), priority) {
+                    Err(ExperienceError::RateLimited { reason, .. })
+                        if !self.stop.load(Ordering::Relaxed) =>
+                    {
+                        tracing::info!(actor = %self.actor, %reason, "held back by the replay's rate limiter; offering the transition again");
+                    }
+                    outcome => return outcome,
+                }
+            },
         }
     }
 
@@ -296,7 +316,7 @@ struct RemoteActor<'a> {
     config: &'a RunConfig,
     settings: &'a ActorSettings,
     name: &'a str,
-    sink: ActorSink,
+    sink: ActorSink<'a>,
     runtime: &'a tokio::runtime::Runtime,
     fetcher: WeightsFetcher,
     origin: PathBuf,
@@ -337,7 +357,7 @@ impl ActorDriver for RemoteActor<'_> {
             record.end.map(|e| e.to_string()).unwrap_or_default(),
             u8::from(record.grasp_success),
             record.reward_cause.name(),
-            crate::run_dir::acted_on_name(record),
+            fa_ddqn_training::run_dir::acted_on_name(record),
             self.began.elapsed().as_secs_f64()
         )?;
         let stats = &self.stats;

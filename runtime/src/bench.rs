@@ -10,9 +10,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 
-use super::cluster::{ClusterSettings, run_cluster};
-use crate::config::RunConfig;
-use crate::train::{NoProgress, train};
+use crate::cluster::{ClusterSettings, run_cluster};
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::train::{NoProgress, train};
 
 /// One measured mode.
 #[derive(Debug, Clone, PartialEq)]
@@ -120,8 +120,8 @@ pub fn cluster_throughput(
     let siamese_dir = work.join("siamese");
     fs::create_dir_all(&siamese_dir)?;
     if config.siamese.weights.is_none() {
-        crate::siamese::load_or_train(&config, &siamese_dir)?;
-        config.siamese.weights = Some(siamese_dir.join(crate::siamese::WEIGHTS_FILE));
+        fa_ddqn_training::siamese::load_or_train(&config, &siamese_dir)?;
+        config.siamese.weights = Some(siamese_dir.join(fa_ddqn_training::siamese::WEIGHTS_FILE));
     }
     let mut rows = Vec::new();
 

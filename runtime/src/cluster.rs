@@ -18,9 +18,9 @@ use anyhow::{Context, Result, bail};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 
-use super::config::Transport;
-use crate::config::RunConfig;
-use crate::run_dir::prepare_run_dir;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::config::Transport;
+use fa_ddqn_training::run_dir::prepare_run_dir;
 
 /// How long a role may take to exit after SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(60);
@@ -139,8 +139,8 @@ pub fn run_cluster(
     prepare_run_dir(&config)?;
     // Train Ψ_T once, here, so that the actors load it instead of racing to train it.
     if config.siamese.weights.is_none() {
-        crate::siamese::load_or_train(&config, &run_dir)?;
-        config.siamese.weights = Some(run_dir.join(crate::siamese::WEIGHTS_FILE));
+        fa_ddqn_training::siamese::load_or_train(&config, &run_dir)?;
+        config.siamese.weights = Some(run_dir.join(fa_ddqn_training::siamese::WEIGHTS_FILE));
     }
     // Several libtorch processes on one machine: each spinning on all cores starves the
     // others (measured with `bench-cluster`), so unless the config fixes a count the cores

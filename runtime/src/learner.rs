@@ -21,21 +21,22 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, ensure};
 use bytes::Bytes;
 use fa_ddqn_proto::learner::v1::weights_server::WeightsServer;
+use fa_ddqn_replay::Tokens;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
-use super::metrics::{self, LearnerMetrics, count_to};
-use super::remote::RemoteReplay;
-use super::weights::{PublishedWeights, WeightBoard, WeightsService};
-use crate::config::RunConfig;
-use crate::parts::{self, build_learner};
-use crate::run_dir::{
+use crate::metrics::{self, LearnerMetrics, count_to};
+use crate::remote::RemoteReplay;
+use crate::weights::{PublishedWeights, WeightBoard, WeightsService};
+use fa_ddqn_learner::{Learner, Update, catch_up};
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::parts::{self, build_learner};
+use fa_ddqn_training::run_dir::{
     latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state, restore_learner,
     write_checkpoint,
 };
-use crate::systems::System;
-use fa_ddqn_learner::{Learner, Update, catch_up};
+use fa_ddqn_training::systems::System;
 
 /// What a learner checkpoint's `state.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -103,7 +104,8 @@ pub fn run_learner(
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let service = WeightService::start(&runtime, config.distributed.learner_listen)?;
+    let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
+    let service = WeightService::start(&runtime, config.distributed.learner_listen, &tokens)?;
     let stats = LearnerMetrics::default();
     let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
     let mut role = LearnerRole {
@@ -115,7 +117,7 @@ pub fn run_learner(
         began: Instant::now(),
     };
     role.publish(&learner)?;
-    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config)?;
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &tokens)?;
     role.learn(&mut learner, &mut replay, stop)?;
     role.metrics.flush()?;
     // The last weights are published before the service closes, so actors may pick them up.
@@ -153,7 +155,7 @@ fn restored_learner(config: &RunConfig, resume: Resume) -> Result<(Learner, u64,
     };
     prepare_run_dir(config)?;
     // The actors load the run's Siamese weights: make sure they are there before serving.
-    crate::siamese::load_or_train(config, run_dir)?;
+    fa_ddqn_training::siamese::load_or_train(config, run_dir)?;
     let mut learner = build_learner(config, t.device.device()?)?;
     let mut version = 0;
     if let Some(dir) = &resume_from {
@@ -175,7 +177,11 @@ struct WeightService {
 
 impl WeightService {
     /// Listens on `listen` and serves the board's newest weights.
-    fn start(runtime: &tokio::runtime::Runtime, listen: SocketAddr) -> Result<Self> {
+    fn start(
+        runtime: &tokio::runtime::Runtime,
+        listen: SocketAddr,
+        tokens: &Tokens,
+    ) -> Result<Self> {
         let board = Arc::new(WeightBoard::default());
         let listener = runtime
             .block_on(TcpListener::bind(listen))
@@ -195,7 +201,10 @@ impl WeightService {
             tonic::transport::Server::builder()
                 .add_service(health_service)
                 .add_service(reflection)
-                .add_service(WeightsServer::new(WeightsService::new(Arc::clone(&board))))
+                .add_service(WeightsServer::new(WeightsService::new(
+                    Arc::clone(&board),
+                    tokens.clone(),
+                )))
                 .serve_with_incoming_shutdown(
                     tokio_stream::wrappers::TcpListenerStream::new(listener),
                     async {
@@ -203,7 +212,7 @@ impl WeightService {
                     },
                 ),
         );
-        tracing::info!(addr = %bound, "learner weight service listening");
+        tracing::info!(addr = %bound, authenticated = tokens.required(), "learner weight service listening");
         Ok(Self {
             board,
             health,

@@ -231,13 +231,14 @@ impl ActorMetrics {
 
 /// A running metrics endpoint; dropping it stops it.
 pub struct MetricsEndpoint {
+    #[cfg(test)]
     addr: SocketAddr,
     stop: Option<oneshot::Sender<()>>,
 }
 
+#[cfg(test)]
 impl MetricsEndpoint {
-    /// The address it listens on.
-    pub fn addr(&self) -> SocketAddr {
+    fn addr(&self) -> SocketAddr {
         self.addr
     }
 }
@@ -267,7 +268,9 @@ pub fn serve(
     runtime.spawn(fa_ddqn_replay::metrics::serve(listener, registry, async {
         let _ = stopped.await;
     }));
+    tracing::info!(%addr, "metrics at http://{addr}/metrics");
     Ok(Some(MetricsEndpoint {
+        #[cfg(test)]
         addr,
         stop: Some(stop),
     }))

@@ -15,15 +15,16 @@ use fa_ddqn_experience::{
     ExperienceError, ExperienceSource, SampledItem, Transition, TransitionShape, TransitionSink,
 };
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::{SampledItemWire, TransitionWire};
+use fa_ddqn_replay::{BearerToken, SampledItemWire, Tokens, TransitionWire};
 use pb::replay_client::ReplayClient;
 use tokio::runtime::Handle;
 use tokio::sync::mpsc;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Status, Streaming};
 
-use super::config::Backoff;
-use crate::config::RunConfig;
+use fa_ddqn_training::config::Backoff;
+use fa_ddqn_training::config::RunConfig;
 
 /// Messages the insert stream holds before `insert` waits (backpressure).
 const INSERT_QUEUE: usize = 4;
@@ -57,13 +58,17 @@ pub struct RemoteReplay {
     backoff: Backoff,
     sample_timeout: Duration,
     max_message_bytes: usize,
-    client: Option<ReplayClient<Channel>>,
+    client: Option<Client>,
+    token: BearerToken,
     inserts: Option<InsertStream>,
     prefetched: Option<(usize, PendingSample)>,
     max_priority: f64,
     inserts_since_refresh: u32,
     stats: RemoteStats,
 }
+
+/// A replay client that sends the run's token with every call.
+type Client = ReplayClient<InterceptedService<Channel, BearerToken>>;
 
 /// Whether a failed call may succeed when retried on a new connection.
 fn is_transient(status: &Status) -> bool {
@@ -75,7 +80,8 @@ fn is_transient(status: &Status) -> bool {
 
 impl RemoteReplay {
     /// Connects to `endpoint` (waiting for it with `backoff`), for table `table` (empty: the
-    /// server's default) of transitions of `shape`.
+    /// server's default) of transitions of `shape`, sending `token` with every call.
+    #[allow(clippy::too_many_arguments)] // the connection's settings, each used once
     pub fn connect(
         runtime: Handle,
         endpoint: &str,
@@ -84,6 +90,7 @@ impl RemoteReplay {
         backoff: Backoff,
         sample_timeout: Duration,
         max_message_bytes: usize,
+        token: BearerToken,
     ) -> Result<Self, ExperienceError> {
         let mut replay = Self {
             runtime,
@@ -94,6 +101,7 @@ impl RemoteReplay {
             sample_timeout,
             max_message_bytes,
             client: None,
+            token,
             inserts: None,
             prefetched: None,
             max_priority: 0.0,
@@ -104,8 +112,13 @@ impl RemoteReplay {
         Ok(replay)
     }
 
-    /// The server of `config`'s `[distributed]` section, for its first table's shape.
-    pub fn for_run(runtime: Handle, config: &RunConfig) -> Result<Self, ExperienceError> {
+    /// The server of `config`'s `[distributed]` section, for its first table's shape, with
+    /// the read-write token of `tokens`.
+    pub fn for_run(
+        runtime: Handle,
+        config: &RunConfig,
+        tokens: &Tokens,
+    ) -> Result<Self, ExperienceError> {
         let d = &config.distributed;
         Self::connect(
             runtime,
@@ -115,6 +128,7 @@ impl RemoteReplay {
             d.backoff(),
             Duration::from_millis(d.sample_timeout_ms),
             config.replay.max_message_bytes,
+            tokens.client(false),
         )
     }
 
@@ -184,7 +198,7 @@ impl RemoteReplay {
             })
     }
 
-    fn client(&mut self) -> Result<ReplayClient<Channel>, Status> {
+    fn client(&mut self) -> Result<Client, Status> {
         if let Some(client) = &self.client {
             return Ok(client.clone());
         }
@@ -196,7 +210,7 @@ impl RemoteReplay {
             .runtime
             .block_on(endpoint.connect())
             .map_err(|e| Status::unavailable(format!("cannot connect: {e}")))?;
-        let client = ReplayClient::new(channel)
+        let client = ReplayClient::with_interceptor(channel, self.token.clone())
             .max_decoding_message_size(self.max_message_bytes)
             .max_encoding_message_size(self.max_message_bytes);
         self.client = Some(client.clone());
@@ -207,7 +221,7 @@ impl RemoteReplay {
     /// give-up time has passed.
     fn with_retries<T, F, Fut>(&mut self, what: &str, mut call: F) -> Result<T, ExperienceError>
     where
-        F: FnMut(ReplayClient<Channel>) -> Fut,
+        F: FnMut(Client) -> Fut,
         Fut: Future<Output = Result<T, Status>>,
     {
         self.retry(what, |replay| {

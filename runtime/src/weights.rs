@@ -6,16 +6,17 @@ use std::sync::{Arc, RwLock};
 
 use bytes::Bytes;
 use fa_ddqn_proto::learner::v1 as pb;
+use fa_ddqn_replay::{Access, BearerToken, Tokens};
+use fa_ddqn_training::config::WEIGHT_CHUNK_BYTES;
 use pb::weights_client::WeightsClient;
 use pb::weights_server::Weights;
 use tokio_stream::{Stream, StreamExt};
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
 
 /// Chunk size when a caller asks for none.
 pub const DEFAULT_CHUNK_BYTES: usize = 1 << 20;
-/// Largest chunk a caller may ask for (each chunk is one message the server encodes).
-pub const MAX_CHUNK_BYTES: u32 = 16 << 20;
 /// Largest weights file a fetcher accepts (the paper's ResNet-34 pair is about 170 MB).
 pub const MAX_WEIGHTS_BYTES: u64 = 2 << 30;
 
@@ -88,12 +89,14 @@ impl WeightBoard {
 #[derive(Debug, Clone)]
 pub struct WeightsService {
     board: Arc<WeightBoard>,
+    tokens: Tokens,
 }
 
 impl WeightsService {
-    /// Serves `board`.
-    pub fn new(board: Arc<WeightBoard>) -> Self {
-        Self { board }
+    /// Serves `board`; with `tokens` set, `Latest` needs the read-only or the read-write
+    /// token and `Fetch` the read-write one.
+    pub fn new(board: Arc<WeightBoard>, tokens: Tokens) -> Self {
+        Self { board, tokens }
     }
 }
 
@@ -101,8 +104,9 @@ impl WeightsService {
 impl Weights for WeightsService {
     async fn latest(
         &self,
-        _request: Request<pb::LatestRequest>,
+        request: Request<pb::LatestRequest>,
     ) -> Result<Response<pb::LatestResponse>, Status> {
+        self.tokens.admit(&request, Access::Read)?;
         let latest = self.board.latest();
         Ok(Response::new(match latest {
             Some(w) => pb::LatestResponse {
@@ -121,12 +125,15 @@ impl Weights for WeightsService {
         &self,
         request: Request<pb::FetchRequest>,
     ) -> Result<Response<Self::FetchStream>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         let request = request.into_inner();
         let chunk = match request.chunk_bytes {
             0 => DEFAULT_CHUNK_BYTES,
-            n if !(1024..=MAX_CHUNK_BYTES).contains(&n) => {
+            n if !WEIGHT_CHUNK_BYTES.contains(&n) => {
                 return Err(Status::invalid_argument(format!(
-                    "field `chunk_bytes`: must be 0 (the default, {DEFAULT_CHUNK_BYTES}) or between 1024 and {MAX_CHUNK_BYTES}, got {n}"
+                    "field `chunk_bytes`: must be 0 (the default, {DEFAULT_CHUNK_BYTES}) or between {} and {}, got {n}",
+                    WEIGHT_CHUNK_BYTES.start(),
+                    WEIGHT_CHUNK_BYTES.end()
                 )));
             }
             n => n as usize,
@@ -189,15 +196,16 @@ pub enum FetchError {
 /// An actor's client of the weight service.
 #[derive(Debug, Clone)]
 pub struct WeightsFetcher {
-    client: WeightsClient<Channel>,
+    client: WeightsClient<InterceptedService<Channel, BearerToken>>,
     chunk_bytes: u32,
 }
 
 impl WeightsFetcher {
-    /// A client over `channel` asking for chunks of `chunk_bytes`.
-    pub fn new(channel: Channel, chunk_bytes: u32) -> Self {
+    /// A client over `channel` asking for chunks of `chunk_bytes`, sending `token` with
+    /// every call.
+    pub fn new(channel: Channel, chunk_bytes: u32, token: BearerToken) -> Self {
         Self {
-            client: WeightsClient::new(channel)
+            client: WeightsClient::with_interceptor(channel, token)
                 .max_decoding_message_size(chunk_bytes as usize + 4096),
             chunk_bytes,
         }
@@ -300,6 +308,38 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn fetches_need_the_read_write_token_and_latest_either() {
+        let board = Arc::new(WeightBoard::default());
+        let tokens = Tokens::new(Some("w-token".into()), Some("r-token".into())).unwrap();
+        let service = WeightsService::new(Arc::clone(&board), tokens.clone());
+        fn with<T>(mut token: BearerToken, request: T) -> Request<T> {
+            let metadata = tonic::service::Interceptor::call(&mut token, Request::new(()))
+                .unwrap()
+                .into_parts()
+                .0;
+            let mut request = Request::new(request);
+            *request.metadata_mut() = metadata;
+            request
+        }
+        let fetch = pb::FetchRequest::default();
+        let code = |r: Result<_, Status>| r.err().map(|s: Status| s.code());
+        let none = service.fetch(with(BearerToken::default(), fetch)).await;
+        assert_eq!(code(none), Some(tonic::Code::Unauthenticated));
+        let read = service.fetch(with(tokens.client(true), fetch)).await;
+        assert_eq!(code(read), Some(tonic::Code::PermissionDenied));
+        assert!(
+            service
+                .fetch(with(tokens.client(false), fetch))
+                .await
+                .is_ok()
+        );
+        let latest = service
+            .latest(with(tokens.client(true), pb::LatestRequest::default()))
+            .await;
+        assert!(latest.is_ok());
+    }
+
+    #[tokio::test]
     async fn fetch_holds_chunk_sizes_to_the_bounds() {
         let board = Arc::new(WeightBoard::default());
         board.publish(PublishedWeights {
@@ -307,7 +347,7 @@ mod tests {
             updates: 0,
             bytes: Bytes::from(vec![7u8; 3000]),
         });
-        let service = WeightsService::new(Arc::clone(&board));
+        let service = WeightsService::new(Arc::clone(&board), Tokens::default());
         let fetch = |chunk_bytes| {
             service.fetch(Request::new(pb::FetchRequest {
                 have_version: 0,
@@ -315,7 +355,7 @@ mod tests {
                 have_incarnation: 0,
             }))
         };
-        for bad in [1, 1023, MAX_CHUNK_BYTES + 1, u32::MAX] {
+        for bad in [1, 1023, WEIGHT_CHUNK_BYTES.end() + 1, u32::MAX] {
             let Err(status) = fetch(bad).await else {
                 panic!("chunk_bytes {bad} was accepted");
             };

@@ -3,9 +3,9 @@
 
 use anyhow::{Context, Result};
 use fa_ddqn::bench::{iteration_times, perception_step_ms};
-use fa_ddqn::config::RunConfig;
-use fa_ddqn::distributed::bench::cluster_throughput;
 use fa_ddqn_models::{QNetConfig, TrunkKind};
+use fa_ddqn_runtime::bench::cluster_throughput;
+use fa_ddqn_training::config::RunConfig;
 
 use crate::ConfigArgs;
 

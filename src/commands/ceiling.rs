@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Result, ensure};
 use fa_ddqn::ceiling::{CeilingSettings, run_ceiling};
-use fa_ddqn::config::RunConfig;
-use fa_ddqn::siamese::load_or_train;
 use fa_ddqn_models::TrunkKind;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::siamese::load_or_train;
 
 use crate::ConfigArgs;
 

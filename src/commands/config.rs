@@ -2,7 +2,7 @@
 //! in), as the run directory's `config.toml` would hold it.
 
 use anyhow::{Context, Result};
-use fa_ddqn::config::RunConfig;
+use fa_ddqn_training::config::RunConfig;
 
 use crate::ConfigArgs;
 

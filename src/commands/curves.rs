@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use fa_ddqn::config::RunConfig;
-use fa_ddqn::curves::write_curves_and_tensorboard;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::curves::write_curves_and_tensorboard;
 
 use crate::ConfigArgs;
 

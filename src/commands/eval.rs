@@ -5,9 +5,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
 
 use anyhow::{Context, Result, ensure};
-use fa_ddqn::config::RunConfig;
 use fa_ddqn::evaluation::{EvalSet, SystemResult, csv, evaluate, markdown};
-use fa_ddqn::systems::System;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::systems::System;
 
 use crate::ConfigArgs;
 

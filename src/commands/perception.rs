@@ -2,9 +2,9 @@
 //! ground truth for every built-in generator.
 
 use anyhow::Result;
-use fa_ddqn::config::RunConfig;
 use fa_ddqn_perception::segmentation_report;
 use fa_ddqn_sim::SceneGenerator;
+use fa_ddqn_training::config::RunConfig;
 
 use crate::ConfigArgs;
 

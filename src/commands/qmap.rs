@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use fa_ddqn::config::RunConfig;
 use fa_ddqn::qmap::write_qmaps;
 use fa_ddqn::scenes::env_for;
-use fa_ddqn::systems::System;
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::systems::System;
 
 use crate::ConfigArgs;
 

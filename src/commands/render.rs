@@ -9,8 +9,8 @@ use fa_ddqn_sim::export::write_observation_pngs;
 use fa_ddqn_sim::{Action, Env, StepOutcome};
 
 use crate::ConfigArgs;
-use fa_ddqn::config::RunConfig;
 use fa_ddqn::scenes::env_for;
+use fa_ddqn_training::config::RunConfig;
 
 /// Flags of `fa-ddqn render`.
 #[derive(Debug, clap::Args)]

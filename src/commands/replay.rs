@@ -8,12 +8,15 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::bench::BenchSettings;
-use fa_ddqn_replay::{CheckpointError, Checkpointer, ReplayServer, ReplayStore};
+use fa_ddqn_replay::{
+    CheckpointError, Checkpointer, ReplayServer, ReplayStore, Tokens, client_token,
+};
 use pb::replay_client::ReplayClient;
+use tonic::transport::Endpoint;
 use tracing::{info, warn};
 
 use crate::ConfigArgs;
-use fa_ddqn::config::RunConfig;
+use fa_ddqn_training::config::RunConfig;
 
 /// `fa-ddqn replay …`.
 #[derive(Debug, clap::Subcommand)]
@@ -80,6 +83,10 @@ pub struct InspectArgs {
     /// The table (default: the server's first table).
     #[arg(long, default_value = "")]
     table: String,
+    /// File with the server's token, when it requires one (`FA_DDQN_READ_TOKEN`, then
+    /// `FA_DDQN_TOKEN` in the environment take precedence).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
     #[command(subcommand)]
     what: Option<InspectWhat>,
 }
@@ -147,6 +154,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         }
         config.replay.shm_ingest |= args.shm;
     })?;
+    let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);
     let restore_from = match (&args.restore, args.resume_if_present) {
         (Some(path), _) => Some((path, false)),
@@ -209,6 +217,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         store,
         config: config.replay_config(),
         checkpointer,
+        tokens,
     };
     let served = handle.serve(listener, shutdown).await;
     let _ = stop_metrics.send(());
@@ -244,10 +253,14 @@ fn refused(status: tonic::Status) -> anyhow::Error {
 
 async fn inspect(args: InspectArgs) -> Result<()> {
     let url = super::health::url_of(&args.addr);
-    let mut client = ReplayClient::connect(url.clone())
+    let token = client_token(true, args.token_file.as_deref()).context("invalid token")?;
+    let channel = Endpoint::from_shared(url.clone())
+        .with_context(|| format!("bad replay server address `{url}`"))?
+        .connect()
         .await
-        .with_context(|| format!("cannot connect to the replay server at {url}"))?
-        .max_decoding_message_size(256 << 20);
+        .with_context(|| format!("cannot connect to the replay server at {url}"))?;
+    let mut client =
+        ReplayClient::with_interceptor(channel, token).max_decoding_message_size(256 << 20);
     let table = args.table.clone();
     match args.what.unwrap_or(InspectWhat::Info) {
         InspectWhat::Info => {

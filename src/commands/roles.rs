@@ -3,10 +3,10 @@
 use std::net::SocketAddr;
 
 use anyhow::Result;
-use fa_ddqn::distributed::actor::{ActorSettings, run_actor};
-use fa_ddqn::distributed::config::Transport;
-use fa_ddqn::distributed::learner::{LearnerSettings, Resume, run_learner};
-use fa_ddqn::train::stop_on_signal;
+use fa_ddqn_runtime::{ActorSettings, run_actor};
+use fa_ddqn_runtime::{LearnerSettings, Resume, run_learner};
+use fa_ddqn_training::config::Transport;
+use fa_ddqn_training::train::stop_on_signal;
 
 use super::train::RunArgs;
 

@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use fa_ddqn::config::RunConfig;
-use fa_ddqn::siamese::{WEIGHTS_FILE, train_siamese};
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::siamese::{WEIGHTS_FILE, train_siamese};
 
 use crate::ConfigArgs;
 

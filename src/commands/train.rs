@@ -4,11 +4,11 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use fa_ddqn::config::RunConfig;
-use fa_ddqn::distributed::cluster::{ClusterSettings, run_cluster};
-use fa_ddqn::distributed::config::Transport;
-use fa_ddqn::systems::System;
-use fa_ddqn::train::{MetricsRow, Progress, stop_on_signal, train};
+use fa_ddqn_runtime::{ClusterSettings, run_cluster};
+use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::config::Transport;
+use fa_ddqn_training::systems::System;
+use fa_ddqn_training::train::{MetricsRow, Progress, stop_on_signal, train};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::ConfigArgs;

@@ -170,5 +170,69 @@ class ReplayClientTest(unittest.TestCase):
         self.assertEqual(response.tables[0].size, 3)
 
 
+class AuthenticatedReplayTest(unittest.TestCase):
+    """A server started with FA_DDQN_TOKEN (and a read-only token from a file named in the
+    config): grpcio calls need `authorization: Bearer <token>` metadata."""
+
+    def test_calls_need_the_token_and_the_read_only_one_only_inspects(self):
+        binary = os.environ.get("FA_DDQN_BIN")
+        if not binary:
+            self.skipTest("FA_DDQN_BIN is not set")
+        with tempfile.TemporaryDirectory() as tmp:
+            pb, rpc = generate_stubs(pathlib.Path(tmp))
+            read_token = pathlib.Path(tmp) / "read-token"
+            read_token.write_text("inspect-only\n")
+            config = pathlib.Path(tmp) / "auth.toml"
+            config.write_text(f'[auth]\nread_token_file = "{read_token}"\n')
+            env = dict(os.environ, FA_DDQN_TOKEN="python-s3cret")
+            server = subprocess.Popen(
+                [binary, "replay", "serve", "--listen", "127.0.0.1:0", "--config", str(config)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+                text=True,
+                env=env,
+            )
+            try:
+                line = server.stdout.readline()
+                self.assertTrue(line.startswith("replay server listening on "), line)
+                addr = line.split()[-1]
+                with grpc.insecure_channel(addr) as channel:
+                    grpc.channel_ready_future(channel).result(timeout=30)
+                    stub = rpc.ReplayStub(channel)
+                    insert = [pb.InsertRequest(transition=transition(pb, 1), priority=1.0)]
+                    for metadata in [None, [("authorization", "Bearer guess")]]:
+                        with self.assertRaises(grpc.RpcError) as caught:
+                            list(stub.Insert(iter(insert), metadata=metadata))
+                        self.assertEqual(caught.exception.code(), grpc.StatusCode.UNAUTHENTICATED)
+                        with self.assertRaises(grpc.RpcError) as caught:
+                            stub.Info(pb.InfoRequest(), metadata=metadata)
+                        self.assertEqual(caught.exception.code(), grpc.StatusCode.UNAUTHENTICATED)
+                    reader = [("authorization", "Bearer inspect-only")]
+                    with self.assertRaises(grpc.RpcError) as caught:
+                        stub.Reset(pb.ResetRequest(), metadata=reader)
+                    self.assertEqual(caught.exception.code(), grpc.StatusCode.PERMISSION_DENIED)
+                    self.assertEqual(stub.Info(pb.InfoRequest(), metadata=reader).tables[0].size, 0)
+                    writer = [("authorization", "Bearer python-s3cret")]
+                    acks = list(stub.Insert(iter(insert), metadata=writer))
+                    self.assertEqual(len(acks), 1)
+                    self.assertEqual(stub.Info(pb.InfoRequest(), metadata=reader).tables[0].size, 1)
+                # The command-line client sends the token from the environment.
+                inspect = subprocess.run(
+                    [binary, "replay", "inspect", addr], capture_output=True, text=True, env=env
+                )
+                self.assertEqual(inspect.returncode, 0, inspect.stderr)
+                self.assertIn("1 / 10000 items", inspect.stdout)
+                bare = {k: v for k, v in os.environ.items() if not k.startswith("FA_DDQN_")}
+                refused = subprocess.run(
+                    [binary, "replay", "inspect", addr], capture_output=True, text=True, env=bare
+                )
+                self.assertNotEqual(refused.returncode, 0)
+                self.assertIn("Unauthenticated", refused.stderr)
+            finally:
+                server.send_signal(signal.SIGTERM)
+                server.wait(timeout=30)
+                server.stdout.close()
+
+
 if __name__ == "__main__":
     unittest.main()

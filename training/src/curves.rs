@@ -48,9 +48,11 @@ struct Window {
     epsilon: f64,
 }
 
-pub(crate) const FONT: &str = "sans-serif";
+/// The font family every figure of the project is drawn in (the embedded DejaVu Sans).
+pub const FONT: &str = "sans-serif";
 
-pub(crate) fn register_font() -> Result<()> {
+/// Registers [`FONT`] with plotters (once per process; nothing is read from the system).
+pub fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use fa_ddqn_actor::siamese_data::{self, CLASSES, CropSet};
-use fa_ddqn_models::siamese::similarity_matrix;
+use fa_ddqn_models::similarity_matrix;
 use fa_ddqn_models::{SiameseNet, TargetSimilarity};
 use fa_ddqn_perception::crop_side;
 use fa_ddqn_sim::SceneGenerator;

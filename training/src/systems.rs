@@ -4,7 +4,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use fa_ddqn_learner::TargetRule;
-use fa_ddqn_models::input::{ActionMask, InputChannels};
+use fa_ddqn_models::{ActionMask, InputChannels};
 use serde::{Deserialize, Serialize};
 
 /// A system of Table I.

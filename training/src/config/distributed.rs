@@ -1,10 +1,15 @@
 //! The `[distributed]` section: addresses, publication and polling periods, reconnection.
 
 use std::net::SocketAddr;
+use std::ops::RangeInclusive;
 use std::time::Duration;
 
 use anyhow::{Result, ensure};
 use serde::{Deserialize, Serialize};
+
+/// Chunk sizes the learner's weight service serves (`FetchRequest.chunk_bytes`; each chunk is
+/// one message the server encodes) and `distributed.weight_chunk_bytes` may ask for.
+pub const WEIGHT_CHUNK_BYTES: RangeInclusive<u32> = 1024..=16 << 20;
 
 /// How an actor's transitions reach the replay server.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -111,9 +116,10 @@ impl DistributedConfig {
             self.reconnect_initial_ms
         );
         ensure!(
-            (1024..=super::weights::MAX_CHUNK_BYTES).contains(&self.weight_chunk_bytes),
-            "distributed.weight_chunk_bytes must be between 1024 and {}, got {}",
-            super::weights::MAX_CHUNK_BYTES,
+            WEIGHT_CHUNK_BYTES.contains(&self.weight_chunk_bytes),
+            "distributed.weight_chunk_bytes must be between {} and {}, got {}",
+            WEIGHT_CHUNK_BYTES.start(),
+            WEIGHT_CHUNK_BYTES.end(),
             self.weight_chunk_bytes
         );
         if let Some(e) = &self.apex_epsilon {

@@ -10,17 +10,18 @@ use fa_ddqn_experience::TransitionShape;
 use fa_ddqn_learner::LearnerConfig;
 use fa_ddqn_models::{DescentFootprint, QNetConfig, QNetGeometry};
 use fa_ddqn_perception::PerceptionConfig;
-use fa_ddqn_replay::{ReplayConfig, TableConfig};
+use fa_ddqn_replay::{AuthConfig, ReplayConfig, TableConfig};
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::distributed::config::DistributedConfig;
 use crate::systems::System;
 
+mod distributed;
 mod eval;
 mod siamese;
 mod train;
 
+pub use distributed::{ApexEpsilon, Backoff, DistributedConfig, Transport, WEIGHT_CHUNK_BYTES};
 pub use eval::EvalConfig;
 pub use siamese::SiameseSection;
 pub use train::{DeviceChoice, TrainConfig};
@@ -50,6 +51,8 @@ pub struct RunConfig {
     pub eval: EvalConfig,
     /// The distributed roles (`[distributed]`).
     pub distributed: DistributedConfig,
+    /// Bearer tokens of the gRPC services (`[auth]`; off unless a token is set).
+    pub auth: AuthConfig,
 }
 
 impl RunConfig {
@@ -148,6 +151,22 @@ impl RunConfig {
                 );
             }
         }
+        // The learner samples `batch_size` items per update and does `updates_per_step`
+        // updates per insert: a limiter that wants more samples per insert than that holds
+        // the actors back for good once its error buffer is used up.
+        let sampled_per_insert = (self.learner.batch_size * self.train.updates_per_step) as f64;
+        for table in &self.replay.tables {
+            if let Some(spi) = table.rate_limiter.samples_per_insert {
+                anyhow::ensure!(
+                    spi <= sampled_per_insert,
+                    "replay table `{}`: `rate_limiter.samples_per_insert` ({spi}) exceeds what \
+                     the learner samples per insert (learner.batch_size × \
+                     train.updates_per_step = {sampled_per_insert}): actors and learner would \
+                     wait on each other",
+                    table.name
+                );
+            }
+        }
         let side = self.sim.workspace.resolution_px;
         anyhow::ensure!(
             side.is_multiple_of(self.model.qmap_downsample.max(1)),
@@ -200,8 +219,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_rate_limit_the_learner_cannot_meet_is_refused() {
+        let text = "[learner]\nbatch_size = 2\n[[replay.tables]]\nname = \"transitions\"\n\
+                    [replay.tables.rate_limiter]\nsamples_per_insert = 4.0\nerror_buffer = 8.0\n";
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, text).unwrap();
+        let err = format!("{:#}", RunConfig::load(Some(&path)).unwrap_err());
+        assert!(err.contains("samples_per_insert` (4) exceeds"), "{err}");
+        std::fs::write(&path, text.replace("4.0", "2.0")).unwrap();
+        RunConfig::load(Some(&path)).unwrap();
+    }
+
+    #[test]
     fn replay_shapes_are_the_simulators() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/cpu.toml");
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/cpu.toml");
         let config = RunConfig::load(Some(&path)).unwrap();
         let want = TransitionShape {
             height: 224,
