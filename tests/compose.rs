@@ -189,10 +189,17 @@ impl Drop for Project {
 
 /// `fa-ddqn replay inspect ADDR`'s counter `name` (`size`, `inserts`, `samples`…).
 fn replay_counter(address: &str, name: &str) -> Result<u64, String> {
-    let output = command()
-        .args(["replay", "inspect", address])
-        .output()
-        .unwrap();
+    replay_counter_with(address, name, None)
+}
+
+/// [`replay_counter`] sending `token` (as `FA_DDQN_TOKEN`) where the replay requires one.
+fn replay_counter_with(address: &str, name: &str, token: Option<&str>) -> Result<u64, String> {
+    let mut inspect = command();
+    inspect.args(["replay", "inspect", address]);
+    if let Some(token) = token {
+        inspect.env("FA_DDQN_TOKEN", token);
+    }
+    let output = inspect.output().unwrap();
     if !output.status.success() {
         return Err(stderr(&output));
     }
@@ -371,12 +378,35 @@ fn compose_cluster_trains_scales_and_heals_a_replay_restart() {
 #[test]
 #[ignore = "needs a Docker Engine: scripts/test.sh runs it with --ignored where one answers"]
 fn compose_cluster_over_shared_memory_fills_the_replay() {
-    let project = Project::new("shm", &["compose.shm.yaml"]);
-    let (replay, _) = start_one_actor(&project, 5);
+    // With compose.auth.yaml too: every role reads the token from a Compose secret.
+    let mut project = Project::new("shm", &["compose.shm.yaml", "compose.auth.yaml"]);
+    let token = "compose-test-s3cret";
+    let secret = project._dir.path().join("token");
+    std::fs::write(&secret, format!("{token}\n")).unwrap();
+    project.env.push((
+        "FA_DDQN_TOKEN_SECRET".to_string(),
+        secret.display().to_string(),
+    ));
+    project.compose_ok(&["up", "-d", "--scale", "actor=1"]);
+    project.wait_healthy("replay");
+    project.wait_healthy("learner");
+    let replay = project.address("replay", 50051, 1).unwrap();
+    wait_for("transitions in the replay", || {
+        replay_counter_with(&replay, "inserts", Some(token)).and_then(|n| {
+            if n >= 5 {
+                Ok(n)
+            } else {
+                Err(format!("{n} inserts"))
+            }
+        })
+    });
+    let refused = replay_counter(&replay, "inserts").unwrap_err();
+    assert!(refused.contains("Unauthenticated"), "{refused}");
     let logs = project.compose_ok(&["logs", "--no-color", "replay"]);
     assert!(logs.contains("shared-memory ingest ready"), "{logs}");
+    assert!(logs.contains("authenticated=true"), "{logs}");
     let samples = wait_for("the learner sampling", || {
-        replay_counter(&replay, "samples").and_then(|n| {
+        replay_counter_with(&replay, "samples", Some(token)).and_then(|n| {
             if n >= 2 {
                 Ok(n)
             } else {

@@ -73,6 +73,14 @@ pub struct ServeArgs {
     /// Serve Prometheus metrics at `http://ADDR/metrics`.
     #[arg(long, env = "FA_DDQN_REPLAY_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
+    /// File holding the read-write token calls must carry (overrides `auth.token_file`;
+    /// `FA_DDQN_TOKEN` wins over both).
+    #[arg(long, env = "FA_DDQN_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
+    /// File holding the optional read-only token (overrides `auth.read_token_file`;
+    /// `FA_DDQN_READ_TOKEN` wins over both).
+    #[arg(long, env = "FA_DDQN_READ_TOKEN_FILE")]
+    read_token_file: Option<PathBuf>,
 }
 
 /// Flags of `fa-ddqn replay inspect`.
@@ -153,6 +161,12 @@ async fn serve(args: ServeArgs) -> Result<()> {
             config.replay.max_message_bytes = b;
         }
         config.replay.shm_ingest |= args.shm;
+        if let Some(file) = &args.token_file {
+            config.auth.token_file = Some(file.clone());
+        }
+        if let Some(file) = &args.read_token_file {
+            config.auth.read_token_file = Some(file.clone());
+        }
     })?;
     let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);

@@ -33,6 +33,10 @@ pub struct RunArgs {
     /// libtorch threads (overrides `train.threads`; results depend on the count).
     #[arg(long)]
     threads: Option<usize>,
+    /// File holding the services' read-write token (overrides `auth.token_file`;
+    /// `FA_DDQN_TOKEN` wins over both).
+    #[arg(long, env = "FA_DDQN_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -55,6 +59,9 @@ impl RunArgs {
             }
             if let Some(threads) = self.threads {
                 config.train.threads = threads;
+            }
+            if let Some(file) = &self.token_file {
+                config.auth.token_file = Some(file.clone());
             }
             more(config);
         })

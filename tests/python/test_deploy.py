@@ -162,6 +162,7 @@ class DeployTest(unittest.TestCase):
     def test_every_flag_and_variable_is_known_to_the_binary(self):
         services = compose()["services"]
         shm = yaml.safe_load((DEPLOY / "compose.shm.yaml").read_text())["services"]
+        auth = yaml.safe_load((DEPLOY / "compose.auth.yaml").read_text())["services"]
         commands = [services[r]["command"] for r in ROLES]
         commands += [services[r]["healthcheck"]["test"][2:] for r in ("replay", "learner")]
         for args in commands:
@@ -178,6 +179,7 @@ class DeployTest(unittest.TestCase):
                 if role in services and args == services[role]["command"]:
                     variables.update(services[role].get("environment", {}))
                     variables.update(shm.get(role, {}).get("environment", {}))
+                    variables.update(auth.get(role, {}).get("environment", {}))
                     for env in container(role).get("env", []):
                         variables[env["name"]] = env["value"]
                 for name in variables:
