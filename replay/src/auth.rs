@@ -195,11 +195,8 @@ impl Tokens {
             (true, Some(read)) => Some(read),
             _ => self.write.as_ref(),
         };
-        BearerToken(token.map(|t| {
-            // Checked printable ASCII when it was read.
-            AsciiMetadataValue::try_from(format!("Bearer {t}"))
-                .unwrap_or_else(|_| AsciiMetadataValue::from_static(""))
-        }))
+        // Tokens are checked to be printable ASCII when read, so the header value builds.
+        BearerToken(token.and_then(|t| AsciiMetadataValue::try_from(format!("Bearer {t}")).ok()))
     }
 }
 
