@@ -19,5 +19,5 @@ mod transition;
 
 pub use error::InvalidField;
 pub use sampled::{ItemInfo, SampledItem};
-pub use store::{BoxError, ExperienceError, ExperienceSource, TransitionSink};
+pub use store::{BoxError, ExperienceError, ExperienceSource, TransitionSink, max_or_one};
 pub use transition::{GridAction, Observation, Transition, TransitionShape};

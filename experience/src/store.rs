@@ -60,6 +60,16 @@ impl ExperienceError {
     }
 }
 
+/// PER's priority for a new transition: the largest stored so far, or 1 while the store
+/// holds none (every store answers this way).
+pub fn max_or_one(max_priority: f64) -> f64 {
+    if max_priority > 0.0 {
+        max_priority
+    } else {
+        1.0
+    }
+}
+
 /// Where an actor's transitions go.
 pub trait TransitionSink {
     /// Stores `transition` with an initial `priority`; returns its key where the store

@@ -73,8 +73,9 @@ impl TransitionSink for LocalReplay {
     }
 
     fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
-        let max = self.table.info().max_priority;
-        Ok(if max > 0.0 { max } else { 1.0 })
+        Ok(fa_ddqn_experience::max_or_one(
+            self.table.info().max_priority,
+        ))
     }
 }
 

@@ -329,11 +329,7 @@ impl TransitionSink for RemoteReplay {
             self.inserts_since_refresh = 0;
         }
         self.inserts_since_refresh += 1;
-        Ok(if self.max_priority > 0.0 {
-            self.max_priority
-        } else {
-            1.0
-        })
+        Ok(fa_ddqn_experience::max_or_one(self.max_priority))
     }
 }
 
