@@ -74,8 +74,22 @@ pub enum Access {
 /// The resolved tokens of one process: what a server accepts and what a client sends.
 #[derive(Clone, Default)]
 pub struct Tokens {
-    write: Option<String>,
-    read: Option<String>,
+    write: Option<Secret>,
+    read: Option<Secret>,
+}
+
+/// A token with its SHA-256 digest, computed once: the server compares digests only.
+#[derive(Clone)]
+struct Secret {
+    text: String,
+    digest: [u8; 32],
+}
+
+impl Secret {
+    fn new(text: String) -> Self {
+        let digest = digest(text.as_bytes());
+        Self { text, digest }
+    }
 }
 
 impl std::fmt::Debug for Tokens {
@@ -132,7 +146,10 @@ impl Tokens {
         if read.is_some() && write.is_none() {
             return Err(AuthError::ReadOnlyAlone);
         }
-        Ok(Self { write, read })
+        Ok(Self {
+            write: write.map(Secret::new),
+            read: read.map(Secret::new),
+        })
     }
 
     /// The tokens of `config` and the environment (the variables win over the files).
@@ -164,14 +181,10 @@ impl Tokens {
                 )
             })?;
         let given = digest(given.as_bytes());
-        if given == digest(write.as_bytes()) {
+        if given == write.digest {
             return Ok(());
         }
-        if self
-            .read
-            .as_deref()
-            .is_some_and(|r| given == digest(r.as_bytes()))
-        {
+        if self.read.as_ref().is_some_and(|r| given == r.digest) {
             return match access {
                 Access::Read => Ok(()),
                 Access::Write => Err(Status::permission_denied(
@@ -196,7 +209,9 @@ impl Tokens {
             _ => self.write.as_ref(),
         };
         // Tokens are checked to be printable ASCII when read, so the header value builds.
-        BearerToken(token.and_then(|t| AsciiMetadataValue::try_from(format!("Bearer {t}")).ok()))
+        BearerToken(
+            token.and_then(|t| AsciiMetadataValue::try_from(format!("Bearer {}", t.text)).ok()),
+        )
     }
 }
 
@@ -212,7 +227,7 @@ pub fn client_token(read_only: bool, file: Option<&Path>) -> Result<BearerToken,
         None => resolve(TOKEN_ENV, file)?,
     };
     Ok(Tokens {
-        write: token,
+        write: token.map(Secret::new),
         read: None,
     }
     .client(false))
