@@ -423,7 +423,11 @@ fn the_replay_shape_follows_the_simulator_and_cannot_be_set_apart() {
     .unwrap();
     let output = fa_ddqn(&["config", "--config", stale.to_str().unwrap()]);
     assert!(!output.status.success());
-    assert!(stderr(&output).contains("`shape`"), "{}", stderr(&output));
+    assert!(
+        stderr(&output).contains("`replay.tables[0].shape`: is 224x224 with 16 rotations"),
+        "{}",
+        stderr(&output)
+    );
     assert!(
         stderr(&output).contains("16 rotations"),
         "{}",

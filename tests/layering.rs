@@ -15,6 +15,7 @@ const PHYSICS: &[&str] = &["rapier3d"];
 
 fn forbidden(krate: &str) -> Vec<&'static str> {
     let groups: &[&[&str]] = match krate {
+        "fa-ddqn-check" => &[TORCH, GRPC, ASYNC, SHM, PHYSICS],
         "fa-ddqn-sim" => &[TORCH, GRPC, ASYNC, SHM],
         "fa-ddqn-experience" => &[TORCH, GRPC, ASYNC, SHM, PHYSICS],
         "fa-ddqn-proto" => &[],
@@ -27,6 +28,21 @@ fn forbidden(krate: &str) -> Vec<&'static str> {
         other => panic!("a workspace crate this test does not know: {other} (add its rule)"),
     };
     let ours: &[&str] = match krate {
+        // The bottom of the workspace: every crate may use it, it uses none of them.
+        "fa-ddqn-check" => &[
+            "fa-ddqn-check",
+            "fa-ddqn-sim",
+            "fa-ddqn-experience",
+            "fa-ddqn-proto",
+            "fa-ddqn-perception",
+            "fa-ddqn-models",
+            "fa-ddqn-actor",
+            "fa-ddqn-learner",
+            "fa-ddqn-replay",
+            "fa-ddqn-training",
+            "fa-ddqn-runtime",
+            "fa-ddqn",
+        ],
         "fa-ddqn-sim" | "fa-ddqn-experience" | "fa-ddqn-proto" => &[
             "fa-ddqn-sim",
             "fa-ddqn-experience",
@@ -153,7 +169,7 @@ fn closures() -> BTreeMap<String, BTreeSet<String>> {
 fn each_crate_depends_only_on_what_its_opening_doc_allows() {
     let closures = closures();
     assert!(
-        closures.len() >= 11,
+        closures.len() >= 12,
         "workspace members: {:?}",
         closures.keys()
     );

@@ -3,8 +3,10 @@
 //! Q-network (or at random, for the baseline), computes the reward of eq. 8 and produces
 //! replay transitions; and the Table I evaluation protocol.
 //!
-//! This crate owns acting. It must not depend on gRPC, shared memory or the learner:
-//! transports and the training loop sit above it and move its [`StepRecord`]s.
+//! This crate owns acting, on the simulator, perception, the networks, the experience types
+//! and the checks of `fa-ddqn-check` (its reward config). It must not depend on gRPC,
+//! shared memory or the learner: transports and the training loop sit above it and move its
+//! [`StepRecord`]s.
 
 mod acting;
 mod error;
@@ -19,7 +21,7 @@ pub mod siamese_data;
 pub use acting::{Acting, ActingRules, ActingSummary, ActorDriver, Stepped, run_actor_loop};
 pub use error::ActorError;
 pub use perceiver::{Perceived, Perceiver};
-pub use policy::{Choice, Exploration, Policy};
+pub use policy::{Choice, Exploration, GreedyTies, Policy};
 pub use priority::InitialPriority;
 pub use rollout::{
     AvoidRepeats, DEFAULT_GAMMA, NO_EFFECT_HEIGHT_M, RewardCause, RewardConfig, RewardInputs,

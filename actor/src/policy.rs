@@ -38,6 +38,26 @@ pub enum Exploration {
     PerObject,
 }
 
+/// How a greedy step picks among equally valued best actions.
+///
+/// An untrained Q-network's maps are flat: the zero-initialised output layer gives exactly
+/// 0 everywhere, and with no nonzero reward stored yet every TD error is 0, so they stay
+/// flat until the first success is learned from. Taking the first of the tied cells then
+/// repeats one degenerate action (the first valid cell at rotation 0) at every greedy
+/// step; a run whose random actions find no early success can spend its whole first
+/// phase so (measured: `experiments/NOTES.md`, round 10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GreedyTies {
+    /// The first tied cell in (rotation, row, column) order, as libtorch's argmax gives:
+    /// what earlier versions did.
+    #[default]
+    First,
+    /// A tied cell uniformly at random (the actor's RNG is drawn from only on a tie, so a
+    /// run without ties is unchanged).
+    Random,
+}
+
 /// How a policy picks actions.
 #[derive(Debug)]
 enum Chooser {
@@ -56,6 +76,7 @@ pub struct Policy {
     mask: ActionMask,
     footprint: Option<DescentFootprint>,
     exploration: Exploration,
+    ties: GreedyTies,
 }
 
 impl Policy {
@@ -73,6 +94,7 @@ impl Policy {
             mask,
             footprint,
             exploration: Exploration::default(),
+            ties: GreedyTies::default(),
         }
     }
 
@@ -88,12 +110,19 @@ impl Policy {
             mask: ActionMask::TargetObject,
             footprint,
             exploration: Exploration::default(),
+            ties: GreedyTies::default(),
         }
     }
 
     /// Draws exploring actions as `exploration` says.
     pub fn with_exploration(mut self, exploration: Exploration) -> Self {
         self.exploration = exploration;
+        self
+    }
+
+    /// Breaks ties between the best greedy actions as `ties` says.
+    pub fn with_ties(mut self, ties: GreedyTies) -> Self {
+        self.ties = ties;
         self
     }
 
@@ -213,7 +242,7 @@ impl Policy {
             });
         }
         let Some(net) = net else {
-            return Err(ActorError::config(
+            return Err(ActorError::unable(
                 "policy",
                 "a greedy choice needs a network",
             ));
@@ -225,17 +254,24 @@ impl Policy {
             Some(maps) => maps,
             None => {
                 computed = self.q_maps(perceived)?.ok_or_else(|| {
-                    ActorError::config("policy", "a greedy choice needs a network")
+                    ActorError::unable("policy", "a greedy choice needs a network")
                 })?;
                 &computed
             }
         };
-        let Some((rotation, best_cell, q)) = best_valid_cell(&valid, side, net, maps) else {
-            return Err(ActorError::config(
+        let Some((mut rotation, mut best_cell, q)) = best_valid_cell(&valid, side, net, maps)
+        else {
+            return Err(ActorError::unable(
                 "policy",
                 "no valid cell although pixels are valid",
             ));
         };
+        if self.ties == GreedyTies::Random {
+            let tied = valid_cells_valued(&valid, side, net, maps, q);
+            if tied.len() > 1 {
+                (rotation, best_cell) = tied[rng.random_range(0..tied.len())];
+            }
+        }
         let rotation_valid = &valid[rotation * pixels..(rotation + 1) * pixels];
         let pixel = pixel_in_cell(best_cell, grid, cell, side, rotation_valid);
         Ok(Choice {
@@ -302,6 +338,37 @@ fn best_valid_cell(
     let (rotation, cell) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0]?;
     let value = maps.double_value(&[rotation as i64, (cell / grid) as i64, (cell % grid) as i64]);
     Some((rotation, cell, value as f32))
+}
+
+/// The Q-map cells of `maps` (`[R, A, A]` of `net`) holding a valid pixel whose value is
+/// exactly `value`, as `(rotation, flat cell index)` in (rotation, row, column) order.
+fn valid_cells_valued(
+    valid: &[bool],
+    side: usize,
+    net: &QNetwork,
+    maps: &Tensor,
+    value: f32,
+) -> Vec<(usize, usize)> {
+    let (rotations, grid) = (net.rotations() as i64, net.qmap_side());
+    let grid_valid: Vec<u8> = masks_to_grid(valid, side, net.config().qmap_downsample)
+        .into_iter()
+        .map(u8::from)
+        .collect();
+    let grid_valid = Tensor::from_slice(&grid_valid)
+        .reshape([rotations, grid as i64, grid as i64])
+        .to_kind(Kind::Bool);
+    let tied = maps
+        .eq(f64::from(value))
+        .logical_and(&grid_valid)
+        .reshape([-1])
+        .nonzero()
+        .reshape([-1]);
+    let cells = grid * grid;
+    Vec::<i64>::try_from(&tied)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|i| (i as usize / cells, i as usize % cells))
+        .collect()
 }
 
 /// A pixel uniformly among `candidates` that have a valid rotation, then a rotation

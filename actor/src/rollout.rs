@@ -1,5 +1,6 @@
 //! Episodes: scene → perception → policy → Shovel-and-Grasp → reward (eq. 8) → transition.
 
+use fa_ddqn_check::{at_most, non_negative};
 use fa_ddqn_experience::{GridAction, Transition};
 use fa_ddqn_perception::FixtureUpdate;
 use fa_ddqn_sim::{Action, Env, EpisodeEnd, Role, SceneGenerator, SceneSpec, SimConfig};
@@ -121,38 +122,15 @@ pub struct RewardInputs<'a> {
 }
 
 impl RewardConfig {
-    /// Checks ranges, naming the field.
+    /// Checks ranges, naming the field by its key in a run config (`reward.target_lost`).
     pub fn validate(&self) -> Result<(), ActorError> {
-        for (field, v) in [
-            ("reward.grasp_success", self.grasp_success),
-            ("reward.likelihood_change", self.likelihood_change),
-            ("reward.likelihood_threshold", self.likelihood_threshold),
-        ] {
-            if !v.is_finite() || v < 0.0 {
-                return Err(ActorError::config(
-                    field,
-                    format!("must be a finite number ≥ 0, got {v}"),
-                ));
-            }
-        }
-        if !self.target_lost.is_finite() || self.target_lost > 0.0 {
-            return Err(ActorError::config(
-                "reward.target_lost",
-                format!(
-                    "must be a finite number ≤ 0 (losing the target is never rewarded), got {}",
-                    self.target_lost
-                ),
-            ));
-        }
-        if !self.no_effect.is_finite() || self.no_effect > 0.0 {
-            return Err(ActorError::config(
-                "reward.no_effect",
-                format!(
-                    "must be a finite number ≤ 0 (moving nothing is never rewarded), got {}",
-                    self.no_effect
-                ),
-            ));
-        }
+        non_negative("reward.grasp_success", self.grasp_success)?;
+        non_negative("reward.likelihood_change", self.likelihood_change)?;
+        non_negative("reward.likelihood_threshold", self.likelihood_threshold)?;
+        at_most("reward.target_lost", self.target_lost, 0.0)
+            .map_err(|e| e.because("losing the target is never rewarded"))?;
+        at_most("reward.no_effect", self.no_effect, 0.0)
+            .map_err(|e| e.because("moving nothing is never rewarded"))?;
         Ok(())
     }
 
@@ -512,7 +490,7 @@ impl Rollout {
             self.start_episode(scenes, seed)?;
         }
         let Some((mut env, before)) = self.current.take() else {
-            return Err(ActorError::config("rollout", "no episode is running"));
+            return Err(ActorError::unable("rollout", "no episode is running"));
         };
         let maps = match (self.estimate_values, self.current_maps.take()) {
             (false, _) => None,
@@ -717,7 +695,11 @@ mod tests {
             ..RewardConfig::default()
         };
         let err = bad.validate().unwrap_err().to_string();
-        assert!(err.contains("reward.target_lost"), "{err}");
+        assert_eq!(
+            err,
+            "invalid actor config: `reward.target_lost`: must be at most 0, got 0.5 (losing the \
+             target is never rewarded)"
+        );
     }
 
     #[test]
@@ -780,6 +762,20 @@ mod tests {
             ..RewardConfig::default()
         };
         let err = bad.validate().unwrap_err().to_string();
-        assert!(err.contains("reward.no_effect"), "{err}");
+        assert!(
+            err.ends_with(
+                "`reward.no_effect`: must be at most 0, got 0.5 (moving nothing is never rewarded)"
+            ),
+            "{err}"
+        );
+        let bad = RewardConfig {
+            grasp_success: f32::NAN,
+            ..RewardConfig::default()
+        };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(
+            err.ends_with("`reward.grasp_success`: must be a non-negative number, got NaN"),
+            "{err}"
+        );
     }
 }

@@ -68,7 +68,7 @@ pub fn generate(
     while counts.iter().any(|&c| c < per_class) {
         attempts += 1;
         if attempts > 100 * per_class.max(1) {
-            return Err(ActorError::config(
+            return Err(ActorError::unable(
                 "siamese dataset",
                 format!("could not draw {per_class} objects of every class from {generators:?}"),
             ));
@@ -106,7 +106,7 @@ pub fn target_reference(
         .find(|(role, _)| *role == Role::Target)
         .map(|(_, crop)| crop)
         .ok_or_else(|| {
-            ActorError::config(
+            ActorError::unable(
                 "siamese reference",
                 format!("`{generator}` scenes show no target"),
             )

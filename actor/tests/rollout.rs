@@ -262,3 +262,52 @@ fn step_values_reuse_the_next_states_maps_and_follow_new_weights() {
     let record = rollout.step(&policy, 0.0, &scenes).unwrap();
     assert!((record.choice.q.unwrap() - want).abs() < 1e-5);
 }
+
+#[test]
+fn a_fresh_networks_flat_maps_give_one_action_first_and_many_at_random() {
+    let sim = SimConfig::default();
+    let perception = PerceptionConfig::default();
+    let siamese = SiameseNet::new(
+        &SiameseConfig::default(),
+        crop_side(&perception),
+        Device::Cpu,
+    )
+    .unwrap();
+    let reference = target_reference(&sim, &perception, SceneGenerator::Phase1, 0).unwrap();
+    let similarity = TargetSimilarity::new(siamese, &reference).unwrap();
+    let mut perceiver = Perceiver::new(&perception, &sim, similarity).unwrap();
+    let env = Env::generate(&sim, SceneGenerator::Phase1, 3).unwrap();
+    let perceived = perceiver.reset(&env.observe()).unwrap();
+    let first = network_policy(&sim, 1);
+    let maps = first.q_maps(&perceived).unwrap().unwrap();
+    assert_eq!(
+        maps.abs().max().double_value(&[]),
+        0.0,
+        "the zero-initialised output layer gives flat maps"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let greedy = |policy: &Policy, rng: &mut ChaCha8Rng| {
+        policy
+            .choose_with_maps(&perceived, Some(&maps), 0.0, rng, &[])
+            .unwrap()
+    };
+    let taken: std::collections::HashSet<_> =
+        (0..20).map(|_| greedy(&first, &mut rng).action).collect();
+    assert_eq!(taken.len(), 1, "first tie: one degenerate action");
+
+    let random = network_policy(&sim, 1).with_ties(fa_ddqn_actor::GreedyTies::Random);
+    let choices: Vec<_> = (0..20).map(|_| greedy(&random, &mut rng)).collect();
+    let distinct: std::collections::HashSet<_> = choices.iter().map(|c| c.action).collect();
+    assert!(
+        distinct.len() >= 15,
+        "random ties: {} distinct",
+        distinct.len()
+    );
+    for c in &choices {
+        assert!(!c.explored, "still a greedy choice");
+        assert_eq!(c.q, Some(0.0));
+    }
+    let rotations: std::collections::HashSet<_> =
+        choices.iter().map(|c| c.action.rotation).collect();
+    assert!(rotations.len() > 1, "ties span rotations: {rotations:?}");
+}

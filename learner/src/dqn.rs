@@ -14,7 +14,6 @@
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Reduction, Tensor};
 
-use crate::error::LearnerError;
 #[cfg(test)]
 use fa_ddqn_models::argmax_valid;
 
@@ -94,23 +93,6 @@ pub fn masked_loss(
     let predicted = flat_q.gather(1, &index, false).squeeze_dim(1);
     let td = (targets - predicted).detach();
     (loss, td)
-}
-
-/// Checks a learning hyperparameter range.
-pub(crate) fn check_range(
-    field: &str,
-    value: f64,
-    low: f64,
-    high: f64,
-) -> Result<(), LearnerError> {
-    if value.is_finite() && value >= low && value <= high {
-        Ok(())
-    } else {
-        Err(LearnerError::config(
-            field,
-            format!("must be in [{low}, {high}], got {value}"),
-        ))
-    }
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use fa_ddqn_check::{at_least, in_range, require};
 use fa_ddqn_experience::SampledItem;
 use fa_ddqn_models::argmax_valid;
 use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
@@ -14,7 +15,7 @@ use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-use crate::dqn::{TargetRule, TargetUpdate, check_range, gather_cells, masked_loss};
+use crate::dqn::{TargetRule, TargetUpdate, gather_cells, masked_loss};
 use crate::error::LearnerError;
 use crate::optimiser::{Optimiser, OptimiserConfig};
 
@@ -60,35 +61,24 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// Checks every range, naming the field.
+    /// Checks every range, naming the field by its key in a run config (`learner.gamma`).
     pub fn validate(&self) -> Result<(), LearnerError> {
-        check_range("learner.gamma", self.gamma, 0.0, 1.0)?;
-        check_range(
+        in_range("learner.gamma", self.gamma, 0.0, 1.0)?;
+        in_range(
             "learner.background_weight",
             self.background_weight,
             0.0,
             1.0,
         )?;
-        check_range("learner.huber_delta", self.huber_delta, 1e-6, 1e6)?;
-        check_range("learner.priority_epsilon", self.priority_epsilon, 0.0, 1.0)?;
-        check_range("learner.max_grad_norm", self.max_grad_norm, 0.0, 1e9)?;
-        if self.batch_size == 0 {
-            return Err(LearnerError::config(
-                "learner.batch_size",
-                "must be at least 1",
-            ));
-        }
+        in_range("learner.huber_delta", self.huber_delta, 1e-6, 1e6)?;
+        in_range("learner.priority_epsilon", self.priority_epsilon, 0.0, 1.0)?;
+        in_range("learner.max_grad_norm", self.max_grad_norm, 0.0, 1e9)?;
+        at_least("learner.batch_size", self.batch_size, 1)?;
         match self.target_update {
-            TargetUpdate::Period { updates: 0 } => {
-                return Err(LearnerError::config(
-                    "learner.target_update.updates",
-                    "must be at least 1",
-                ));
+            TargetUpdate::Period { updates } => {
+                at_least("learner.target_update.updates", updates, 1)?;
             }
-            TargetUpdate::Polyak { tau } => {
-                check_range("learner.target_update.tau", tau, 1e-9, 1.0)?
-            }
-            TargetUpdate::Period { .. } => {}
+            TargetUpdate::Polyak { tau } => in_range("learner.target_update.tau", tau, 1e-9, 1.0)?,
         }
         self.optimiser.validate()
     }
@@ -169,12 +159,12 @@ impl Learner {
 
     /// One Double-DQN step on `batch`; returns the loss and the new priorities.
     pub fn learn(&mut self, batch: &[SampledItem]) -> Result<LearnStep, LearnerError> {
-        if batch.is_empty() {
-            return Err(LearnerError::config(
-                "learner.batch_size",
-                "got an empty batch",
-            ));
-        }
+        require(
+            !batch.is_empty(),
+            "batch",
+            "must hold at least one sampled item, got none",
+        )
+        .map_err(LearnerError::Argument)?;
         let device = self.online.device();
         let geometry = self.online.geometry().clone();
         let cell = self.online.config().qmap_downsample;
@@ -258,10 +248,7 @@ impl Learner {
         let td = Vec::<f32>::try_from(td.to_device(Device::Cpu))?;
         let loss_value = loss.double_value(&[]);
         if !loss_value.is_finite() {
-            return Err(LearnerError::config(
-                "learner.optimiser.learning_rate",
-                format!("the loss became {loss_value}; lower the learning rate"),
-            ));
+            return Err(LearnerError::Diverged { loss: loss_value });
         }
         let n = batch.len() as f64;
         let mean_target = target_values.iter().map(|&y| f64::from(y)).sum::<f64>() / n;

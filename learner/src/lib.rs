@@ -2,10 +2,11 @@
 //! importance-weighted per-pixel Huber loss, new priorities, the target network, and
 //! optimisers whose state checkpoints restore exactly.
 //!
-//! This crate owns learning. It uses the networks of `fa-ddqn-models` and the experience
-//! vocabulary of `fa-ddqn-experience` (sampled items); it must not depend on the simulator,
-//! on perception, on the replay server or on a transport (no gRPC, async runtime or shared
-//! memory at the Cargo level): the training loop hands it batches however they were sampled.
+//! This crate owns learning. It uses the networks of `fa-ddqn-models`, the experience
+//! vocabulary of `fa-ddqn-experience` (sampled items) and the checks of `fa-ddqn-check` (its
+//! config); it must not depend on the simulator, on perception, on the replay server or on a
+//! transport (no gRPC, async runtime or shared memory at the Cargo level): the training loop
+//! hands it batches however they were sampled.
 
 mod dqn;
 mod error;

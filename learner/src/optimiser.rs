@@ -5,6 +5,7 @@
 
 use std::collections::BTreeMap;
 
+use fa_ddqn_check::{less_than, non_negative, positive};
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
 
@@ -43,7 +44,7 @@ impl Default for OptimiserConfig {
 }
 
 impl OptimiserConfig {
-    /// Checks ranges, naming the field.
+    /// Checks ranges, naming the field by its key in a run config.
     pub fn validate(&self) -> Result<(), LearnerError> {
         let (lr, wd) = match *self {
             Self::Sgd {
@@ -51,12 +52,8 @@ impl OptimiserConfig {
                 momentum,
                 weight_decay,
             } => {
-                if !(0.0..1.0).contains(&momentum) {
-                    return Err(LearnerError::config(
-                        "learner.optimiser.momentum",
-                        format!("must be in [0, 1), got {momentum}"),
-                    ));
-                }
+                non_negative("learner.optimiser.momentum", momentum)?;
+                less_than("learner.optimiser.momentum", momentum, 1.0)?;
                 (learning_rate, weight_decay)
             }
             Self::Adam {
@@ -64,18 +61,8 @@ impl OptimiserConfig {
                 weight_decay,
             } => (learning_rate, weight_decay),
         };
-        if !(lr > 0.0 && lr.is_finite()) {
-            return Err(LearnerError::config(
-                "learner.optimiser.learning_rate",
-                format!("must be positive, got {lr}"),
-            ));
-        }
-        if !(wd >= 0.0 && wd.is_finite()) {
-            return Err(LearnerError::config(
-                "learner.optimiser.weight_decay",
-                format!("must be ≥ 0, got {wd}"),
-            ));
-        }
+        positive("learner.optimiser.learning_rate", lr)?;
+        non_negative("learner.optimiser.weight_decay", wd)?;
         Ok(())
     }
 }
@@ -324,6 +311,30 @@ mod tests {
         .validate()
         .unwrap_err()
         .to_string();
-        assert!(err.contains("learner.optimiser.learning_rate"), "{err}");
+        assert_eq!(
+            err,
+            "invalid learner config: `learner.optimiser.learning_rate`: must be a positive \
+             number, got -1"
+        );
+        let err = OptimiserConfig::Sgd {
+            learning_rate: 1e-4,
+            momentum: 1.0,
+            weight_decay: 0.0,
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.ends_with("`learner.optimiser.momentum`: must be less than 1, got 1"),
+            "{err}"
+        );
+        let err = OptimiserConfig::Adam {
+            learning_rate: 1e-4,
+            weight_decay: f64::NAN,
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("learner.optimiser.weight_decay"), "{err}");
     }
 }

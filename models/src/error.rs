@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use fa_ddqn_check::InvalidField;
+
 /// Everything that can go wrong building, running, saving or loading a network.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
@@ -15,14 +17,15 @@ pub enum ModelError {
         /// The shape wanted, in words.
         expected: String,
     },
-    /// A configuration value is out of range.
-    #[error("{field} {message}")]
-    Config {
-        /// Dotted path of the field.
-        field: String,
-        /// What is wrong with it.
-        message: String,
-    },
+    /// A configuration value out of range, naming its key (`model.qmap_downsample`).
+    /// Its message includes the field's own, so it has no `source()`: an error chain
+    /// (anyhow's `Caused by:`) prints the field once.
+    #[error("invalid network config: {0}")]
+    Config(InvalidField),
+    /// An argument a network cannot work with (a rotation index it does not have, a
+    /// training set too small), naming the argument.
+    #[error("invalid argument: {0}")]
+    Argument(InvalidField),
     /// A weights file cannot be read or does not fit this network.
     #[error("weights file {path}: {message}")]
     Weights {
@@ -45,19 +48,18 @@ pub enum ModelError {
 }
 
 impl ModelError {
-    /// A configuration error for `field`.
-    pub fn config(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Self::Config {
-            field: field.into(),
-            message: message.into(),
-        }
-    }
-
     /// A weights-file error for `path`.
     pub fn weights(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         Self::Weights {
             path: path.into(),
             message: message.into(),
         }
+    }
+}
+
+/// `?` on a failed check (`fa_ddqn_check`) gives the config error.
+impl From<InvalidField> for ModelError {
+    fn from(invalid: InvalidField) -> Self {
+        Self::Config(invalid)
     }
 }

@@ -5,8 +5,8 @@
 //! [`valid_actions`]) and checked safetensors files ([`weights`]).
 //!
 //! This crate owns tensors and libtorch. It must not depend on the simulator's physics, on
-//! gRPC services or on an async runtime; it reads the experience types of
-//! `fa-ddqn-experience` only.
+//! gRPC services or on an async runtime; of the workspace it reads the experience types of
+//! `fa-ddqn-experience` and checks its configs with `fa-ddqn-check`, nothing else.
 
 mod error;
 mod input;

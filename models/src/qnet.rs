@@ -9,6 +9,7 @@
 
 use std::path::Path;
 
+use fa_ddqn_check::{InvalidField, require};
 use serde::{Deserialize, Serialize};
 use tch::nn;
 use tch::{Device, Kind, Tensor};
@@ -95,28 +96,25 @@ impl QNetwork {
         device: Device,
     ) -> Result<Self, ModelError> {
         let f = config.qmap_downsample;
-        if f == 0 || !geometry.heightmap.is_multiple_of(f) {
-            return Err(ModelError::config(
-                "model.qmap_downsample",
-                format!(
-                    "must be a positive divisor of the heightmap side {}, got {f}",
-                    geometry.heightmap
-                ),
-            ));
-        }
+        require(
+            f > 0 && geometry.heightmap.is_multiple_of(f),
+            "model.qmap_downsample",
+            format!(
+                "must be a positive divisor of the heightmap side {}, got {f}",
+                geometry.heightmap
+            ),
+        )?;
         let k = config.input_downsample;
-        if k == 0 || !f.is_multiple_of(k) {
-            return Err(ModelError::config(
-                "model.input_downsample",
-                format!("must be a positive divisor of model.qmap_downsample ({f}), got {k}"),
-            ));
-        }
-        if geometry.angles_deg.is_empty() {
-            return Err(ModelError::config(
-                "sim.rotations",
-                "must hold at least one angle",
-            ));
-        }
+        require(
+            k > 0 && f.is_multiple_of(k),
+            "model.input_downsample",
+            format!("must be a positive divisor of model.qmap_downsample ({f}), got {k}"),
+        )?;
+        require(
+            !geometry.angles_deg.is_empty(),
+            "sim.rotations",
+            "must hold at least one angle, got none",
+        )?;
         let padded = padded_side(geometry.heightmap / k, f / k);
         let vs = nn::VarStore::new(device);
         let root = vs.root();
@@ -223,14 +221,18 @@ impl QNetwork {
                 expected: format!("one rotation index per state ({n})"),
             });
         }
-        if let Some(&bad) = rotations.iter().find(|&&r| r >= self.rotations()) {
-            return Err(ModelError::config(
-                "action.rotation",
+        if let Some((i, &bad)) = rotations
+            .iter()
+            .enumerate()
+            .find(|&(_, &r)| r >= self.rotations())
+        {
+            return Err(ModelError::Argument(InvalidField::new(
+                format!("rotations[{i}]"),
                 format!(
                     "index {bad} is out of range for {} rotations",
                     self.rotations()
                 ),
-            ));
+            )));
         }
         let angles: Vec<f32> = rotations
             .iter()
@@ -459,7 +461,9 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("index 3 is out of range for 3 rotations"),
+            err.contains(
+                "invalid argument: `rotations[0]`: index 3 is out of range for 3 rotations"
+            ),
             "{err}"
         );
         let bad = QNetConfig {
@@ -469,7 +473,13 @@ mod tests {
         let err = QNetwork::new(&bad, &geometry(), Device::Cpu)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("model.qmap_downsample"), "{err}");
+        assert!(
+            err.contains(
+                "invalid network config: `model.qmap_downsample`: must be a positive divisor of \
+                 the heightmap side 64, got 5"
+            ),
+            "{err}"
+        );
         let bad = QNetConfig {
             input_downsample: 3,
             ..QNetConfig::default()
@@ -477,7 +487,10 @@ mod tests {
         let err = QNetwork::new(&bad, &geometry(), Device::Cpu)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("model.input_downsample"), "{err}");
+        assert!(
+            err.contains("`model.input_downsample`: must be a positive divisor of model.qmap_downsample (4), got 3"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -8,6 +8,7 @@
 
 use std::path::Path;
 
+use fa_ddqn_check::{at_least, at_most, in_range, positive, require};
 use rand::Rng;
 use rand::seq::IndexedRandom;
 use serde::{Deserialize, Serialize};
@@ -65,41 +66,20 @@ impl Default for SiameseConfig {
 }
 
 impl SiameseConfig {
-    /// Checks ranges, naming the field.
+    /// Checks ranges, naming the field by its key in a run config (`siamese.net.margin`).
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.embedding_dim < 2 {
-            return Err(ModelError::config(
-                "siamese.net.embedding_dim",
-                "must be at least 2",
-            ));
-        }
-        if !(self.margin > 0.0 && self.margin <= 2.0) {
-            return Err(ModelError::config(
-                "siamese.net.margin",
-                format!(
-                    "must be in (0, 2] (cosine distances lie in [0, 2]), got {}",
-                    self.margin
-                ),
-            ));
-        }
-        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            return Err(ModelError::config(
-                "siamese.net.learning_rate",
-                "must be positive",
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.recolour_probability) {
-            return Err(ModelError::config(
-                "siamese.net.recolour_probability",
-                format!("must be in [0, 1], got {}", self.recolour_probability),
-            ));
-        }
-        if self.batch == 0 {
-            return Err(ModelError::config(
-                "siamese.net.batch",
-                "must be at least 1",
-            ));
-        }
+        at_least("siamese.net.embedding_dim", self.embedding_dim, 2)?;
+        positive("siamese.net.margin", self.margin)?;
+        at_most("siamese.net.margin", self.margin, 2.0)
+            .map_err(|e| e.because("cosine distances lie in [0, 2]"))?;
+        positive("siamese.net.learning_rate", self.learning_rate)?;
+        in_range(
+            "siamese.net.recolour_probability",
+            self.recolour_probability,
+            0.0,
+            1.0,
+        )?;
+        at_least("siamese.net.batch", self.batch, 1)?;
         Ok(())
     }
 }
@@ -213,12 +193,16 @@ impl SiameseNet {
         rng: &mut impl Rng,
     ) -> Result<f64, ModelError> {
         let by_class = group_by_class(labels);
-        if by_class.len() < 2 || by_class.iter().any(|members| members.len() < 2) {
-            return Err(ModelError::config(
-                "siamese dataset",
-                "needs at least two classes with two crops each",
-            ));
-        }
+        require(
+            by_class.len() >= 2 && by_class.iter().all(|members| members.len() >= 2),
+            "labels",
+            format!(
+                "needs at least two classes with two crops each, got {} classes of {:?} crops",
+                by_class.len(),
+                by_class.iter().map(Vec::len).collect::<Vec<_>>()
+            ),
+        )
+        .map_err(ModelError::Argument)?;
         let mut optimiser = nn::Adam::default().build(&self.vs, self.config.learning_rate)?;
         let mut last = f64::NAN;
         for _ in 0..self.config.steps {
@@ -495,6 +479,44 @@ mod tests {
             .similarities(&[blob(16, 0.8, 0), blob(16, 0.8, 2)])
             .unwrap();
         assert!(s[0] > 0.8 && s[1] < 0.2, "{s:?}");
+    }
+
+    #[test]
+    fn out_of_range_settings_name_the_key_and_the_value() {
+        SiameseConfig::default().validate().unwrap();
+        let bad = SiameseConfig {
+            margin: 2.5,
+            ..SiameseConfig::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "invalid network config: `siamese.net.margin`: must be at most 2, got 2.5 (cosine \
+             distances lie in [0, 2])"
+        );
+        for bad in [
+            SiameseConfig {
+                margin: 0.0,
+                ..SiameseConfig::default()
+            },
+            SiameseConfig {
+                learning_rate: f64::NAN,
+                ..SiameseConfig::default()
+            },
+            SiameseConfig {
+                embedding_dim: 1,
+                ..SiameseConfig::default()
+            },
+            SiameseConfig {
+                recolour_probability: 1.5,
+                ..SiameseConfig::default()
+            },
+            SiameseConfig {
+                batch: 0,
+                ..SiameseConfig::default()
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
     }
 
     #[test]

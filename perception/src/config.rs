@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use fa_ddqn_check::{at_least, positive, require};
+
 use crate::error::PerceptionError;
 
 /// Which segmenter Ψ_M produces the object masks.
@@ -86,58 +88,35 @@ impl Default for PerceptionConfig {
 }
 
 impl PerceptionConfig {
-    /// Checks every field; returns the first problem found, naming the field.
+    /// Checks every field; returns the first problem found, naming the field by its key in
+    /// a run config (`perception.motion_threshold_m`).
     pub fn validate(&self) -> Result<(), PerceptionError> {
-        positive("min_object_height_m", self.min_object_height_m)?;
-        at_least_one("min_object_area_px", self.min_object_area_px)?;
-        positive("split_height_step_m", self.split_height_step_m)?;
-        positive("split_color_distance", self.split_color_distance)?;
-        positive("motion_threshold_m", self.motion_threshold_m)?;
-        positive("match_gate_m", self.match_gate_m)?;
-        if self.match_gate_m <= self.motion_threshold_m {
-            return Err(PerceptionError::Config {
-                field: "match_gate_m",
-                message: format!(
-                    "must exceed perception.motion_threshold_m ({}), got {}: otherwise no \
-                     matched object could ever count as moved",
-                    self.motion_threshold_m, self.match_gate_m
-                ),
-            });
-        }
-        at_least_one("crop_px", self.crop_px)?;
-        at_least_one("crop_stride", self.crop_stride)?;
-        if !self.crop_px.is_multiple_of(self.crop_stride) {
-            return Err(PerceptionError::Config {
-                field: "crop_stride",
-                message: format!(
-                    "must divide perception.crop_px ({}), got {}",
-                    self.crop_px, self.crop_stride
-                ),
-            });
-        }
+        positive("perception.min_object_height_m", self.min_object_height_m)?;
+        at_least("perception.min_object_area_px", self.min_object_area_px, 1)?;
+        positive("perception.split_height_step_m", self.split_height_step_m)?;
+        positive("perception.split_color_distance", self.split_color_distance)?;
+        positive("perception.motion_threshold_m", self.motion_threshold_m)?;
+        positive("perception.match_gate_m", self.match_gate_m)?;
+        require(
+            self.match_gate_m > self.motion_threshold_m,
+            "perception.match_gate_m",
+            format!(
+                "must exceed perception.motion_threshold_m ({}), got {}: otherwise no \
+                 matched object could ever count as moved",
+                self.motion_threshold_m, self.match_gate_m
+            ),
+        )?;
+        at_least("perception.crop_px", self.crop_px, 1)?;
+        at_least("perception.crop_stride", self.crop_stride, 1)?;
+        require(
+            self.crop_px.is_multiple_of(self.crop_stride),
+            "perception.crop_stride",
+            format!(
+                "must divide perception.crop_px ({}), got {}",
+                self.crop_px, self.crop_stride
+            ),
+        )?;
         Ok(())
-    }
-}
-
-fn positive(field: &'static str, value: f32) -> Result<(), PerceptionError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(PerceptionError::Config {
-            field,
-            message: format!("must be positive, got {value}"),
-        })
-    }
-}
-
-fn at_least_one(field: &'static str, value: usize) -> Result<(), PerceptionError> {
-    if value >= 1 {
-        Ok(())
-    } else {
-        Err(PerceptionError::Config {
-            field,
-            message: format!("must be at least 1, got {value}"),
-        })
     }
 }
 
@@ -160,7 +139,8 @@ mod tests {
         let message = config.validate().unwrap_err().to_string();
         assert_eq!(
             message,
-            "perception.motion_threshold_m must be positive, got -1"
+            "invalid perception config: `perception.motion_threshold_m`: must be a positive \
+             number, got -1"
         );
 
         let config = PerceptionConfig {
@@ -169,7 +149,10 @@ mod tests {
         };
         let message = config.validate().unwrap_err().to_string();
         assert!(
-            message.starts_with("perception.crop_stride must divide"),
+            message.starts_with(
+                "invalid perception config: `perception.crop_stride`: must divide \
+                 perception.crop_px (96), got 5"
+            ),
             "{message}"
         );
 
@@ -178,12 +161,27 @@ mod tests {
             ..PerceptionConfig::default()
         };
         let message = config.validate().unwrap_err().to_string();
-        assert!(message.starts_with("perception.match_gate_m"), "{message}");
+        assert!(
+            message.starts_with(
+                "invalid perception config: `perception.match_gate_m`: must exceed \
+                 perception.motion_threshold_m (0.01), got 0.005"
+            ),
+            "{message}"
+        );
 
         let config = PerceptionConfig {
             min_object_area_px: 0,
             ..PerceptionConfig::default()
         };
-        assert!(config.validate().is_err());
+        let message = config.validate().unwrap_err().to_string();
+        assert!(
+            message.ends_with("`perception.min_object_area_px`: must be at least 1, got 0"),
+            "{message}"
+        );
+        let config = PerceptionConfig {
+            match_gate_m: f32::INFINITY,
+            ..PerceptionConfig::default()
+        };
+        assert!(config.validate().is_err(), "an infinite gate is refused");
     }
 }

@@ -1,19 +1,17 @@
 //! The error type of the perception crate.
 
+use fa_ddqn_check::InvalidField;
 use fa_ddqn_sim::SimError;
 use thiserror::Error;
 
 /// Anything perception refuses to work with, named precisely enough to fix.
 #[derive(Debug, Error)]
 pub enum PerceptionError {
-    /// A configuration value out of range.
-    #[error("perception.{field} {message}")]
-    Config {
-        /// The offending key inside `[perception]`, e.g. `motion_threshold_m`.
-        field: &'static str,
-        /// What is wrong with it, with the value found.
-        message: String,
-    },
+    /// A configuration value out of range, naming its key (`perception.motion_threshold_m`).
+    /// Its message includes the field's own, so it has no `source()`: an error chain
+    /// (anyhow's `Caused by:`) prints the field once.
+    #[error("invalid perception config: {0}")]
+    Config(InvalidField),
     /// The observation's side does not match the workspace the pipeline was built for.
     #[error(
         "image is {got}×{got} but the perception config expects {expected}×{expected} \
@@ -75,4 +73,11 @@ pub enum PerceptionError {
     /// The simulator failed (scene generation in [`segmentation_report`](crate::segmentation_report)).
     #[error(transparent)]
     Sim(#[from] SimError),
+}
+
+/// `?` on a failed check (`fa_ddqn_check`) gives the config error.
+impl From<InvalidField> for PerceptionError {
+    fn from(invalid: InvalidField) -> Self {
+        Self::Config(invalid)
+    }
 }

@@ -13,7 +13,8 @@
 //! - a **segmentation quality report** against the simulator's ground truth
 //!   ([`segmentation_report`]).
 //!
-//! It must not depend on torch, gRPC or an async runtime, and it must not read the
+//! It uses the simulator's types and `fa-ddqn-check` (the checks of its config). It must
+//! not depend on torch, gRPC or an async runtime, and it must not read the
 //! simulator's ground truth (instance ids, roles, poses) — except in the explicit
 //! [`OracleSegmenter`] (`segmenter = "oracle"`, for ablations and tests) and in
 //! [`segmentation_report`], whose purpose is to compare with it. It sees the simulator only

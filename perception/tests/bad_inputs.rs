@@ -129,6 +129,7 @@ fn config_errors_name_the_key_and_unknown_keys_are_refused() {
     let bad: PerceptionConfig = toml::from_str("motion_threshold_m = -1\n").unwrap();
     assert_eq!(
         bad.validate().unwrap_err().to_string(),
-        "perception.motion_threshold_m must be positive, got -1"
+        "invalid perception config: `perception.motion_threshold_m`: must be a positive number, \
+         got -1"
     );
 }

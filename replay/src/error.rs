@@ -1,30 +1,50 @@
 //! Error types of the replay crate, and their gRPC status codes.
 
+use std::fmt;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use fa_ddqn_experience::InvalidField;
+use fa_ddqn_check::InvalidField;
 use thiserror::Error;
 
-/// A table setting out of range.
+/// A replay setting out of range: the table it belongs to, if any, and the field with what
+/// is wrong with it.
 #[derive(Debug, Clone, PartialEq, Error)]
-#[error("invalid replay config for table `{table}`: `{field}` {message}")]
 pub struct ConfigError {
-    /// The table.
-    pub table: String,
-    /// The offending field, e.g. `rate_limiter.error_buffer`.
-    pub field: &'static str,
-    /// What is wrong.
-    pub message: String,
+    /// The table, for one table's settings (`None`: a setting of the server).
+    pub table: Option<String>,
+    /// The field (inside the table's entry, e.g. `rate_limiter.error_buffer`; or a key of
+    /// `[replay]`, e.g. `replay.keep_checkpoints`) and what is wrong with it.
+    pub invalid: InvalidField,
 }
 
 impl ConfigError {
-    pub(crate) fn new(table: &str, field: &'static str, message: impl Into<String>) -> Self {
+    /// A problem with a setting of table `table`.
+    pub(crate) fn in_table(table: &str, invalid: InvalidField) -> Self {
         Self {
-            table: table.to_owned(),
-            field,
-            message: message.into(),
+            table: Some(table.to_owned()),
+            invalid,
         }
+    }
+}
+
+/// A problem with a setting of the server itself.
+impl From<InvalidField> for ConfigError {
+    fn from(invalid: InvalidField) -> Self {
+        Self {
+            table: None,
+            invalid,
+        }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("invalid replay config")?;
+        if let Some(table) = &self.table {
+            write!(f, " for table `{table}`")?;
+        }
+        write!(f, ": {}", self.invalid)
     }
 }
 

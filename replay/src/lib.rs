@@ -3,9 +3,10 @@
 //! atomic checkpoints, and the gRPC service that actors, the learner and people use.
 //!
 //! This crate stores the experience types of `fa-ddqn-experience` and converts them from and
-//! to the wire contract (`fa-ddqn-proto`) at its edge; it knows nothing of torch or the
-//! simulator and must not depend on them. The learner uses [`Table`] in
-//! process for the embedded single-machine mode and through gRPC in distributed mode.
+//! to the wire contract (`fa-ddqn-proto`) at its edge, refusing bad settings and requests
+//! with `fa-ddqn-check`'s `InvalidField`; it knows nothing of torch or the simulator and must
+//! not depend on them. The learner uses [`Table`] in process for the embedded single-machine
+//! mode and through gRPC in distributed mode.
 //!
 //! # Layout
 //! - [`SumTree`]: the sum/min tree behind proportional sampling.

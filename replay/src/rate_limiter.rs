@@ -9,6 +9,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use fa_ddqn_check::{InvalidField, at_least, positive};
+
 use crate::error::ConfigError;
 
 /// Rate-limiter settings (the `[replay.tables.rate_limiter]` table of a config).
@@ -36,27 +38,19 @@ impl Default for RateLimiterConfig {
 }
 
 impl RateLimiterConfig {
-    /// Checks the values, naming the offending field.
+    /// Checks the values, naming `table` and the offending field.
     pub fn validate(&self, table: &str) -> Result<(), ConfigError> {
+        self.check()
+            .map_err(|invalid| ConfigError::in_table(table, invalid))
+    }
+
+    /// The checks of [`validate`](Self::validate), fields named inside the table's entry.
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         if let Some(spi) = self.samples_per_insert {
-            if !(spi.is_finite() && spi > 0.0) {
-                return Err(ConfigError::new(
-                    table,
-                    "rate_limiter.samples_per_insert",
-                    format!("must be a positive number, got {spi}"),
-                ));
-            }
-            if !(self.error_buffer.is_finite() && self.error_buffer >= spi.max(1.0)) {
-                return Err(ConfigError::new(
-                    table,
-                    "rate_limiter.error_buffer",
-                    format!(
-                        "must be at least max(1, samples_per_insert) = {} so that the limiter can make progress, got {}",
-                        spi.max(1.0),
-                        self.error_buffer
-                    ),
-                ));
-            }
+            positive("rate_limiter.samples_per_insert", spi)?;
+            at_least("rate_limiter.error_buffer", self.error_buffer, spi.max(1.0)).map_err(
+                |e| e.because("max(1, samples_per_insert), so that the limiter can make progress"),
+            )?;
         }
         Ok(())
     }
@@ -191,9 +185,17 @@ mod tests {
             error_buffer: 1.0,
         };
         let err = config.validate("transitions").unwrap_err();
-        assert!(
-            err.to_string().contains("rate_limiter.error_buffer"),
-            "{err}"
+        assert_eq!(
+            err.to_string(),
+            "invalid replay config for table `transitions`: `rate_limiter.error_buffer`: must be \
+             at least 4, got 1 (max(1, samples_per_insert), so that the limiter can make progress)"
         );
+        assert_eq!(err.table.as_deref(), Some("transitions"));
+        let config = RateLimiterConfig {
+            samples_per_insert: Some(f64::NAN),
+            ..config
+        };
+        let err = config.validate("t").unwrap_err();
+        assert_eq!(err.invalid.field, "rate_limiter.samples_per_insert");
     }
 }

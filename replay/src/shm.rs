@@ -17,7 +17,8 @@ use fa_ddqn_proto::replay::v1 as pb;
 use iceoryx2::prelude::*;
 use tracing::{debug, info, warn};
 
-use fa_ddqn_experience::{InvalidField, Transition};
+use fa_ddqn_check::InvalidField;
+use fa_ddqn_experience::Transition;
 
 use crate::table::Table;
 use crate::transition::TransitionWire;

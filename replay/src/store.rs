@@ -3,6 +3,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
+use fa_ddqn_check::{InvalidField, at_least, require};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ConfigError, ReplayError};
@@ -63,24 +64,19 @@ impl Default for RequestLimits {
 }
 
 impl RequestLimits {
-    fn validate(&self) -> Result<(), ConfigError> {
-        let positive = [
-            ("limits.max_sample_batch", u64::from(self.max_sample_batch)),
-            (
-                "limits.max_priority_updates",
-                self.max_priority_updates as u64,
-            ),
-            ("limits.max_list_items", u64::from(self.max_list_items)),
-            (
-                "limits.max_histogram_bins",
-                u64::from(self.max_histogram_bins),
-            ),
-        ];
-        for (field, value) in positive {
-            if value == 0 {
-                return Err(ConfigError::new("-", field, "must be at least 1"));
-            }
-        }
+    fn check(&self) -> Result<(), InvalidField> {
+        at_least("replay.limits.max_sample_batch", self.max_sample_batch, 1)?;
+        at_least(
+            "replay.limits.max_priority_updates",
+            self.max_priority_updates,
+            1,
+        )?;
+        at_least("replay.limits.max_list_items", self.max_list_items, 1)?;
+        at_least(
+            "replay.limits.max_histogram_bins",
+            self.max_histogram_bins,
+            1,
+        )?;
         Ok(())
     }
 }
@@ -100,40 +96,25 @@ impl Default for ReplayConfig {
 }
 
 impl ReplayConfig {
-    /// Checks the tables and limits.
+    /// Checks the tables and limits, naming the table (if any) and the field.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.tables.is_empty() {
-            return Err(ConfigError::new(
-                "-",
-                "tables",
-                "at least one table is needed",
-            ));
-        }
+        require(
+            !self.tables.is_empty(),
+            "replay.tables",
+            "must hold at least one table, got none",
+        )?;
         for (i, table) in self.tables.iter().enumerate() {
             table.validate()?;
             if self.tables[..i].iter().any(|t| t.name == table.name) {
-                return Err(ConfigError::new(
+                return Err(ConfigError::in_table(
                     &table.name,
-                    "name",
-                    "is used by an earlier table",
+                    InvalidField::new("name", "is used by an earlier table"),
                 ));
             }
         }
-        if self.max_message_bytes < 1024 {
-            return Err(ConfigError::new(
-                "-",
-                "max_message_bytes",
-                "must be at least 1024",
-            ));
-        }
-        if self.keep_checkpoints == 0 {
-            return Err(ConfigError::new(
-                "-",
-                "keep_checkpoints",
-                "must be at least 1",
-            ));
-        }
-        self.limits.validate()
+        at_least("replay.max_message_bytes", self.max_message_bytes, 1024)?;
+        at_least("replay.keep_checkpoints", self.keep_checkpoints, 1)?;
+        self.limits.check().map_err(ConfigError::from)
     }
 }
 

@@ -14,7 +14,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use fa_ddqn_experience::{InvalidField, ItemInfo, SampledItem, Transition, TransitionShape};
+use fa_ddqn_check::{InvalidField, at_least, in_range, non_negative, require};
+use fa_ddqn_experience::{ItemInfo, SampledItem, Transition, TransitionShape};
 
 use crate::error::{ConfigError, ReplayError};
 use crate::rate_limiter::{LimiterCounters, RateLimiter, RateLimiterConfig};
@@ -70,34 +71,28 @@ impl Default for TableConfig {
 }
 
 impl TableConfig {
-    /// Checks every value, naming the field.
+    /// Checks every value, naming the table and the field.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let err = |field, message: String| Err(ConfigError::new(&self.name, field, message));
-        if self.name.is_empty() {
-            return err("name", "must not be empty".into());
-        }
-        if self.capacity == 0 {
-            return err("capacity", "must be at least 1".into());
-        }
-        if self.max_bytes == 0 {
-            return err("max_bytes", "must be at least 1".into());
-        }
-        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
-            return err(
-                "alpha",
-                format!("must be a non-negative number, got {}", self.alpha),
-            );
-        }
-        if !(self.beta.is_finite() && (0.0..=1.0).contains(&self.beta)) {
-            return err("beta", format!("must be within [0, 1], got {}", self.beta));
-        }
-        if self.shape.height == 0 || self.shape.width == 0 || self.shape.rotations == 0 {
-            return err(
-                "shape",
-                "height, width and rotations must be at least 1".into(),
-            );
-        }
-        self.rate_limiter.validate(&self.name)
+        self.check()
+            .map_err(|invalid| ConfigError::in_table(&self.name, invalid))
+    }
+
+    fn check(&self) -> Result<(), InvalidField> {
+        require(!self.name.is_empty(), "name", "must not be empty")?;
+        at_least("capacity", self.capacity, 1)?;
+        at_least("max_bytes", self.max_bytes, 1)?;
+        non_negative("alpha", self.alpha)?;
+        in_range("beta", self.beta, 0.0, 1.0)?;
+        let s = &self.shape;
+        require(
+            s.height > 0 && s.width > 0 && s.rotations > 0,
+            "shape",
+            format!(
+                "height, width and rotations must be at least 1, got {}x{}, {} rotations",
+                s.height, s.width, s.rotations
+            ),
+        )?;
+        self.rate_limiter.check()
     }
 }
 
@@ -218,17 +213,6 @@ fn now_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
-fn check_priority(field: String, priority: f64) -> Result<(), InvalidField> {
-    if priority.is_finite() && priority >= 0.0 {
-        Ok(())
-    } else {
-        Err(InvalidField::new(
-            field,
-            format!("must be finite and >= 0, got {priority}"),
-        ))
-    }
-}
-
 impl Table {
     /// An empty table.
     pub fn new(config: TableConfig) -> Result<Self, ConfigError> {
@@ -340,7 +324,7 @@ impl Table {
         priority: f64,
         timeout: Duration,
     ) -> Result<u64, ReplayError> {
-        check_priority("priority".into(), priority)?;
+        non_negative("priority", priority)?;
         let bytes = transition.memory_bytes();
         if bytes > self.config.max_bytes {
             return Err(ReplayError::TooLarge {
@@ -409,9 +393,7 @@ impl Table {
         batch_size: usize,
         timeout: Duration,
     ) -> Result<Vec<SampledItem>, ReplayError> {
-        if batch_size == 0 {
-            return Err(InvalidField::new("batch_size", "must be at least 1").into());
-        }
+        at_least("batch_size", batch_size, 1)?;
         let n = batch_size as u64;
         let state = self.lock();
         let mut state = self.wait_until(state, timeout, "sample", |s| {
@@ -483,7 +465,7 @@ impl Table {
     /// the whole update and changes nothing.
     pub fn update_priorities(&self, updates: &[(u64, f64)]) -> Result<UpdateReport, ReplayError> {
         for (i, &(_, priority)) in updates.iter().enumerate() {
-            check_priority(format!("updates[{i}].priority"), priority)?;
+            non_negative("priority", priority).map_err(|e| e.within(format!("updates[{i}]")))?;
         }
         let mut state = self.lock();
         let mut report = UpdateReport::default();

@@ -2,7 +2,8 @@
 //! the generated protobuf types, with validation at this edge. A received transition's
 //! buffers are taken without copying.
 
-use fa_ddqn_experience::{GridAction, InvalidField, Observation, Transition, TransitionShape};
+use fa_ddqn_check::InvalidField;
+use fa_ddqn_experience::{GridAction, Observation, Transition, TransitionShape};
 use fa_ddqn_proto::replay::v1 as pb;
 
 /// Conversions of a [`Transition`] from and to its wire type.

@@ -4,7 +4,8 @@ use std::sync::Arc;
 
 use fa_ddqn_proto::replay::v1 as pb;
 
-use fa_ddqn_experience::{InvalidField, ItemInfo, SampledItem, Transition, TransitionShape};
+use fa_ddqn_check::{InvalidField, at_most, positive};
+use fa_ddqn_experience::{ItemInfo, SampledItem, Transition, TransitionShape};
 
 use crate::table::TableInfo;
 use crate::transition::TransitionWire;
@@ -86,18 +87,10 @@ impl SampledItemWire for SampledItem {
         let info = item
             .info
             .ok_or_else(|| InvalidField::new(format!("{field}.info"), "is missing"))?;
-        if !(item.probability > 0.0 && item.probability <= 1.0) {
-            return Err(InvalidField::new(
-                format!("{field}.probability"),
-                format!("must be in (0, 1], got {}", item.probability),
-            ));
-        }
-        if !(item.weight > 0.0 && item.weight.is_finite()) {
-            return Err(InvalidField::new(
-                format!("{field}.weight"),
-                format!("must be positive and finite, got {}", item.weight),
-            ));
-        }
+        positive("probability", item.probability)
+            .and_then(|()| at_most("probability", item.probability, 1.0))
+            .and_then(|()| positive("weight", item.weight))
+            .map_err(|e| e.within(field))?;
         let transition =
             Transition::from_proto(&format!("{field}.transition"), item.transition, shape)?;
         Ok(Self {

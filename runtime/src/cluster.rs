@@ -135,6 +135,28 @@ pub fn run_cluster(
         bail!("a cluster needs at least one actor (--actors 0 is the embedded mode)");
     }
     let run_dir = config.train.run_dir.clone();
+    let resolved = resolve(config, settings)?;
+    let mut roles = Roles::spawn(&resolved, settings)?;
+    let ending = roles.watch(stop)?;
+    roles.stop_and_report(&ending)?;
+    Ok(ClusterSummary {
+        run_dir,
+        config: resolved.config_path,
+        interrupted: matches!(ending, Ending::Interrupted),
+    })
+}
+
+/// The config the roles are started with, written into the run directory.
+struct Resolved {
+    config: RunConfig,
+    config_path: PathBuf,
+    replay_port: u16,
+}
+
+/// Prepares the run directory and resolves what the roles must agree on: Ψ_T's weights,
+/// the thread count per role, the loopback ports; writes it to `<run_dir>/config.toml`.
+fn resolve(config: &RunConfig, settings: &ClusterSettings) -> Result<Resolved> {
+    let run_dir = config.train.run_dir.clone();
     let mut config = config.clone();
     prepare_run_dir(&config)?;
     // Train Ψ_T once, here, so that the actors load it instead of racing to train it.
@@ -160,114 +182,149 @@ pub fn run_cluster(
     d.learner_listen = SocketAddr::from(([127, 0, 0, 1], learner_port));
     let config_path = run_dir.join("config.toml");
     config.write_resolved(&config_path)?;
-    let logs = run_dir.join("logs");
-    fs::create_dir_all(&logs).with_context(|| format!("cannot create `{}`", logs.display()))?;
-    let exe = &settings.executable;
-    let with_config = |args: &[&str]| -> Vec<String> {
-        let mut all: Vec<String> = args.iter().map(|a| (*a).to_owned()).collect();
-        all.push("--config".into());
-        all.push(config_path.display().to_string());
-        all
-    };
-
-    let replay_dir = run_dir.join("replay");
-    let mut replay_args = with_config(&["replay", "serve"]);
-    replay_args.extend([
-        "--listen".into(),
-        format!("127.0.0.1:{replay_port}"),
-        "--checkpoint-dir".into(),
-        replay_dir.display().to_string(),
-    ]);
-    if settings.resume && replay_dir.exists() {
-        replay_args.extend(["--restore".into(), replay_dir.display().to_string()]);
-    }
-    if config.distributed.transport == Transport::Shm {
-        replay_args.push("--shm".into());
-    }
-    let mut replay = Role::spawn("replay", exe, &replay_args, &logs)?;
-    let mut learner_args = with_config(&["learner"]);
-    if settings.resume {
-        learner_args.push("--resume".into());
-    }
-    let mut learner = Role::spawn("learner", exe, &learner_args, &logs)?;
-    let mut actors = (0..settings.actors)
-        .map(|id| {
-            let args = with_config(&["actor", "--id", &id.to_string()]);
-            Role::spawn(&format!("actor-{id}"), exe, &args, &logs)
-        })
-        .collect::<Result<Vec<_>>>()?;
-
-    let mut interrupted = false;
-    let failure = loop {
-        if stop.load(Ordering::SeqCst) {
-            interrupted = true;
-            break None;
-        }
-        if let Some(status) = learner.poll()? {
-            break (!status.success()).then(|| learner.name.clone());
-        }
-        if let Some(status) = replay.poll()? {
-            break Some(format!(
-                "{} (exited {status} before the learner)",
-                replay.name
-            ));
-        }
-        let mut failed = None;
-        for actor in &mut actors {
-            if let Some(status) = actor.poll()?
-                && !status.success()
-            {
-                failed = Some(actor.name.clone());
-            }
-        }
-        if failed.is_some() {
-            break failed;
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    };
-    // Stop order: actors (they flush), the learner (it checkpoints), then the replay (its
-    // final checkpoint holds everything the others sent).
-    for actor in &mut actors {
-        actor.terminate();
-    }
-    for actor in &mut actors {
-        actor.wait()?;
-    }
-    learner.terminate();
-    let learner_status = learner.wait()?;
-    replay.terminate();
-    let replay_status = replay.wait()?;
-    if let Some(role) = failure {
-        let tail = [&learner, &replay]
-            .into_iter()
-            .chain(actors.iter())
-            .find(|r| role.starts_with(&r.name))
-            .map(|r| {
-                format!(
-                    "\n--- last lines of {} ---\n{}",
-                    r.log.display(),
-                    r.log_tail()
-                )
-            })
-            .unwrap_or_default();
-        bail!("the cluster's {role} failed{tail}");
-    }
-    if !learner_status.success() {
-        bail!(
-            "the learner exited {learner_status}; see `{}`\n{}",
-            learner.log.display(),
-            learner.log_tail()
-        );
-    }
-    if !replay_status.success() {
-        bail!(
-            "the replay server exited {replay_status}; see `{}`",
-            replay.log.display()
-        );
-    }
-    Ok(ClusterSummary {
-        run_dir,
-        config: config_path,
-        interrupted,
+    Ok(Resolved {
+        config,
+        config_path,
+        replay_port,
     })
+}
+
+/// How the watch over the roles ended.
+enum Ending {
+    /// The learner finished its updates.
+    Done,
+    /// `stop` was raised.
+    Interrupted,
+    /// A role failed: its description (name first) for the error.
+    Failed(String),
+}
+
+/// The processes of one cluster.
+struct Roles {
+    replay: Role,
+    learner: Role,
+    actors: Vec<Role>,
+}
+
+impl Roles {
+    /// Starts the replay server, the learner and the actors, each logging to
+    /// `<run_dir>/logs/<role>.log`.
+    fn spawn(resolved: &Resolved, settings: &ClusterSettings) -> Result<Self> {
+        let run_dir = &resolved.config.train.run_dir;
+        let logs = run_dir.join("logs");
+        fs::create_dir_all(&logs).with_context(|| format!("cannot create `{}`", logs.display()))?;
+        let exe = &settings.executable;
+        let with_config = |args: &[&str]| -> Vec<String> {
+            let mut all: Vec<String> = args.iter().map(|a| (*a).to_owned()).collect();
+            all.push("--config".into());
+            all.push(resolved.config_path.display().to_string());
+            all
+        };
+        let replay_dir = run_dir.join("replay");
+        let mut replay_args = with_config(&["replay", "serve"]);
+        replay_args.extend([
+            "--listen".into(),
+            format!("127.0.0.1:{}", resolved.replay_port),
+            "--checkpoint-dir".into(),
+            replay_dir.display().to_string(),
+        ]);
+        if settings.resume && replay_dir.exists() {
+            replay_args.extend(["--restore".into(), replay_dir.display().to_string()]);
+        }
+        if resolved.config.distributed.transport == Transport::Shm {
+            replay_args.push("--shm".into());
+        }
+        let replay = Role::spawn("replay", exe, &replay_args, &logs)?;
+        let mut learner_args = with_config(&["learner"]);
+        if settings.resume {
+            learner_args.push("--resume".into());
+        }
+        let learner = Role::spawn("learner", exe, &learner_args, &logs)?;
+        let actors = (0..settings.actors)
+            .map(|id| {
+                let args = with_config(&["actor", "--id", &id.to_string()]);
+                Role::spawn(&format!("actor-{id}"), exe, &args, &logs)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            replay,
+            learner,
+            actors,
+        })
+    }
+
+    /// Polls the roles until the learner exits, one of them fails or `stop` is raised.
+    fn watch(&mut self, stop: &AtomicBool) -> Result<Ending> {
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                return Ok(Ending::Interrupted);
+            }
+            if let Some(status) = self.learner.poll()? {
+                return Ok(if status.success() {
+                    Ending::Done
+                } else {
+                    Ending::Failed(self.learner.name.clone())
+                });
+            }
+            if let Some(status) = self.replay.poll()? {
+                return Ok(Ending::Failed(format!(
+                    "{} (exited {status} before the learner)",
+                    self.replay.name
+                )));
+            }
+            for actor in &mut self.actors {
+                if let Some(status) = actor.poll()?
+                    && !status.success()
+                {
+                    return Ok(Ending::Failed(actor.name.clone()));
+                }
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// Stops every role, in the order actors (they flush), learner (it checkpoints),
+    /// replay (its final checkpoint holds everything the others sent), and turns a failed
+    /// role or a bad exit into an error that shows the role's log.
+    fn stop_and_report(&mut self, ending: &Ending) -> Result<()> {
+        for actor in &mut self.actors {
+            actor.terminate();
+        }
+        for actor in &mut self.actors {
+            actor.wait()?;
+        }
+        self.learner.terminate();
+        let learner_status = self.learner.wait()?;
+        self.replay.terminate();
+        let replay_status = self.replay.wait()?;
+        if let Ending::Failed(role) = ending {
+            let tail = [&self.learner, &self.replay]
+                .into_iter()
+                .chain(self.actors.iter())
+                .find(|r| role.starts_with(&r.name))
+                .map(|r| {
+                    format!(
+                        "\n--- last lines of {} ---\n{}",
+                        r.log.display(),
+                        r.log_tail()
+                    )
+                })
+                .unwrap_or_default();
+            bail!("the cluster's {role} failed{tail}");
+        }
+        if !learner_status.success() {
+            bail!(
+                "the learner exited {learner_status}; see `{}`\n{}",
+                self.learner.log.display(),
+                self.learner.log_tail()
+            );
+        }
+        if !replay_status.success() {
+            bail!(
+                "the replay server exited {replay_status}; see `{}`",
+                self.replay.log.display()
+            );
+        }
+        Ok(())
+    }
 }

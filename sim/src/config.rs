@@ -3,7 +3,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::ConfigError;
+use fa_ddqn_check::{
+    InvalidField, at_least, at_most, in_range, less_than, non_negative, positive, require,
+};
+
+use crate::error::SimError;
 
 /// Everything that parameterises the simulator. Deserialises from the `[sim]` table of a run
 /// config; every field has a documented default.
@@ -25,96 +29,55 @@ pub struct SimConfig {
 }
 
 impl SimConfig {
-    /// Checks every field; returns the first problem found, naming the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    /// Checks every field; returns the first problem found, naming the field by its key in
+    /// a run config (`sim.grasp.push_distance_m`).
+    pub fn validate(&self) -> Result<(), SimError> {
         let ws = &self.workspace;
-        positive("workspace.size_m", ws.size_m)?;
-        if ws.resolution_px < 8 || ws.resolution_px > 4096 {
-            return Err(ConfigError::new(
-                "workspace.resolution_px",
-                format!("must be within 8..=4096, got {}", ws.resolution_px),
-            ));
-        }
+        positive("sim.workspace.size_m", ws.size_m)?;
+        in_range("sim.workspace.resolution_px", ws.resolution_px, 8, 4096)?;
         let ph = &self.physics;
-        positive("physics.timestep_s", ph.timestep_s)?;
-        if ph.timestep_s > 0.02 {
-            return Err(ConfigError::new(
-                "physics.timestep_s",
-                format!(
-                    "must be at most 0.02 s for stable contacts, got {}",
-                    ph.timestep_s
-                ),
-            ));
-        }
-        if ph.solver_iterations == 0 {
-            return Err(ConfigError::new(
-                "physics.solver_iterations",
-                "must be at least 1",
-            ));
-        }
-        non_negative("physics.gravity_m_s2", ph.gravity_m_s2)?;
-        non_negative("physics.table_friction", ph.table_friction)?;
+        positive("sim.physics.timestep_s", ph.timestep_s)?;
+        at_most("sim.physics.timestep_s", ph.timestep_s, 0.02)
+            .map_err(|e| e.because("longer steps make contacts unstable"))?;
+        at_least("sim.physics.solver_iterations", ph.solver_iterations, 1)?;
+        non_negative("sim.physics.gravity_m_s2", ph.gravity_m_s2)?;
+        non_negative("sim.physics.table_friction", ph.table_friction)?;
         let g = &self.grasp;
-        positive("grasp.push_distance_m", g.push_distance_m)?;
-        positive("grasp.push_speed_m_s", g.push_speed_m_s)?;
-        positive("grasp.finger_width_m", g.finger_width_m)?;
-        positive("grasp.finger_thickness_m", g.finger_thickness_m)?;
-        positive("grasp.finger_height_m", g.finger_height_m)?;
-        non_negative("grasp.finger_clearance_m", g.finger_clearance_m)?;
-        positive("grasp.gripper_opening_m", g.gripper_opening_m)?;
-        non_negative("grasp.min_scoop_depth_m", g.min_scoop_depth_m)?;
-        if g.min_scoop_depth_m > g.push_distance_m {
-            return Err(ConfigError::new(
-                "grasp.min_scoop_depth_m",
-                "must not exceed grasp.push_distance_m",
-            ));
-        }
-        if !(0.0..90.0).contains(&g.pin_normal_tolerance_deg) {
-            return Err(ConfigError::new(
-                "grasp.pin_normal_tolerance_deg",
-                format!("must be within [0, 90), got {}", g.pin_normal_tolerance_deg),
-            ));
-        }
-        non_negative("grasp.pin_motion_tolerance_m", g.pin_motion_tolerance_m)?;
-        non_negative("grasp.contact_tolerance_m", g.contact_tolerance_m)?;
-        if !(0.0..1.0).contains(&g.block_speed_ratio) {
-            return Err(ConfigError::new(
-                "grasp.block_speed_ratio",
-                format!("must be within [0, 1), got {}", g.block_speed_ratio),
-            ));
-        }
-        if g.block_steps == 0 {
-            return Err(ConfigError::new("grasp.block_steps", "must be at least 1"));
-        }
+        positive("sim.grasp.push_distance_m", g.push_distance_m)?;
+        positive("sim.grasp.push_speed_m_s", g.push_speed_m_s)?;
+        positive("sim.grasp.finger_width_m", g.finger_width_m)?;
+        positive("sim.grasp.finger_thickness_m", g.finger_thickness_m)?;
+        positive("sim.grasp.finger_height_m", g.finger_height_m)?;
+        non_negative("sim.grasp.finger_clearance_m", g.finger_clearance_m)?;
+        positive("sim.grasp.gripper_opening_m", g.gripper_opening_m)?;
+        non_negative("sim.grasp.min_scoop_depth_m", g.min_scoop_depth_m)?;
+        require(
+            g.min_scoop_depth_m <= g.push_distance_m,
+            "sim.grasp.min_scoop_depth_m",
+            format!(
+                "must not exceed sim.grasp.push_distance_m ({}), got {}",
+                g.push_distance_m, g.min_scoop_depth_m
+            ),
+        )?;
+        non_negative(
+            "sim.grasp.pin_normal_tolerance_deg",
+            g.pin_normal_tolerance_deg,
+        )?;
+        less_than(
+            "sim.grasp.pin_normal_tolerance_deg",
+            g.pin_normal_tolerance_deg,
+            90.0,
+        )?;
+        non_negative("sim.grasp.pin_motion_tolerance_m", g.pin_motion_tolerance_m)?;
+        non_negative("sim.grasp.contact_tolerance_m", g.contact_tolerance_m)?;
+        non_negative("sim.grasp.block_speed_ratio", g.block_speed_ratio)?;
+        less_than("sim.grasp.block_speed_ratio", g.block_speed_ratio, 1.0)?;
+        at_least("sim.grasp.block_steps", g.block_steps, 1)?;
         self.rotations.validate()?;
-        if self.episode.max_steps == 0 {
-            return Err(ConfigError::new("episode.max_steps", "must be at least 1"));
-        }
-        non_negative("render.depth_noise_m", self.render.depth_noise_m)?;
-        non_negative("render.color_jitter", self.render.color_jitter)?;
+        at_least("sim.episode.max_steps", self.episode.max_steps, 1)?;
+        non_negative("sim.render.depth_noise_m", self.render.depth_noise_m)?;
+        non_negative("sim.render.color_jitter", self.render.color_jitter)?;
         Ok(())
-    }
-}
-
-fn positive(field: &'static str, value: f32) -> Result<(), ConfigError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(ConfigError::new(
-            field,
-            format!("must be a positive number, got {value}"),
-        ))
-    }
-}
-
-fn non_negative(field: &'static str, value: f32) -> Result<(), ConfigError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(ConfigError::new(
-            field,
-            format!("must be a non-negative number, got {value}"),
-        ))
     }
 }
 
@@ -318,21 +281,18 @@ impl RotationSet {
         }
     }
 
-    fn validate(&self) -> Result<(), ConfigError> {
+    fn validate(&self) -> Result<(), InvalidField> {
         let (count, start, end, include_end) = self.parts();
-        if count == 0 || (include_end && count < 2 && start != end) {
-            return Err(ConfigError::new(
-                "rotations.count",
-                "must be at least 1 (2 with include_end)",
-            ));
-        }
-        if !start.is_finite() || !end.is_finite() || end < start || end - start > 360.0 {
-            return Err(ConfigError::new(
-                "rotations.end_deg",
-                format!("the range {start}..{end} must be finite, ascending and at most 360°"),
-            ));
-        }
-        Ok(())
+        require(
+            count > 0 && (!include_end || count >= 2 || start == end),
+            "sim.rotations.count",
+            format!("must be at least 1 (2 with include_end), got {count}"),
+        )?;
+        require(
+            start.is_finite() && end.is_finite() && end >= start && end - start <= 360.0,
+            "sim.rotations.end_deg",
+            format!("the range {start}..{end} must be finite, ascending and at most 360°"),
+        )
     }
 
     /// Number of rotations.
@@ -469,7 +429,10 @@ mod tests {
         c.validate().unwrap();
         c.grasp.push_distance_m = -1.0;
         let err = c.validate().unwrap_err();
-        assert_eq!(err.field, "grasp.push_distance_m");
+        assert_eq!(
+            err.to_string(),
+            "invalid sim config: `sim.grasp.push_distance_m`: must be a positive number, got -1"
+        );
         let c = SimConfig {
             rotations: RotationSet::Custom {
                 count: 0,
@@ -479,7 +442,24 @@ mod tests {
             },
             ..SimConfig::default()
         };
-        assert_eq!(c.validate().unwrap_err().field, "rotations.count");
+        let SimError::Config(err) = c.validate().unwrap_err() else {
+            panic!("a config error")
+        };
+        assert_eq!(err.field, "sim.rotations.count");
+        assert_eq!(
+            err.message,
+            "must be at least 1 (2 with include_end), got 0"
+        );
+        let mut c = SimConfig::default();
+        c.physics.timestep_s = 0.05;
+        let message = c.validate().unwrap_err().to_string();
+        assert!(
+            message.contains("`sim.physics.timestep_s`: must be at most 0.02, got 0.05"),
+            "{message}"
+        );
+        let mut c = SimConfig::default();
+        c.grasp.block_speed_ratio = f32::NAN;
+        assert!(c.validate().is_err(), "NaN is refused");
     }
 
     #[test]

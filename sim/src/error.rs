@@ -3,26 +3,8 @@
 use std::fmt;
 use std::path::PathBuf;
 
+use fa_ddqn_check::InvalidField;
 use thiserror::Error;
-
-/// A configuration value that is out of range.
-#[derive(Debug, Clone, PartialEq, Error)]
-#[error("invalid sim config: `{field}` {message}")]
-pub struct ConfigError {
-    /// Dotted path of the offending field, e.g. `grasp.push_distance_m`.
-    pub field: &'static str,
-    /// What is wrong with it.
-    pub message: String,
-}
-
-impl ConfigError {
-    pub(crate) fn new(field: &'static str, message: impl Into<String>) -> Self {
-        Self {
-            field,
-            message: message.into(),
-        }
-    }
-}
 
 /// A scene that cannot be used, with where the problem is: the file (if the scene came from
 /// one), the object (by name, else by index) and the field.
@@ -121,9 +103,11 @@ pub enum ActionError {
 /// Any simulator failure.
 #[derive(Debug, Error)]
 pub enum SimError {
-    /// Bad configuration.
-    #[error(transparent)]
-    Config(#[from] ConfigError),
+    /// A configuration value out of range, naming its key (`sim.grasp.push_distance_m`).
+    /// Its message includes the field's own, so it has no `source()`: an error chain
+    /// (anyhow's `Caused by:`) prints the field once.
+    #[error("invalid sim config: {0}")]
+    Config(InvalidField),
     /// Bad scene.
     #[error(transparent)]
     Scene(#[from] SceneError),
@@ -148,4 +132,11 @@ pub enum SimError {
         /// The encoder's message.
         message: String,
     },
+}
+
+/// `?` on a failed check (`fa_ddqn_check`) gives the config error.
+impl From<InvalidField> for SimError {
+    fn from(invalid: InvalidField) -> Self {
+        Self::Config(invalid)
+    }
 }

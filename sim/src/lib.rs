@@ -3,8 +3,9 @@
 //! top-down rendering (colour, height, instance ids).
 //!
 //! This crate owns the task's physics and its ground truth. It must not depend on torch,
-//! gRPC or an async runtime: learning, perception and transport live in other crates and
-//! see the simulator only through [`Env`], [`Heightmap`] and [`StepOutcome`].
+//! gRPC or an async runtime, nor on any fa-ddqn crate but `fa-ddqn-check` (whose checks
+//! [`SimConfig::validate`] uses): learning, perception and transport live in other crates
+//! and see the simulator only through [`Env`], [`Heightmap`] and [`StepOutcome`].
 //!
 //! # Layout
 //! - [`config`]: every parameter and threshold ([`SimConfig`]), with defaults.
@@ -38,7 +39,7 @@ mod world;
 
 pub use config::{RotationSet, SimConfig, WorkspaceConfig, push_direction};
 pub use env::{Env, EpisodeEnd, ObjectId, ObjectState, Refusal, StepOutcome};
-pub use error::{ActionError, ConfigError, SceneError, SimError};
+pub use error::{ActionError, SceneError, SimError};
 pub use generators::SceneGenerator;
 pub use grasp::Action;
 pub use render::Heightmap;

@@ -6,7 +6,7 @@
 //! TensorBoard files every run writes ([`curves`]).
 //!
 //! It sits above the domain crates (sim, perception, models, actor, learner, replay's local
-//! table) and below the distributed runtime (`fa-ddqn-runtime`) and the binary; it must not
+//! table, and `fa-ddqn-check`, whose checks its config sections use) and below the distributed runtime (`fa-ddqn-runtime`) and the binary; it must not
 //! depend on either, nor on gRPC or an async runtime of its own (`cargo tree -p
 //! fa-ddqn-training -e normal` names tonic only through `fa-ddqn-replay`).
 

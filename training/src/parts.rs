@@ -52,6 +52,7 @@ pub fn policy(config: &RunConfig, net: QNetwork) -> Policy {
         config.descent_footprint(),
     )
     .with_exploration(config.train.exploration)
+    .with_ties(config.train.greedy_ties)
 }
 
 /// The learner of `config`'s system.

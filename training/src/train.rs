@@ -26,7 +26,7 @@ use fa_ddqn_actor::{
     Acting, ActorDriver, Perceiver, Rollout, SceneSource, Stepped, run_actor_loop,
 };
 use fa_ddqn_experience::{ExperienceSource, TransitionSink};
-use fa_ddqn_learner::{Learner, catch_up};
+use fa_ddqn_learner::{LearnStep, Learner, catch_up};
 use fa_ddqn_models::QNetwork;
 use fa_ddqn_models::weights::copy_variables;
 use fa_ddqn_replay::{Checkpointer, LocalReplay, ReplayStore};
@@ -194,46 +194,12 @@ pub fn train(
     }
     let run_dir = &t.run_dir;
     let resume_from = if resume {
-        let Some(dir) = latest_checkpoint(run_dir)? else {
-            bail!(
-                "--resume: `{}` holds no complete checkpoint",
-                run_dir.join("checkpoints").display()
-            );
-        };
-        Some(dir)
+        Some(resume_point(run_dir)?)
     } else {
         None
     };
     prepare_run_dir(config)?;
-    let device = t.device.device()?;
-
-    let similarity = crate::siamese::load_or_train(config, run_dir)?;
-    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
-    let mut learner = build_learner(config, device)?;
-    let mut policy_net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
-    let mut rollout = parts::rollout(config, perceiver, t.seed, "actor-0");
-    let store = Arc::new(ReplayStore::new(&config.replay_config())?);
-    let replay = LocalReplay::new(
-        Arc::clone(&store),
-        Duration::from_millis(config.replay.insert_timeout_ms),
-    )?;
-
-    let mut start = 0;
-    if let Some(dir) = &resume_from {
-        let state: RunState = read_checkpoint_state(dir, "an embedded run's checkpoint state")?;
-        restore_learner(&mut learner, dir, state.system, system)?;
-        Checkpointer::restore(&store, &dir.join("replay"))
-            .with_context(|| format!("cannot restore the replay from `{}`", dir.display()))?;
-        rollout.set_rng(state.rng()?);
-        rollout.set_episodes(state.episodes);
-        start = state.iteration;
-        tracing::info!(checkpoint = %dir.display(), iteration = start, "resumed");
-    }
-    copy_variables(learner.online().var_store(), policy_net.var_store_mut())?;
-    let mut acting = Acting {
-        rollout,
-        policy: parts::policy(config, policy_net),
-    };
+    let (mut acting, learner, replay, start) = build_parts(config, resume_from.as_deref())?;
 
     let mut driver = Embedded {
         config,
@@ -275,6 +241,53 @@ pub fn train(
     })
 }
 
+/// The newest complete checkpoint of `run_dir`, for `--resume`.
+fn resume_point(run_dir: &Path) -> Result<PathBuf> {
+    latest_checkpoint(run_dir)?.with_context(|| {
+        format!(
+            "--resume: `{}` holds no complete checkpoint",
+            run_dir.join("checkpoints").display()
+        )
+    })
+}
+
+/// The embedded run's actor side, learner and in-process replay, restored from
+/// `resume_from` when given, and the iteration to start from.
+fn build_parts(
+    config: &RunConfig,
+    resume_from: Option<&Path>,
+) -> Result<(Acting, Learner, LocalReplay, u64)> {
+    let t = &config.train;
+    let device = t.device.device()?;
+    let similarity = crate::siamese::load_or_train(config, &t.run_dir)?;
+    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
+    let mut learner = build_learner(config, device)?;
+    let mut policy_net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
+    let mut rollout = parts::rollout(config, perceiver, t.seed, "actor-0");
+    let store = Arc::new(ReplayStore::new(&config.replay_config())?);
+    let replay = LocalReplay::new(
+        Arc::clone(&store),
+        Duration::from_millis(config.replay.insert_timeout_ms),
+    )?;
+    let mut start = 0;
+    if let Some(dir) = resume_from {
+        let state: RunState = read_checkpoint_state(dir, "an embedded run's checkpoint state")?;
+        restore_learner(&mut learner, dir, state.system, t.system)?;
+        Checkpointer::restore(&store, &dir.join("replay"))
+            .with_context(|| format!("cannot restore the replay from `{}`", dir.display()))?;
+        rollout.set_rng(state.rng()?);
+        rollout.set_episodes(state.episodes);
+        start = state.iteration;
+        tracing::info!(checkpoint = %dir.display(), iteration = start, "resumed");
+    }
+    copy_variables(learner.online().var_store(), policy_net.var_store_mut())?;
+    let acting = Acting {
+        rollout,
+        policy: parts::policy(config, policy_net),
+    };
+    Ok((acting, learner, replay, start))
+}
+
 /// The embedded loop between actor steps: learning on the in-process replay, copying the
 /// weights into the actor's policy, a metrics row per step, periodic checkpoints.
 struct Embedded<'a> {
@@ -305,7 +318,8 @@ impl ActorDriver for Embedded<'_> {
         let (config, t) = (self.config, &self.config.train);
         let record = stepped.record;
         let iteration = self.iteration;
-        let mut last = None;
+        // The last update's figures for the metrics row (none before learning starts).
+        let mut last: Option<LearnStep> = None;
         catch_up::<anyhow::Error>(
             &mut self.learner,
             &mut self.replay,
@@ -313,11 +327,10 @@ impl ActorDriver for Embedded<'_> {
             iteration + 1,
             config.learner.batch_size,
             &mut |_, update| {
-                last = Some((update.step.loss, update.step.mean_q, update.step.grad_norm));
+                last = Some(update.step.clone());
                 Ok(true)
             },
         )?;
-        let (loss, mean_q, grad_norm) = (last.map(|l| l.0), last.map(|l| l.1), last.map(|l| l.2));
         let replay_size = self.replay.stored()?;
         if (iteration + 1).is_multiple_of(t.weight_sync_every)
             && let Some(net) = acting.policy.network_mut()
@@ -351,9 +364,9 @@ impl ActorDriver for Embedded<'_> {
             reward_cause: record.reward_cause.name(),
             acted_on: acted_on_name(record),
             q_chosen: record.choice.q.map(f64::from),
-            loss,
-            grad_norm,
-            mean_q,
+            loss: last.as_ref().map(|l| l.loss),
+            grad_norm: last.as_ref().map(|l| l.grad_norm),
+            mean_q: last.as_ref().map(|l| l.mean_q),
             replay_size,
             recent_success: if self.recent.is_empty() {
                 0.0

@@ -4,7 +4,7 @@ use std::net::SocketAddr;
 use std::ops::RangeInclusive;
 use std::time::Duration;
 
-use anyhow::{Result, ensure};
+use fa_ddqn_check::{InvalidField, at_least, at_most, in_range, non_negative, positive, require};
 use serde::{Deserialize, Serialize};
 
 /// Chunk sizes the learner's weight service serves (`FetchRequest.chunk_bytes`; each chunk is
@@ -97,55 +97,44 @@ impl Default for DistributedConfig {
 }
 
 impl DistributedConfig {
-    /// Checks ranges, naming the field.
-    pub fn validate(&self) -> Result<()> {
-        for (field, value) in [
-            ("distributed.publish_every", self.publish_every),
-            ("distributed.weight_poll_every", self.weight_poll_every),
-            (
-                "distributed.reconnect_initial_ms",
-                self.reconnect_initial_ms,
-            ),
-        ] {
-            ensure!(value >= 1, "{field} must be at least 1");
-        }
-        ensure!(
+    /// Checks ranges, naming the field by its key (`distributed.publish_every`).
+    pub fn validate(&self) -> Result<(), InvalidField> {
+        at_least("distributed.publish_every", self.publish_every, 1)?;
+        at_least("distributed.weight_poll_every", self.weight_poll_every, 1)?;
+        at_least(
+            "distributed.reconnect_initial_ms",
+            self.reconnect_initial_ms,
+            1,
+        )?;
+        require(
             self.reconnect_max_ms >= self.reconnect_initial_ms,
-            "distributed.reconnect_max_ms ({}) must be at least reconnect_initial_ms ({})",
-            self.reconnect_max_ms,
-            self.reconnect_initial_ms
-        );
-        ensure!(
-            WEIGHT_CHUNK_BYTES.contains(&self.weight_chunk_bytes),
-            "distributed.weight_chunk_bytes must be between {} and {}, got {}",
-            WEIGHT_CHUNK_BYTES.start(),
-            WEIGHT_CHUNK_BYTES.end(),
-            self.weight_chunk_bytes
-        );
+            "distributed.reconnect_max_ms",
+            format!(
+                "must be at least distributed.reconnect_initial_ms ({}), got {}",
+                self.reconnect_initial_ms, self.reconnect_max_ms
+            ),
+        )?;
+        in_range(
+            "distributed.weight_chunk_bytes",
+            self.weight_chunk_bytes,
+            *WEIGHT_CHUNK_BYTES.start(),
+            *WEIGHT_CHUNK_BYTES.end(),
+        )?;
         if let Some(e) = &self.apex_epsilon {
-            ensure!(
-                e.base > 0.0 && e.base <= 1.0,
-                "distributed.apex_epsilon.base must be in (0, 1], got {}",
-                e.base
-            );
-            ensure!(
-                e.alpha >= 0.0 && e.alpha.is_finite(),
-                "distributed.apex_epsilon.alpha must be ≥ 0, got {}",
-                e.alpha
-            );
-            ensure!(
-                e.actors >= 1,
-                "distributed.apex_epsilon.actors must be at least 1"
-            );
+            positive("distributed.apex_epsilon.base", e.base)?;
+            at_most("distributed.apex_epsilon.base", e.base, 1.0)?;
+            non_negative("distributed.apex_epsilon.alpha", e.alpha)?;
+            at_least("distributed.apex_epsilon.actors", e.actors, 1)?;
         }
         for (field, addr) in [
             ("distributed.replay", &self.replay),
             ("distributed.learner", &self.learner),
         ] {
-            ensure!(
+            require(
                 addr.starts_with("http://") || addr.starts_with("https://"),
-                "{field} must be a URL such as http://127.0.0.1:50051, got `{addr}`"
-            );
+                field,
+                format!("must be a URL such as http://127.0.0.1:50051, got `{addr}`"),
+            )?;
         }
         Ok(())
     }
@@ -215,19 +204,33 @@ mod tests {
             publish_every: 0,
             ..DistributedConfig::default()
         };
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("publish_every")
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`distributed.publish_every`: must be at least 1, got 0"
         );
         c.publish_every = 1;
         c.replay = "127.0.0.1:50051".into();
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("distributed.replay")
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`distributed.replay`: must be a URL such as http://127.0.0.1:50051, got \
+             `127.0.0.1:50051`"
+        );
+        c.replay = DistributedConfig::default().replay;
+        c.reconnect_max_ms = 50;
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`distributed.reconnect_max_ms`: must be at least distributed.reconnect_initial_ms \
+             (100), got 50"
+        );
+        c.reconnect_max_ms = 5000;
+        c.apex_epsilon = Some(ApexEpsilon {
+            base: 0.4,
+            alpha: f64::NAN,
+            actors: 2,
+        });
+        assert_eq!(
+            c.validate().unwrap_err().field,
+            "distributed.apex_epsilon.alpha"
         );
     }
 }

@@ -1,6 +1,6 @@
 //! The `[eval]` section: Table I's protocol (trials, episodes, the seed of its scenes).
 
-use anyhow::{Result, ensure};
+use fa_ddqn_check::{InvalidField, in_range};
 use serde::{Deserialize, Serialize};
 
 /// The `[eval]` section.
@@ -35,13 +35,8 @@ impl Default for EvalConfig {
 }
 
 impl EvalConfig {
-    /// Checks ranges, naming the field.
-    pub fn validate(&self) -> Result<()> {
-        ensure!(
-            (0.0..=1.0).contains(&self.epsilon),
-            "eval.epsilon must be in [0, 1], got {}",
-            self.epsilon
-        );
-        Ok(())
+    /// Checks ranges, naming the field by its key (`eval.epsilon`).
+    pub fn validate(&self) -> Result<(), InvalidField> {
+        in_range("eval.epsilon", self.epsilon, 0.0, 1.0)
     }
 }

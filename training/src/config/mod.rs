@@ -6,6 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use fa_ddqn_actor::RewardConfig;
+use fa_ddqn_check::{InvalidField, require};
 use fa_ddqn_experience::TransitionShape;
 use fa_ddqn_learner::LearnerConfig;
 use fa_ddqn_models::{DescentFootprint, QNetConfig, QNetGeometry};
@@ -132,48 +133,55 @@ impl RunConfig {
     }
 
     /// Checks that the sections agree.
-    fn check_consistency(&self) -> Result<()> {
+    fn check_consistency(&self) -> Result<(), InvalidField> {
         let shape = self.transition_shape();
-        for table in &self.replay.tables {
+        for (i, table) in self.replay.tables.iter().enumerate() {
             if let Some(given) = table.shape_in_file {
-                anyhow::ensure!(
+                require(
                     given == shape,
-                    "replay table `{}`: `shape` ({}x{}, {} rotations) disagrees with the simulator \
-                     ({}x{}, {} rotations); the shape is derived from `sim.workspace` and \
-                     `sim.rotations`: remove the key",
-                    table.name,
-                    given.height,
-                    given.width,
-                    given.rotations,
-                    shape.height,
-                    shape.width,
-                    shape.rotations
-                );
+                    format!("replay.tables[{i}].shape"),
+                    format!(
+                        "is {}x{} with {} rotations in table `{}`, but the simulator's is {}x{} \
+                         with {} rotations; the shape is derived from `sim.workspace` and \
+                         `sim.rotations`: remove the key",
+                        given.height,
+                        given.width,
+                        given.rotations,
+                        table.name,
+                        shape.height,
+                        shape.width,
+                        shape.rotations
+                    ),
+                )?;
             }
         }
         // The learner samples `batch_size` items per update and does `updates_per_step`
         // updates per insert: a limiter that wants more samples per insert than that holds
         // the actors back for good once its error buffer is used up.
         let sampled_per_insert = (self.learner.batch_size * self.train.updates_per_step) as f64;
-        for table in &self.replay.tables {
+        for (i, table) in self.replay.tables.iter().enumerate() {
             if let Some(spi) = table.rate_limiter.samples_per_insert {
-                anyhow::ensure!(
+                require(
                     spi <= sampled_per_insert,
-                    "replay table `{}`: `rate_limiter.samples_per_insert` ({spi}) exceeds what \
-                     the learner samples per insert (learner.batch_size × \
-                     train.updates_per_step = {sampled_per_insert}): actors and learner would \
-                     wait on each other",
-                    table.name
-                );
+                    format!("replay.tables[{i}].rate_limiter.samples_per_insert"),
+                    format!(
+                        "is {spi} in table `{}`, more than the learner samples per insert \
+                         (learner.batch_size × train.updates_per_step = {sampled_per_insert}): \
+                         actors and learner would wait on each other",
+                        table.name
+                    ),
+                )?;
             }
         }
         let side = self.sim.workspace.resolution_px;
-        anyhow::ensure!(
+        require(
             side.is_multiple_of(self.model.qmap_downsample.max(1)),
-            "`model.qmap_downsample` ({}) must divide `sim.workspace.resolution_px` ({side})",
-            self.model.qmap_downsample
-        );
-        Ok(())
+            "model.qmap_downsample",
+            format!(
+                "must divide sim.workspace.resolution_px ({side}), got {}",
+                self.model.qmap_downsample
+            ),
+        )
     }
 
     /// The finger's descent footprint in heightmap pixels, when refused actions are masked
@@ -226,7 +234,14 @@ mod tests {
         let path = dir.path().join("c.toml");
         std::fs::write(&path, text).unwrap();
         let err = format!("{:#}", RunConfig::load(Some(&path)).unwrap_err());
-        assert!(err.contains("samples_per_insert` (4) exceeds"), "{err}");
+        assert!(
+            err.contains(
+                "`replay.tables[0].rate_limiter.samples_per_insert`: is 4 in table `transitions`, \
+                 more than the learner samples per insert (learner.batch_size × \
+                 train.updates_per_step = 2)"
+            ),
+            "{err}"
+        );
         std::fs::write(&path, text.replace("4.0", "2.0")).unwrap();
         RunConfig::load(Some(&path)).unwrap();
     }

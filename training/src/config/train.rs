@@ -6,8 +6,10 @@ use std::path::PathBuf;
 
 use anyhow::{Result, ensure};
 use fa_ddqn_actor::{
-    AvoidRepeats, CurriculumConfig, EpsilonConfig, Exploration, InitialPriority, StepLimit,
+    AvoidRepeats, CurriculumConfig, EpsilonConfig, Exploration, GreedyTies, InitialPriority,
+    StepLimit,
 };
+use fa_ddqn_check::{InvalidField, at_least, in_range, require};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
@@ -83,6 +85,9 @@ pub struct TrainConfig {
     /// How an exploring step draws its action: `uniform-valid` (every valid pixel and
     /// rotation alike) or `per-object` (an object first, so walls do not take most of them).
     pub exploration: Exploration,
+    /// How a greedy step picks among equally valued best actions: `first` (libtorch's
+    /// argmax: an untrained network's flat maps repeat one action) or `random`.
+    pub greedy_ties: GreedyTies,
     /// Which actions the actor leaves out after they changed nothing: `off`, `refused`
     /// (refused by the simulator) or `no-effect` (also those that moved nothing).
     pub avoid_repeats: AvoidRepeats,
@@ -111,6 +116,7 @@ impl Default for TrainConfig {
             mask_refused_actions: true,
             initial_priority: InitialPriority::ReplayMax,
             exploration: Exploration::UniformValid,
+            greedy_ties: GreedyTies::First,
             avoid_repeats: AvoidRepeats::Refused,
             step_limit: StepLimit::Bootstrap,
         }
@@ -118,52 +124,71 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// Checks ranges, naming the field.
-    pub fn validate(&self) -> Result<()> {
+    /// Checks ranges, naming the field by its key (`train.curve_window`).
+    pub fn validate(&self) -> Result<(), InvalidField> {
         let e = &self.epsilon;
-        for (field, v) in [
-            ("train.epsilon.start", e.start),
-            ("train.epsilon.floor", e.floor),
-            ("train.epsilon.decay", e.decay),
-        ] {
-            ensure!(
-                (0.0..=1.0).contains(&v),
-                "{field} must be in [0, 1], got {v}"
-            );
-        }
-        ensure!(
+        in_range("train.epsilon.start", e.start, 0.0, 1.0)?;
+        in_range("train.epsilon.floor", e.floor, 0.0, 1.0)?;
+        in_range("train.epsilon.decay", e.decay, 0.0, 1.0)?;
+        require(
             e.floor <= e.start,
-            "train.epsilon.floor ({}) must not exceed train.epsilon.start ({})",
-            e.floor,
-            e.start
-        );
+            "train.epsilon.floor",
+            format!(
+                "must not exceed train.epsilon.start ({}), got {}",
+                e.start, e.floor
+            ),
+        )?;
         let c = &self.curriculum;
-        ensure!(
+        require(
             c.phase2_at <= c.phase3_at,
-            "train.curriculum.phase2_at ({}) must not come after phase3_at ({})",
-            c.phase2_at,
-            c.phase3_at
-        );
-        ensure!(
-            self.curve_window >= 1,
-            "train.curve_window must be at least 1, got 0"
-        );
-        ensure!(
-            self.updates_per_step >= 1,
-            "train.updates_per_step must be at least 1"
-        );
-        ensure!(
-            self.weight_sync_every >= 1,
-            "train.weight_sync_every must be at least 1"
-        );
-        ensure!(
-            self.keep_checkpoints >= 1,
-            "train.keep_checkpoints must be at least 1"
-        );
-        ensure!(
-            self.learning_starts >= 1,
-            "train.learning_starts must be at least 1"
-        );
+            "train.curriculum.phase2_at",
+            format!(
+                "must not come after train.curriculum.phase3_at ({}), got {}",
+                c.phase3_at, c.phase2_at
+            ),
+        )?;
+        at_least("train.curve_window", self.curve_window, 1)?;
+        at_least("train.updates_per_step", self.updates_per_step, 1)?;
+        at_least("train.weight_sync_every", self.weight_sync_every, 1)?;
+        at_least("train.keep_checkpoints", self.keep_checkpoints, 1)?;
+        at_least("train.learning_starts", self.learning_starts, 1)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_values_name_their_key_and_value() {
+        TrainConfig::default().validate().unwrap();
+        let mut c = TrainConfig::default();
+        c.epsilon.decay = 1.5;
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`train.epsilon.decay`: must be in [0, 1], got 1.5"
+        );
+        let mut c = TrainConfig::default();
+        c.epsilon.floor = 0.6;
+        c.epsilon.start = 0.5;
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`train.epsilon.floor`: must not exceed train.epsilon.start (0.5), got 0.6"
+        );
+        let c = TrainConfig {
+            curve_window: 0,
+            ..TrainConfig::default()
+        };
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`train.curve_window`: must be at least 1, got 0"
+        );
+        let mut c = TrainConfig::default();
+        c.curriculum.phase2_at = c.curriculum.phase3_at + 1;
+        assert_eq!(
+            c.validate().unwrap_err().field,
+            "train.curriculum.phase2_at"
+        );
     }
 }
