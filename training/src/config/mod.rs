@@ -171,6 +171,27 @@ impl RunConfig {
                         table.name
                     ),
                 )?;
+                // The learner samples nothing before the replay holds
+                // `train.learning_starts` items, so the limiter must let that many in on
+                // inserts alone: (learning_starts − min_size_to_sample) × spi within the
+                // error buffer.
+                let limiter = &table.rate_limiter;
+                let unsampled = self
+                    .train
+                    .learning_starts
+                    .saturating_sub(limiter.min_size_to_sample as usize);
+                let needed = unsampled as f64 * spi;
+                require(
+                    limiter.error_buffer >= needed,
+                    format!("replay.tables[{i}].rate_limiter.error_buffer"),
+                    format!(
+                        "is {} in table `{}`, less than (train.learning_starts − \
+                         min_size_to_sample) × samples_per_insert = {needed}: the actors \
+                         could not store the {} transitions the learner waits for before \
+                         it samples, and both would wait for good",
+                        limiter.error_buffer, table.name, self.train.learning_starts
+                    ),
+                )?;
             }
         }
         let side = self.sim.workspace.resolution_px;
@@ -243,6 +264,25 @@ mod tests {
             "{err}"
         );
         std::fs::write(&path, text.replace("4.0", "2.0")).unwrap();
+        RunConfig::load(Some(&path)).unwrap();
+        // learning_starts 4 (the default) at 2 samples per insert needs an error buffer of
+        // (4 − 1) × 2 = 6: with 2 the actor stops after 2 inserts and the learner never
+        // starts (a run of round 10 that waited so).
+        let tight = text.replace("4.0", "2.0").replace("8.0", "2.0");
+        std::fs::write(&path, &tight).unwrap();
+        let err = format!("{:#}", RunConfig::load(Some(&path)).unwrap_err());
+        assert!(
+            err.contains(
+                "`replay.tables[0].rate_limiter.error_buffer`: is 2 in table `transitions`, \
+                 less than (train.learning_starts − min_size_to_sample) × samples_per_insert = 6"
+            ),
+            "{err}"
+        );
+        std::fs::write(
+            &path,
+            tight.replace("error_buffer = 2.0", "error_buffer = 6.0"),
+        )
+        .unwrap();
         RunConfig::load(Some(&path)).unwrap();
     }
 
