@@ -259,15 +259,15 @@ impl Policy {
                 &computed
             }
         };
-        let Some((mut rotation, mut best_cell, q)) = best_valid_cell(&valid, side, net, maps)
-        else {
+        let grid_valid = valid_grid(&valid, side, net);
+        let Some((mut rotation, mut best_cell, q)) = best_valid_cell(&grid_valid, net, maps) else {
             return Err(ActorError::unable(
                 "policy",
                 "no valid cell although pixels are valid",
             ));
         };
         if self.ties == GreedyTies::Random {
-            let tied = valid_cells_valued(&valid, side, net, maps, q);
+            let tied = valid_cells_valued(&grid_valid, net, maps, q);
             if tied.len() > 1 {
                 (rotation, best_cell) = tied[rng.random_range(0..tied.len())];
             }
@@ -300,7 +300,7 @@ impl Policy {
         let net = self.network()?;
         let valid = self.valid_pixels(perceived, net.rotations());
         let side = perceived.stored.width as usize;
-        best_valid_cell(&valid, side, net, maps).map(|(_, _, value)| value)
+        best_valid_cell(&valid_grid(&valid, side, net), net, maps).map(|(_, _, value)| value)
     }
 
     /// Valid pixels per rotation, `valid[r · pixels + p]`.
@@ -319,47 +319,41 @@ impl Policy {
     }
 }
 
-/// The best Q-map cell of `maps` (`[R, A, A]` of `net`) among those holding a valid pixel
-/// (`valid[r · side² + p]`): its rotation, flat cell index and value.
-fn best_valid_cell(
-    valid: &[bool],
-    side: usize,
-    net: &QNetwork,
-    maps: &Tensor,
-) -> Option<(usize, usize, f32)> {
-    let (rotations, grid) = (net.rotations() as i64, net.qmap_side());
-    let grid_valid: Vec<u8> = masks_to_grid(valid, side, net.config().qmap_downsample)
+/// The Q-map cells of `net` (`[R, A, A]`, `Kind::Bool`) that hold a valid pixel
+/// (`valid[r · side² + p]`).
+fn valid_grid(valid: &[bool], side: usize, net: &QNetwork) -> Tensor {
+    let (rotations, grid) = (net.rotations() as i64, net.qmap_side() as i64);
+    let cells: Vec<u8> = masks_to_grid(valid, side, net.config().qmap_downsample)
         .into_iter()
         .map(u8::from)
         .collect();
-    let grid_valid = Tensor::from_slice(&grid_valid)
-        .reshape([1, rotations, grid as i64, grid as i64])
-        .to_kind(Kind::Bool);
-    let (rotation, cell) = argmax_valid(&maps.unsqueeze(0), &grid_valid)[0]?;
+    Tensor::from_slice(&cells)
+        .reshape([rotations, grid, grid])
+        .to_kind(Kind::Bool)
+}
+
+/// The best Q-map cell of `maps` (`[R, A, A]` of `net`) among the `valid` cells (from
+/// [`valid_grid`]): its rotation, flat cell index and value.
+fn best_valid_cell(valid: &Tensor, net: &QNetwork, maps: &Tensor) -> Option<(usize, usize, f32)> {
+    let grid = net.qmap_side();
+    let (rotation, cell) = argmax_valid(&maps.unsqueeze(0), &valid.unsqueeze(0))[0]?;
     let value = maps.double_value(&[rotation as i64, (cell / grid) as i64, (cell % grid) as i64]);
     Some((rotation, cell, value as f32))
 }
 
-/// The Q-map cells of `maps` (`[R, A, A]` of `net`) holding a valid pixel whose value is
-/// exactly `value`, as `(rotation, flat cell index)` in (rotation, row, column) order.
+/// The `valid` Q-map cells (from [`valid_grid`]) of `maps` (`[R, A, A]` of `net`) whose
+/// value is exactly `value`, as `(rotation, flat cell index)` in (rotation, row, column)
+/// order.
 fn valid_cells_valued(
-    valid: &[bool],
-    side: usize,
+    valid: &Tensor,
     net: &QNetwork,
     maps: &Tensor,
     value: f32,
 ) -> Vec<(usize, usize)> {
-    let (rotations, grid) = (net.rotations() as i64, net.qmap_side());
-    let grid_valid: Vec<u8> = masks_to_grid(valid, side, net.config().qmap_downsample)
-        .into_iter()
-        .map(u8::from)
-        .collect();
-    let grid_valid = Tensor::from_slice(&grid_valid)
-        .reshape([rotations, grid as i64, grid as i64])
-        .to_kind(Kind::Bool);
+    let grid = net.qmap_side();
     let tied = maps
         .eq(f64::from(value))
-        .logical_and(&grid_valid)
+        .logical_and(valid)
         .reshape([-1])
         .nonzero()
         .reshape([-1]);

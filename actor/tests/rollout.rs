@@ -176,6 +176,23 @@ fn a_terminal_step_limit_ends_every_episode_and_moving_nothing_costs_its_penalty
 }
 
 /// A freshly initialised small Q-network policy over the simulator's rotations.
+/// A perceiver with an untrained Siamese net (for tests where S's quality does not matter).
+fn untrained_perceiver(sim: &SimConfig, perception: &PerceptionConfig) -> Perceiver {
+    let siamese = SiameseNet::new(
+        &SiameseConfig::default(),
+        crop_side(perception),
+        Device::Cpu,
+    )
+    .unwrap();
+    let reference = target_reference(sim, perception, SceneGenerator::Phase1, 0).unwrap();
+    Perceiver::new(
+        perception,
+        sim,
+        TargetSimilarity::new(siamese, &reference).unwrap(),
+    )
+    .unwrap()
+}
+
 fn network_policy(sim: &SimConfig, seed: i64) -> Policy {
     tch::manual_seed(seed);
     let config = QNetConfig {
@@ -196,15 +213,7 @@ fn step_values_reuse_the_next_states_maps_and_follow_new_weights() {
     let sim = SimConfig::default();
     let perception = PerceptionConfig::default();
     // The values' bookkeeping does not depend on how good S is: an untrained Siamese net.
-    let siamese = SiameseNet::new(
-        &SiameseConfig::default(),
-        crop_side(&perception),
-        Device::Cpu,
-    )
-    .unwrap();
-    let reference = target_reference(&sim, &perception, SceneGenerator::Phase1, 0).unwrap();
-    let similarity = TargetSimilarity::new(siamese, &reference).unwrap();
-    let perceiver = Perceiver::new(&perception, &sim, similarity).unwrap();
+    let perceiver = untrained_perceiver(&sim, &perception);
     let mut rollout = Rollout::new(&sim, perceiver, &RewardConfig::default(), 5, "actor-test")
         .estimate_values(true);
     let mut policy = network_policy(&sim, 1);
@@ -267,15 +276,7 @@ fn step_values_reuse_the_next_states_maps_and_follow_new_weights() {
 fn a_fresh_networks_flat_maps_give_one_action_first_and_many_at_random() {
     let sim = SimConfig::default();
     let perception = PerceptionConfig::default();
-    let siamese = SiameseNet::new(
-        &SiameseConfig::default(),
-        crop_side(&perception),
-        Device::Cpu,
-    )
-    .unwrap();
-    let reference = target_reference(&sim, &perception, SceneGenerator::Phase1, 0).unwrap();
-    let similarity = TargetSimilarity::new(siamese, &reference).unwrap();
-    let mut perceiver = Perceiver::new(&perception, &sim, similarity).unwrap();
+    let mut perceiver = untrained_perceiver(&sim, &perception);
     let env = Env::generate(&sim, SceneGenerator::Phase1, 3).unwrap();
     let perceived = perceiver.reset(&env.observe()).unwrap();
     let first = network_policy(&sim, 1);
