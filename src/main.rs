@@ -53,6 +53,9 @@ enum Command {
     Config(ConfigArgs),
     /// Ask a server's gRPC health service whether it serves (exit 0 only if it does).
     Health(commands::health::HealthArgs),
+    /// TLS certificates for the gRPC services: `tls generate --out DIR`.
+    #[command(subcommand)]
+    Tls(commands::tls::TlsCommand),
     /// Print the build, libtorch and accelerator information.
     Info,
 }
@@ -90,6 +93,7 @@ fn main() -> Result<()> {
         Command::Replay(command) => commands::replay::run(command),
         Command::Config(args) => commands::config::run(&args),
         Command::Health(args) => commands::health::run(&args),
+        Command::Tls(command) => commands::tls::run(&command),
         Command::Info => commands::info::run(),
     }
 }

@@ -136,16 +136,20 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
 /// insert) and an insert timeout of 1 ms, every insert the learner is not ready for comes
 /// back RATE_LIMITED to the actor, which offers it again: the run finishes with every
 /// transition stored and every update done, the actor never more than the error buffer
-/// ahead of the learner. The services require a token (`[auth] token_file`), which every
-/// role reads from the same config.
+/// ahead of the learner. The services require a token (`[auth] token_file`) and speak mutual
+/// TLS (`--tls-dir` with certificates from `fa-ddqn tls generate`, `require_client_cert`),
+/// which every role takes from the same resolved config.
 #[test]
 fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
     let dir = tempfile::tempdir().unwrap();
     let mut text = fs::read_to_string(cluster_config(dir.path())).unwrap();
     let token = dir.path().join("token");
     fs::write(&token, "cluster-s3cret\n").unwrap();
+    let certs = dir.path().join("tls");
+    let made = fa_ddqn(&["tls", "generate", "--out", certs.to_str().unwrap()]);
+    assert!(made.status.success(), "{}", stderr(&made));
     text.push_str(&format!(
-        "\n[auth]\ntoken_file = \"{}\"\n\n[replay]\ninsert_timeout_ms = 1\n\n\
+        "\n[tls]\nrequire_client_cert = true\n\n[auth]\ntoken_file = \"{}\"\n\n[replay]\ninsert_timeout_ms = 1\n\n\
          [[replay.tables]]\nname = \"transitions\"\n\
          [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n",
         token.display()
@@ -164,6 +168,8 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
         &iterations.to_string(),
         "--actors",
         "1",
+        "--tls-dir",
+        certs.to_str().unwrap(),
     ]);
     let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
     assert!(
@@ -181,11 +187,20 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
     );
     let actor = csv_rows(&run.join("actors").join("actor-0.csv"));
     assert_eq!(actor.len() as u64, iterations, "every step was stored");
-    assert!(
-        logs("replay.log").contains("authenticated=true"),
-        "{}",
-        logs("replay.log")
-    );
+    for (role, listening) in [
+        ("replay.log", "replay server listening"),
+        ("learner.log", "weight service listening"),
+    ] {
+        let line = logs(role)
+            .lines()
+            .find(|l| l.contains(listening) && l.contains("authenticated="))
+            .map(str::to_owned)
+            .unwrap_or_default();
+        assert!(
+            line.contains("authenticated=true") && line.contains("mutual"),
+            "{role}: {line}"
+        );
+    }
     // diff = 2·inserts − samples stays within min_size·2 ± 4, so the replay never held
     // more than 3 transitions the learner had not yet caught up with.
     for row in &learner {

@@ -189,15 +189,24 @@ impl Drop for Project {
 
 /// `fa-ddqn replay inspect ADDR`'s counter `name` (`size`, `inserts`, `samples`…).
 fn replay_counter(address: &str, name: &str) -> Result<u64, String> {
-    replay_counter_with(address, name, None)
+    replay_counter_with(address, name, None, None)
 }
 
-/// [`replay_counter`] sending `token` (as `FA_DDQN_TOKEN`) where the replay requires one.
-fn replay_counter_with(address: &str, name: &str, token: Option<&str>) -> Result<u64, String> {
+/// [`replay_counter`] sending `token` (as `FA_DDQN_TOKEN`) where the replay requires one,
+/// over TLS with the certificates in `tls` (`--tls-dir`) where it speaks TLS.
+fn replay_counter_with(
+    address: &str,
+    name: &str,
+    token: Option<&str>,
+    tls: Option<&Path>,
+) -> Result<u64, String> {
     let mut inspect = command();
     inspect.args(["replay", "inspect", address]);
     if let Some(token) = token {
         inspect.env("FA_DDQN_TOKEN", token);
+    }
+    if let Some(dir) = tls {
+        inspect.arg("--tls-dir").arg(dir);
     }
     let output = inspect.output().unwrap();
     if !output.status.success() {
@@ -378,8 +387,12 @@ fn compose_cluster_trains_scales_and_heals_a_replay_restart() {
 #[test]
 #[ignore = "needs a Docker Engine: scripts/test.sh runs it with --ignored where one answers"]
 fn compose_cluster_over_shared_memory_fills_the_replay() {
-    // With compose.auth.yaml too: every role reads the token from a Compose secret.
-    let mut project = Project::new("shm", &["compose.shm.yaml", "compose.auth.yaml"]);
+    // With compose.auth.yaml and compose.tls.yaml too: every role reads the token and its
+    // TLS certificates from Compose secrets.
+    let mut project = Project::new(
+        "shm",
+        &["compose.shm.yaml", "compose.auth.yaml", "compose.tls.yaml"],
+    );
     let token = "compose-test-s3cret";
     let secret = project._dir.path().join("token");
     std::fs::write(&secret, format!("{token}\n")).unwrap();
@@ -387,12 +400,24 @@ fn compose_cluster_over_shared_memory_fills_the_replay() {
         "FA_DDQN_TOKEN_SECRET".to_string(),
         secret.display().to_string(),
     ));
+    let certs = project._dir.path().join("tls");
+    let made = command()
+        .args(["tls", "generate", "--out"])
+        .arg(&certs)
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{}", stderr(&made));
+    project.env.push((
+        "FA_DDQN_TLS_SECRETS".to_string(),
+        certs.display().to_string(),
+    ));
+    let tls = Some(certs.as_path());
     project.compose_ok(&["up", "-d", "--scale", "actor=1"]);
     project.wait_healthy("replay");
     project.wait_healthy("learner");
     let replay = project.address("replay", 50051, 1).unwrap();
     wait_for("transitions in the replay", || {
-        replay_counter_with(&replay, "inserts", Some(token)).and_then(|n| {
+        replay_counter_with(&replay, "inserts", Some(token), tls).and_then(|n| {
             if n >= 5 {
                 Ok(n)
             } else {
@@ -400,13 +425,19 @@ fn compose_cluster_over_shared_memory_fills_the_replay() {
             }
         })
     });
-    let refused = replay_counter(&replay, "inserts").unwrap_err();
+    let refused = replay_counter_with(&replay, "inserts", None, tls).unwrap_err();
     assert!(refused.contains("Unauthenticated"), "{refused}");
+    // A plaintext client gets nothing from the TLS port.
+    replay_counter_with(&replay, "inserts", Some(token), None).unwrap_err();
     let logs = project.compose_ok(&["logs", "--no-color", "replay"]);
     assert!(logs.contains("shared-memory ingest ready"), "{logs}");
     assert!(logs.contains("authenticated=true"), "{logs}");
+    assert!(
+        logs.contains("tls=\"on\"") || logs.contains("tls=on"),
+        "{logs}"
+    );
     let samples = wait_for("the learner sampling", || {
-        replay_counter_with(&replay, "samples", Some(token)).and_then(|n| {
+        replay_counter_with(&replay, "samples", Some(token), tls).and_then(|n| {
             if n >= 2 {
                 Ok(n)
             } else {

@@ -256,6 +256,7 @@ async fn bench_grpc(
         config,
         checkpointer: None,
         tokens: Tokens::default(),
+        tls: None,
     };
     let server = tokio::spawn(handle.serve(listener, async {
         let _ = stopped.await;

@@ -22,6 +22,8 @@
 //! - [`ReplayService`], [`ReplayServer`]: the gRPC service, and the server that runs it with
 //!   health and reflection.
 //! - [`Tokens`], [`AuthConfig`], [`BearerToken`]: bearer-token access to the gRPC services.
+//! - [`Tls`], [`TlsConfig`], [`endpoint`], [`generate`]: TLS and mutual TLS of the gRPC
+//!   services (rustls), and certificates for them.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
 //! - [`metrics`]: Prometheus metrics of the tables and the `GET /metrics` endpoint that
 //!   every role serves.
@@ -43,6 +45,7 @@ pub mod shm;
 mod store;
 mod sum_tree;
 mod table;
+mod tls;
 mod transition;
 mod wire;
 
@@ -59,5 +62,9 @@ pub use service::ReplayService;
 pub use store::{ReplayConfig, ReplayStore, RequestLimits};
 pub use sum_tree::SumTree;
 pub use table::{ItemOrder, Table, TableConfig, TableInfo, TableSnapshot, UpdateReport, WaitStats};
+pub use tls::{
+    CA_FILE, CERT_FILE, DEFAULT_NAMES, Generated, KEY_FILE, TLS_DIR_ENV, Tls, TlsConfig, TlsError,
+    endpoint, generate, tls_mode,
+};
 pub use transition::TransitionWire;
 pub use wire::SampledItemWire;

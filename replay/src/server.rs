@@ -19,6 +19,7 @@ use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
 use crate::shm::{ShmIngest, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
+use crate::tls::{Tls, tls_mode};
 
 /// HTTP/2 flow-control windows sized for transitions of about 0.7 MB.
 const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
@@ -36,6 +37,9 @@ pub enum ServeError {
     /// A benchmark could not run.
     #[error("benchmark: {0}")]
     Bench(String),
+    /// The TLS settings cannot be served.
+    #[error("TLS: {0}")]
+    Tls(#[from] crate::tls::TlsError),
     /// The transport failed.
     #[error("gRPC transport: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -55,6 +59,8 @@ pub struct ReplayServer {
     pub checkpointer: Option<Checkpointer>,
     /// The tokens calls must carry (none: open, the default on loopback).
     pub tokens: Tokens,
+    /// TLS (none: plaintext, the default on loopback).
+    pub tls: Option<Tls>,
 }
 
 impl ReplayServer {
@@ -69,6 +75,7 @@ impl ReplayServer {
             config,
             checkpointer,
             tokens,
+            tls,
         } = self;
         let authenticated = tokens.required();
         let service = ReplayService::new(
@@ -124,7 +131,12 @@ impl ReplayServer {
             Vec::new()
         };
 
-        info!(%addr, tables = store.tables().count(), authenticated, "replay server listening");
+        let mut builder = Server::builder();
+        if let Some(tls) = &tls {
+            builder = builder.tls_config(tls.server()?)?;
+        }
+        let tls_mode = tls_mode(tls.as_ref());
+        info!(%addr, tables = store.tables().count(), authenticated, tls = tls_mode, "replay server listening");
         let closing_store = Arc::clone(&store);
         let closing_health = health.clone();
         // Large messages need small HTTP/2 control frames answered at once: Nagle's
@@ -136,7 +148,7 @@ impl ReplayServer {
                 }
             })
         });
-        Server::builder()
+        builder
             .initial_stream_window_size(HTTP2_STREAM_WINDOW)
             .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
             .add_service(health_service)

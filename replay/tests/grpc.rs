@@ -53,6 +53,7 @@ impl TestServer {
             config,
             checkpointer,
             tokens,
+            tls: None,
         };
         let task = tokio::spawn(async move {
             handle

@@ -21,10 +21,10 @@ use anyhow::{Context, Result, bail};
 use fa_ddqn_actor::{Acting, ActorDriver, Perceiver, Stepped, run_actor_loop};
 use fa_ddqn_experience::{ExperienceError, Transition, TransitionSink};
 use fa_ddqn_models::QNetwork;
-use fa_ddqn_replay::Tokens;
+use fa_ddqn_replay::endpoint;
 use fa_ddqn_replay::shm::ShmPublisher;
-use tonic::transport::Endpoint;
 
+use crate::credentials::Credentials;
 use crate::metrics::{self, ActorMetrics, count_to};
 use crate::remote::RemoteReplay;
 use crate::weights::{WeightsFetcher, WeightsId};
@@ -92,12 +92,12 @@ pub fn run_actor(
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
-    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &tokens)?;
+    let credentials = Credentials::of(config)?;
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &credentials)?;
     let shm = shm_publisher(config)?;
 
     let _runtime_context = runtime.enter();
-    let mut fetcher = weights_fetcher(config, &tokens)?;
+    let mut fetcher = weights_fetcher(config, &credentials)?;
     let mut net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
     let origin = PathBuf::from(format!("{} (weight service)", d.learner));
     let Some(held) = first_weights(config, &runtime, &mut fetcher, &mut net, &origin, stop)? else {
@@ -178,16 +178,16 @@ fn open_csv(config: &RunConfig, name: &str) -> Result<fs::File> {
 }
 
 /// A client of the learner's weight service (connecting when first used).
-fn weights_fetcher(config: &RunConfig, tokens: &Tokens) -> Result<WeightsFetcher> {
+fn weights_fetcher(config: &RunConfig, credentials: &Credentials) -> Result<WeightsFetcher> {
     let d = &config.distributed;
-    let channel = Endpoint::from_shared(d.learner.clone())
+    let channel = endpoint(&d.learner, credentials.tls.as_ref())
         .with_context(|| format!("bad learner address `{}`", d.learner))?
         .connect_timeout(Duration::from_secs(2))
         .connect_lazy();
     Ok(WeightsFetcher::new(
         channel,
         d.weight_chunk_bytes,
-        tokens.client(false),
+        credentials.tokens.client(false),
     ))
 }
 

@@ -21,11 +21,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, ensure};
 use bytes::Bytes;
 use fa_ddqn_proto::learner::v1::weights_server::WeightsServer;
-use fa_ddqn_replay::Tokens;
+use fa_ddqn_replay::tls_mode;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
+use crate::credentials::Credentials;
 use crate::metrics::{self, LearnerMetrics, count_to};
 use crate::remote::RemoteReplay;
 use crate::weights::{PublishedWeights, WeightBoard, WeightsService};
@@ -104,8 +105,8 @@ pub fn run_learner(
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
-    let service = WeightService::start(&runtime, config.distributed.learner_listen, &tokens)?;
+    let credentials = Credentials::of(config)?;
+    let service = WeightService::start(&runtime, config.distributed.learner_listen, &credentials)?;
     let stats = LearnerMetrics::default();
     let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
     let mut role = LearnerRole {
@@ -117,7 +118,7 @@ pub fn run_learner(
         began: Instant::now(),
     };
     role.publish(&learner)?;
-    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &tokens)?;
+    let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &credentials)?;
     role.learn(&mut learner, &mut replay, stop)?;
     role.metrics.flush()?;
     // The last weights are published before the service closes, so actors may pick them up.
@@ -176,12 +177,23 @@ struct WeightService {
 }
 
 impl WeightService {
-    /// Listens on `listen` and serves the board's newest weights.
+    /// Listens on `listen` and serves the board's newest weights (to callers with the
+    /// tokens, over TLS, of `credentials`).
     fn start(
         runtime: &tokio::runtime::Runtime,
         listen: SocketAddr,
-        tokens: &Tokens,
+        credentials: &Credentials,
     ) -> Result<Self> {
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = &credentials.tls {
+            let server = tls
+                .server()
+                .context("cannot serve the weight service over TLS")?;
+            builder = builder
+                .tls_config(server)
+                .context("invalid TLS settings for the weight service")?;
+        }
+        let tokens = &credentials.tokens;
         let board = Arc::new(WeightBoard::default());
         let listener = runtime
             .block_on(TcpListener::bind(listen))
@@ -198,7 +210,7 @@ impl WeightService {
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()?;
         let task = runtime.spawn(
-            tonic::transport::Server::builder()
+            builder
                 .add_service(health_service)
                 .add_service(reflection)
                 .add_service(WeightsServer::new(WeightsService::new(
@@ -212,7 +224,7 @@ impl WeightService {
                     },
                 ),
         );
-        tracing::info!(addr = %bound, authenticated = tokens.required(), "learner weight service listening");
+        tracing::info!(addr = %bound, authenticated = tokens.required(), tls = tls_mode(credentials.tls.as_ref()), "learner weight service listening");
         Ok(Self {
             board,
             health,

@@ -2,6 +2,7 @@
 //! server, the learner samples from it, sends priorities back and broadcasts weights
 //! (Ape-X's shape), and `train --actors N` runs them all as processes on one machine.
 //!
+//! - [`Credentials`]: a role's bearer tokens and TLS settings.
 //! - [`RemoteReplay`]: the replay server over gRPC behind the experience crate's interfaces.
 //! - [`WeightsService`], [`WeightsFetcher`]: the learner's `Weights` service and the
 //!   actors' fetcher.
@@ -18,6 +19,7 @@
 mod actor;
 pub mod bench;
 mod cluster;
+mod credentials;
 mod learner;
 mod metrics;
 mod remote;
@@ -25,6 +27,7 @@ mod weights;
 
 pub use actor::{ActorSettings, ActorSummary, actor_seed, run_actor};
 pub use cluster::{ClusterSettings, ClusterSummary, run_cluster};
+pub use credentials::Credentials;
 pub use learner::{LearnerSettings, LearnerState, LearnerSummary, Resume, run_learner};
 pub use remote::{RemoteReplay, RemoteStats};
 pub use weights::{

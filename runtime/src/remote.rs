@@ -15,16 +15,18 @@ use fa_ddqn_experience::{
     ExperienceError, ExperienceSource, SampledItem, Transition, TransitionShape, TransitionSink,
 };
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::{BearerToken, SampledItemWire, Tokens, TransitionWire};
+use fa_ddqn_replay::{BearerToken, SampledItemWire, Tls, TransitionWire, endpoint};
 use pb::replay_client::ReplayClient;
 use tokio::runtime::Handle;
 use tokio::sync::mpsc;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 use tonic::{Code, Status, Streaming};
 
 use fa_ddqn_training::config::Backoff;
 use fa_ddqn_training::config::RunConfig;
+
+use crate::credentials::Credentials;
 
 /// Messages the insert stream holds before `insert` waits (backpressure).
 const INSERT_QUEUE: usize = 4;
@@ -60,6 +62,7 @@ pub struct RemoteReplay {
     max_message_bytes: usize,
     client: Option<Client>,
     token: BearerToken,
+    tls: Option<Tls>,
     inserts: Option<InsertStream>,
     prefetched: Option<(usize, PendingSample)>,
     max_priority: f64,
@@ -80,11 +83,13 @@ fn is_transient(status: &Status) -> bool {
 
 impl RemoteReplay {
     /// Connects to `endpoint` (waiting for it with `backoff`), for table `table` (empty: the
-    /// server's default) of transitions of `shape`, sending `token` with every call.
+    /// server's default) of transitions of `shape`, sending `token` with every call, over
+    /// TLS with `tls`.
     #[allow(clippy::too_many_arguments)] // the connection's settings, each used once
     pub fn connect(
         runtime: Handle,
         endpoint: &str,
+        tls: Option<Tls>,
         table: &str,
         shape: TransitionShape,
         backoff: Backoff,
@@ -102,6 +107,7 @@ impl RemoteReplay {
             max_message_bytes,
             client: None,
             token,
+            tls,
             inserts: None,
             prefetched: None,
             max_priority: 0.0,
@@ -113,22 +119,23 @@ impl RemoteReplay {
     }
 
     /// The server of `config`'s `[distributed]` section, for its first table's shape, with
-    /// the read-write token of `tokens`.
+    /// the read-write token and the TLS settings of `credentials`.
     pub fn for_run(
         runtime: Handle,
         config: &RunConfig,
-        tokens: &Tokens,
+        credentials: &Credentials,
     ) -> Result<Self, ExperienceError> {
         let d = &config.distributed;
         Self::connect(
             runtime,
             &d.replay,
+            credentials.tls.clone(),
             "",
             config.transition_shape(),
             d.backoff(),
             Duration::from_millis(d.sample_timeout_ms),
             config.replay.max_message_bytes,
-            tokens.client(false),
+            credentials.tokens.client(false),
         )
     }
 
@@ -202,8 +209,8 @@ impl RemoteReplay {
         if let Some(client) = &self.client {
             return Ok(client.clone());
         }
-        let endpoint = Endpoint::from_shared(self.endpoint.clone())
-            .map_err(|e| Status::invalid_argument(format!("bad endpoint: {e}")))?
+        let endpoint = endpoint(&self.endpoint, self.tls.as_ref())
+            .map_err(|e| Status::invalid_argument(e.to_string()))?
             .connect_timeout(Duration::from_secs(2))
             .tcp_nodelay(true);
         let channel = self

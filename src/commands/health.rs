@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use tonic::transport::Endpoint;
+use fa_ddqn_replay::endpoint;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
@@ -21,6 +21,8 @@ pub struct HealthArgs {
     /// Give up after this many milliseconds.
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
+    #[command(flatten)]
+    tls: super::tls::TlsArgs,
 }
 
 /// Adds `http://` to a bare `host:port`.
@@ -40,9 +42,13 @@ pub fn run(args: &HealthArgs) -> Result<()> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
+    let tls = args.tls.client()?;
+    let endpoint = endpoint(&url, tls.as_ref())
+        .with_context(|| format!("bad server address `{}`", args.address))?;
+    // The URL as dialled: `https://` with TLS.
+    let url = endpoint.uri().to_string().trim_end_matches('/').to_owned();
     let status = runtime.block_on(async {
-        let channel = Endpoint::from_shared(url.clone())
-            .with_context(|| format!("bad server address `{}`", args.address))?
+        let channel = endpoint
             .connect_timeout(timeout)
             .timeout(timeout)
             .connect()

@@ -13,4 +13,5 @@ pub mod render;
 pub mod replay;
 pub mod roles;
 pub mod siamese;
+pub mod tls;
 pub mod train;

@@ -9,12 +9,12 @@ use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::bench::BenchSettings;
 use fa_ddqn_replay::{
-    CheckpointError, Checkpointer, ReplayServer, ReplayStore, Tokens, client_token,
+    CheckpointError, Checkpointer, ReplayServer, ReplayStore, Tls, Tokens, client_token, endpoint,
 };
 use pb::replay_client::ReplayClient;
-use tonic::transport::Endpoint;
 use tracing::{info, warn};
 
+use super::tls::TlsArgs;
 use crate::ConfigArgs;
 use fa_ddqn_training::config::RunConfig;
 
@@ -81,6 +81,8 @@ pub struct ServeArgs {
     /// `FA_DDQN_READ_TOKEN` wins over both).
     #[arg(long, env = "FA_DDQN_READ_TOKEN_FILE")]
     read_token_file: Option<PathBuf>,
+    #[command(flatten)]
+    tls: TlsArgs,
 }
 
 /// Flags of `fa-ddqn replay inspect`.
@@ -95,6 +97,8 @@ pub struct InspectArgs {
     /// `FA_DDQN_TOKEN` in the environment take precedence).
     #[arg(long)]
     token_file: Option<PathBuf>,
+    #[command(flatten)]
+    tls: TlsArgs,
     #[command(subcommand)]
     what: Option<InspectWhat>,
 }
@@ -167,8 +171,10 @@ async fn serve(args: ServeArgs) -> Result<()> {
         if let Some(file) = &args.read_token_file {
             config.auth.read_token_file = Some(file.clone());
         }
+        args.tls.apply(&mut config.tls);
     })?;
     let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
+    let tls = Tls::from_config(&config.tls).context("invalid [tls] settings")?;
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);
     let restore_from = match (&args.restore, args.resume_if_present) {
         (Some(path), _) => Some((path, false)),
@@ -232,6 +238,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         config: config.replay_config(),
         checkpointer,
         tokens,
+        tls,
     };
     let served = handle.serve(listener, shutdown).await;
     let _ = stop_metrics.send(());
@@ -268,7 +275,8 @@ fn refused(status: tonic::Status) -> anyhow::Error {
 async fn inspect(args: InspectArgs) -> Result<()> {
     let url = super::health::url_of(&args.addr);
     let token = client_token(true, args.token_file.as_deref()).context("invalid token")?;
-    let channel = Endpoint::from_shared(url.clone())
+    let tls = args.tls.client()?;
+    let channel = endpoint(&url, tls.as_ref())
         .with_context(|| format!("bad replay server address `{url}`"))?
         .connect()
         .await

@@ -11,6 +11,7 @@ use fa_ddqn_training::systems::System;
 use fa_ddqn_training::train::{MetricsRow, Progress, stop_on_signal, train};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::tls::TlsArgs;
 use crate::ConfigArgs;
 
 /// The run flags shared by `train`, `learner` and `actor`: the config and its overrides.
@@ -37,6 +38,8 @@ pub struct RunArgs {
     /// `FA_DDQN_TOKEN` wins over both).
     #[arg(long, env = "FA_DDQN_TOKEN_FILE")]
     token_file: Option<PathBuf>,
+    #[command(flatten)]
+    tls: TlsArgs,
 }
 
 impl RunArgs {
@@ -63,6 +66,7 @@ impl RunArgs {
             if let Some(file) = &self.token_file {
                 config.auth.token_file = Some(file.clone());
             }
+            self.tls.apply(&mut config.tls);
             more(config);
         })
     }

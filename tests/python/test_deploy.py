@@ -73,6 +73,49 @@ def port_of(address):
     return int(address.rsplit(":", 1)[1])
 
 
+def strategic_merge(base, patch):
+    """The parts of Kubernetes' strategic merge patch that deploy/k8s/secure uses: maps
+    merge, `null` deletes a key, lists of maps merge by `name` (or `mountPath`)."""
+    if isinstance(base, dict) and isinstance(patch, dict):
+        merged = dict(base)
+        for key, value in patch.items():
+            if value is None:
+                merged.pop(key, None)
+            elif key in merged:
+                merged[key] = strategic_merge(merged[key], value)
+            else:
+                merged[key] = value
+        return merged
+    if isinstance(base, list) and isinstance(patch, list) and all(isinstance(p, dict) for p in patch):
+        key = next((k for k in ("name", "mountPath") if all(k in p for p in patch)), None)
+        if key and all(isinstance(b, dict) and key in b for b in base):
+            merged = list(base)
+            for item in patch:
+                at = [i for i, b in enumerate(merged) if b[key] == item[key]]
+                if at:
+                    merged[at[0]] = strategic_merge(merged[at[0]], item)
+                else:
+                    merged.append(item)
+            return merged
+    return patch
+
+
+def secure_workload(role):
+    """The role's workload as deploy/k8s/secure's patch leaves it."""
+    kustomization = yaml.safe_load((K8S / "secure" / "kustomization.yaml").read_text())
+    patched = workload(role)
+    for entry in kustomization["patches"]:
+        for patch in load_all(K8S / "secure" / entry["path"]):
+            if patch["kind"] == patched["kind"] and patch["metadata"]["name"] == role:
+                patched = strategic_merge(patched, patch)
+    return patched
+
+
+def secure_container(role):
+    (only,) = secure_workload(role)["spec"]["template"]["spec"]["containers"]
+    return only
+
+
 class DeployTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -101,6 +144,41 @@ class DeployTest(unittest.TestCase):
             for doc in load_all(path):
                 with self.subTest(file=path.name, kind=doc["kind"]):
                     k8s_validate(doc, KUBERNETES_VERSION, strict=True)
+
+    def test_the_secure_overlay_mounts_its_secrets_where_its_variables_point(self):
+        """deploy/k8s/secure: each patched workload validates, mounts the generated Secrets
+        where FA_DDQN_TOKEN_FILE and FA_DDQN_TLS_DIR point, and probes with `fa-ddqn
+        health` (Kubernetes' gRPC probes cannot speak TLS)."""
+        kustomization = yaml.safe_load((K8S / "secure" / "kustomization.yaml").read_text())
+        generated = {g["name"]: g["files"] for g in kustomization["secretGenerator"]}
+        self.assertEqual(
+            sorted(f.split("=")[0] for f in generated["fa-ddqn-tls"]),
+            ["ca.pem", "cert.pem", "key.pem"],
+        )
+        for role in ROLES:
+            with self.subTest(role=role):
+                patched = secure_workload(role)
+                k8s_validate(patched, KUBERNETES_VERSION, strict=True)
+                spec = patched["spec"]["template"]["spec"]
+                (c,) = spec["containers"]
+                env = {e["name"]: e["value"] for e in c["env"]}
+                secrets = {v["name"]: v["secret"]["secretName"] for v in spec["volumes"] if "secret" in v}
+                self.assertEqual(set(secrets.values()), set(generated))
+                mounts = {m["mountPath"]: m["name"] for m in c["volumeMounts"]}
+                self.assertEqual(secrets[mounts[env["FA_DDQN_TLS_DIR"]]], "fa-ddqn-tls")
+                token_dir, token_key = env["FA_DDQN_TOKEN_FILE"].rsplit("/", 1)
+                self.assertEqual(secrets[mounts[token_dir]], "fa-ddqn-token")
+                self.assertIn(f"{token_key}=", " ".join(generated["fa-ddqn-token"]))
+                for probe in ("startupProbe", "readinessProbe", "livenessProbe"):
+                    if role == "actor":
+                        continue  # an HTTP probe of its metrics, which stay plaintext
+                    self.assertNotIn("grpc", c[probe])
+                    command = c[probe]["exec"]["command"]
+                    self.assertEqual(command[:2], ["/usr/local/bin/fa-ddqn", "health"])
+                    self.assertEqual(
+                        port_of(command[2]), port_of(flag_value(c["args"], "--listen"))
+                        if role == "replay" else port_of(self.config["distributed"]["learner_listen"])
+                    )
 
     def test_kustomizations_name_files_that_exist(self):
         for path in sorted(DEPLOY.rglob("kustomization.yaml")):
@@ -163,6 +241,8 @@ class DeployTest(unittest.TestCase):
         services = compose()["services"]
         shm = yaml.safe_load((DEPLOY / "compose.shm.yaml").read_text())["services"]
         auth = yaml.safe_load((DEPLOY / "compose.auth.yaml").read_text())["services"]
+        tls = yaml.safe_load((DEPLOY / "compose.tls.yaml").read_text())["services"]
+        secure = {r: secure_container(r) for r in ROLES}
         commands = [services[r]["command"] for r in ROLES]
         commands += [services[r]["healthcheck"]["test"][2:] for r in ("replay", "learner")]
         for args in commands:
@@ -180,7 +260,8 @@ class DeployTest(unittest.TestCase):
                     variables.update(services[role].get("environment", {}))
                     variables.update(shm.get(role, {}).get("environment", {}))
                     variables.update(auth.get(role, {}).get("environment", {}))
-                    for env in container(role).get("env", []):
+                    variables.update(tls.get(role, {}).get("environment", {}))
+                    for env in container(role).get("env", []) + secure[role].get("env", []):
                         variables[env["name"]] = env["value"]
                 for name in variables:
                     if name.startswith("FA_DDQN_"):

@@ -234,5 +234,89 @@ class AuthenticatedReplayTest(unittest.TestCase):
                 server.stdout.close()
 
 
+class MutualTlsReplayTest(unittest.TestCase):
+    """A server started with `--tls-dir` (certificates from `fa-ddqn tls generate`), client
+    certificates required and a token: grpcio connects with `grpc.ssl_channel_credentials`
+    and its own certificate; the command-line clients speak TLS with the same flag."""
+
+    def test_a_python_client_needs_the_ca_and_a_client_certificate(self):
+        binary = os.environ.get("FA_DDQN_BIN")
+        if not binary:
+            self.skipTest("FA_DDQN_BIN is not set")
+        with tempfile.TemporaryDirectory() as tmp:
+            pb, rpc = generate_stubs(pathlib.Path(tmp))
+            certs = pathlib.Path(tmp) / "tls"
+            made = subprocess.run(
+                [binary, "tls", "generate", "--out", str(certs)], capture_output=True, text=True
+            )
+            self.assertEqual(made.returncode, 0, made.stderr)
+            self.assertEqual(oct((certs / "key.pem").stat().st_mode & 0o777), "0o600")
+            config = pathlib.Path(tmp) / "tls.toml"
+            config.write_text("[tls]\nrequire_client_cert = true\n")
+            env = dict(os.environ, FA_DDQN_TOKEN="python-s3cret")
+            server = subprocess.Popen(
+                [binary, "replay", "serve", "--listen", "127.0.0.1:0", "--config", str(config),
+                 "--tls-dir", str(certs)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+                text=True,
+                env=env,
+            )
+            try:
+                line = server.stdout.readline()
+                self.assertTrue(line.startswith("replay server listening on "), line)
+                addr = line.split()[-1]
+                ca = (certs / "ca.pem").read_bytes()
+                key = (certs / "key.pem").read_bytes()
+                cert = (certs / "cert.pem").read_bytes()
+                writer = [("authorization", "Bearer python-s3cret")]
+                insert = [pb.InsertRequest(transition=transition(pb, 1), priority=1.0)]
+
+                # No client certificate: the handshake fails, nothing is stored.
+                anonymous = grpc.secure_channel(addr, grpc.ssl_channel_credentials(ca))
+                with self.assertRaises(grpc.RpcError) as caught:
+                    list(rpc.ReplayStub(anonymous).Insert(iter(insert), metadata=writer, timeout=10))
+                self.assertEqual(caught.exception.code(), grpc.StatusCode.UNAVAILABLE)
+                anonymous.close()
+                # Plaintext to a TLS port fails too.
+                with grpc.insecure_channel(addr) as plain:
+                    with self.assertRaises(grpc.RpcError) as caught:
+                        rpc.ReplayStub(plain).Info(pb.InfoRequest(), metadata=writer, timeout=10)
+                    self.assertEqual(caught.exception.code(), grpc.StatusCode.UNAVAILABLE)
+
+                member = grpc.ssl_channel_credentials(
+                    root_certificates=ca, private_key=key, certificate_chain=cert
+                )
+                with grpc.secure_channel(addr, member) as channel:
+                    stub = rpc.ReplayStub(channel)
+                    # TLS does not replace the token.
+                    with self.assertRaises(grpc.RpcError) as caught:
+                        stub.Info(pb.InfoRequest(), timeout=10)
+                    self.assertEqual(caught.exception.code(), grpc.StatusCode.UNAUTHENTICATED)
+                    self.assertEqual(len(list(stub.Insert(iter(insert), metadata=writer))), 1)
+                    self.assertEqual(stub.Info(pb.InfoRequest(), metadata=writer).tables[0].size, 1)
+
+                inspect = subprocess.run(
+                    [binary, "replay", "inspect", addr, "--tls-dir", str(certs)],
+                    capture_output=True, text=True, env=env,
+                )
+                self.assertEqual(inspect.returncode, 0, inspect.stderr)
+                self.assertIn("1 / 10000 items", inspect.stdout)
+                health = subprocess.run(
+                    [binary, "health", addr], capture_output=True, text=True,
+                    env=dict(env, FA_DDQN_TLS_DIR=str(certs)),
+                )
+                self.assertEqual(health.returncode, 0, health.stderr)
+                self.assertIn("https://", health.stdout)
+                refused = subprocess.run(
+                    [binary, "replay", "inspect", addr], capture_output=True, text=True, env=env
+                )
+                self.assertNotEqual(refused.returncode, 0)
+            finally:
+                server.send_signal(signal.SIGTERM)
+                server.wait(timeout=30)
+                server.stdout.close()
+
+
 if __name__ == "__main__":
     unittest.main()

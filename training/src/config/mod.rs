@@ -11,7 +11,7 @@ use fa_ddqn_experience::TransitionShape;
 use fa_ddqn_learner::LearnerConfig;
 use fa_ddqn_models::{DescentFootprint, QNetConfig, QNetGeometry};
 use fa_ddqn_perception::PerceptionConfig;
-use fa_ddqn_replay::{AuthConfig, ReplayConfig, TableConfig};
+use fa_ddqn_replay::{AuthConfig, ReplayConfig, TableConfig, TlsConfig};
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +54,8 @@ pub struct RunConfig {
     pub distributed: DistributedConfig,
     /// Bearer tokens of the gRPC services (`[auth]`; off unless a token is set).
     pub auth: AuthConfig,
+    /// TLS of the gRPC services (`[tls]`; off unless a file is named).
+    pub tls: TlsConfig,
 }
 
 impl RunConfig {
@@ -93,6 +95,7 @@ impl RunConfig {
         config.train.validate().with_context(context)?;
         config.eval.validate().with_context(context)?;
         config.distributed.validate().with_context(context)?;
+        config.tls.validate().with_context(context)?;
         config.check_consistency().with_context(context)?;
         Ok(config)
     }
