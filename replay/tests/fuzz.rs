@@ -12,8 +12,8 @@
 #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
 
 mod common;
-#[path = "common/raw_codec.rs"]
-mod raw_codec;
+#[path = "common/fuzzing.rs"]
+mod fuzzing;
 
 use std::sync::Arc;
 
@@ -21,10 +21,9 @@ use bytes::Bytes;
 use common::{table_config, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{ReplayConfig, ReplayServer, ReplayStore, Tokens};
+use fuzzing::{RawCodec, precise, runner};
 use pb::replay_client::ReplayClient;
 use proptest::prelude::*;
-use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
-use raw_codec::RawCodec;
 use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
 use tonic::Code;
@@ -116,27 +115,8 @@ impl Fixture {
     }
 }
 
-/// A runner of `cases` cases from a fixed seed: CI tries the same cases every time, and a
-/// failure names the case.
-fn runner(cases: u32) -> TestRunner {
-    let config = Config {
-        cases,
-        failure_persistence: None,
-        ..Config::default()
-    };
-    TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha))
-}
-
 fn path(rpc: &str) -> tonic::codegen::http::uri::PathAndQuery {
     format!("/fa_ddqn.replay.v1.Replay/{rpc}").parse().unwrap()
-}
-
-/// A status the server chose for the request, not a transport failure or a crash.
-fn precise(code: Code) -> bool {
-    !matches!(
-        code,
-        Code::Unknown | Code::Unavailable | Code::Cancelled | Code::DataLoss
-    )
 }
 
 #[test]

@@ -9,8 +9,8 @@
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
 
-#[path = "../../replay/tests/common/raw_codec.rs"]
-mod raw_codec;
+#[path = "../../replay/tests/common/fuzzing.rs"]
+mod fuzzing;
 
 use std::sync::Arc;
 
@@ -18,11 +18,10 @@ use bytes::Bytes;
 use fa_ddqn_proto::learner::v1 as pb;
 use fa_ddqn_replay::Tokens;
 use fa_ddqn_runtime::{PublishedWeights, WeightBoard, WeightsService};
+use fuzzing::{RawCodec, precise, runner};
 use pb::weights_client::WeightsClient;
 use pb::weights_server::WeightsServer;
 use proptest::prelude::*;
-use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
-use raw_codec::RawCodec;
 use tokio_stream::StreamExt;
 use tonic::Code;
 use tonic::transport::Channel;
@@ -33,15 +32,6 @@ const BYTE_CASES: u32 = 256;
 const MESSAGE_CASES: u32 = 512;
 /// The published file: large enough for several chunks of the smallest size (1 KiB).
 const FILE_BYTES: usize = 40_000;
-
-fn runner(cases: u32) -> TestRunner {
-    let config = Config {
-        cases,
-        failure_persistence: None,
-        ..Config::default()
-    };
-    TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha))
-}
 
 struct Fixture {
     runtime: tokio::runtime::Runtime,
@@ -103,14 +93,6 @@ impl Fixture {
                 .version
         })
     }
-}
-
-/// A status the server chose for the request, not a transport failure or a crash.
-fn precise(code: Code) -> bool {
-    !matches!(
-        code,
-        Code::Unknown | Code::Unavailable | Code::Cancelled | Code::DataLoss
-    )
 }
 
 #[test]

@@ -1,0 +1,66 @@
+//! What the fuzz tests of the replay service (`replay/tests/fuzz.rs`) and of the learner's
+//! weight service (`runtime/tests/weights_fuzz.rs`, by `#[path]`) share: a gRPC codec that
+//! sends and receives message bodies as raw bytes (what a broken or hostile client puts on
+//! the wire), a runner from a fixed seed, and what counts as a precise answer.
+
+use bytes::{Buf, BufMut, Bytes};
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+use tonic::Code;
+use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
+
+/// A runner of `cases` cases from a fixed seed: CI tries the same cases every time, and a
+/// failure names the case.
+pub fn runner(cases: u32) -> TestRunner {
+    let config = Config {
+        cases,
+        failure_persistence: None,
+        ..Config::default()
+    };
+    TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha))
+}
+
+/// A status the server chose for the request, not a transport failure or a crash.
+pub fn precise(code: Code) -> bool {
+    !matches!(
+        code,
+        Code::Unknown | Code::Unavailable | Code::Cancelled | Code::DataLoss
+    )
+}
+
+/// Sends and receives message bodies as raw bytes.
+#[derive(Debug, Clone, Default)]
+pub struct RawCodec;
+
+/// The encoder and decoder of [`RawCodec`].
+#[derive(Debug, Clone, Default)]
+pub struct RawBytes;
+
+impl Encoder for RawBytes {
+    type Item = Bytes;
+    type Error = tonic::Status;
+    fn encode(&mut self, item: Bytes, buf: &mut EncodeBuf<'_>) -> Result<(), Self::Error> {
+        buf.put_slice(&item);
+        Ok(())
+    }
+}
+
+impl Decoder for RawBytes {
+    type Item = Bytes;
+    type Error = tonic::Status;
+    fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<Bytes>, Self::Error> {
+        Ok(Some(buf.copy_to_bytes(buf.remaining())))
+    }
+}
+
+impl Codec for RawCodec {
+    type Encode = Bytes;
+    type Decode = Bytes;
+    type Encoder = RawBytes;
+    type Decoder = RawBytes;
+    fn encoder(&mut self) -> RawBytes {
+        RawBytes
+    }
+    fn decoder(&mut self) -> RawBytes {
+        RawBytes
+    }
+}
