@@ -64,7 +64,7 @@ pub use sum_tree::SumTree;
 pub use table::{ItemOrder, Table, TableConfig, TableInfo, TableSnapshot, UpdateReport, WaitStats};
 pub use tls::{
     CA_FILE, CERT_FILE, DEFAULT_NAMES, Generated, KEY_FILE, TLS_DIR_ENV, Tls, TlsConfig, TlsError,
-    endpoint, generate, tls_mode,
+    endpoint, generate, server_builder, tls_mode,
 };
 pub use transition::TransitionWire;
 pub use wire::SampledItemWire;

@@ -11,7 +11,6 @@ use fa_ddqn_proto::replay::v1::replay_server::ReplayServer as ReplayGrpc;
 use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
-use tonic::transport::Server;
 use tracing::{error, info};
 
 use crate::auth::Tokens;
@@ -19,7 +18,7 @@ use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
 use crate::shm::{ShmIngest, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
-use crate::tls::{Tls, tls_mode};
+use crate::tls::{Tls, server_builder, tls_mode};
 
 /// HTTP/2 flow-control windows sized for transitions of about 0.7 MB.
 const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
@@ -131,10 +130,7 @@ impl ReplayServer {
             Vec::new()
         };
 
-        let mut builder = Server::builder();
-        if let Some(tls) = &tls {
-            builder = builder.tls_config(tls.server()?)?;
-        }
+        let builder = server_builder(tls.as_ref())?;
         let tls_mode = tls_mode(tls.as_ref());
         info!(%addr, tables = store.tables().count(), authenticated, tls = tls_mode, "replay server listening");
         let closing_store = Arc::clone(&store);

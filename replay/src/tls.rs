@@ -290,6 +290,21 @@ impl Tls {
     }
 }
 
+/// A server builder speaking TLS with `tls` (plaintext without): what the replay server and
+/// the learner's weight service both start from.
+pub fn server_builder(tls: Option<&Tls>) -> Result<tonic::transport::Server, TlsError> {
+    let builder = tonic::transport::Server::builder();
+    match tls {
+        None => Ok(builder),
+        Some(tls) => builder
+            .tls_config(tls.server()?)
+            .map_err(|source| TlsError::Transport {
+                url: "this server".into(),
+                source,
+            }),
+    }
+}
+
 /// How a server with `tls` talks, for its log line: `off`, `on` or `mutual`.
 pub fn tls_mode(tls: Option<&Tls>) -> &'static str {
     match tls {

@@ -53,11 +53,7 @@ struct Fixture {
 }
 
 fn fixture() -> Fixture {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let runtime = fuzzing::runtime();
     let config = ReplayConfig {
         tables: vec![table_config(10_000)],
         checkpoint_interval_s: 0,

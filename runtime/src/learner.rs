@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, ensure};
 use bytes::Bytes;
 use fa_ddqn_proto::learner::v1::weights_server::WeightsServer;
-use fa_ddqn_replay::tls_mode;
+use fa_ddqn_replay::{server_builder, tls_mode};
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
@@ -184,15 +184,8 @@ impl WeightService {
         listen: SocketAddr,
         credentials: &Credentials,
     ) -> Result<Self> {
-        let mut builder = tonic::transport::Server::builder();
-        if let Some(tls) = &credentials.tls {
-            let server = tls
-                .server()
-                .context("cannot serve the weight service over TLS")?;
-            builder = builder
-                .tls_config(server)
-                .context("invalid TLS settings for the weight service")?;
-        }
+        let mut builder = server_builder(credentials.tls.as_ref())
+            .context("cannot serve the weight service over TLS")?;
         let tokens = &credentials.tokens;
         let board = Arc::new(WeightBoard::default());
         let listener = runtime

@@ -41,11 +41,7 @@ struct Fixture {
 }
 
 fn fixture() -> Fixture {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let runtime = fuzzing::runtime();
     let file = Bytes::from(
         (0..FILE_BYTES)
             .map(|i| (i * 31 % 251) as u8)

@@ -9,8 +9,9 @@ use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::bench::BenchSettings;
 use fa_ddqn_replay::{
-    CheckpointError, Checkpointer, ReplayServer, ReplayStore, Tls, Tokens, client_token, endpoint,
+    CheckpointError, Checkpointer, ReplayServer, ReplayStore, client_token, endpoint,
 };
+use fa_ddqn_runtime::Credentials;
 use pb::replay_client::ReplayClient;
 use tracing::{info, warn};
 
@@ -173,8 +174,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         }
         args.tls.apply(&mut config.tls);
     })?;
-    let tokens = Tokens::from_config(&config.auth).context("invalid [auth] tokens")?;
-    let tls = Tls::from_config(&config.tls).context("invalid [tls] settings")?;
+    let Credentials { tokens, tls } = Credentials::of(&config)?;
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);
     let restore_from = match (&args.restore, args.resume_if_present) {
         (Some(path), _) => Some((path, false)),

@@ -72,6 +72,29 @@ def transition(pb, seed, reward=0.25):
     )
 
 
+def start_server(binary, args, env):
+    """Starts `fa-ddqn replay serve --listen 127.0.0.1:0 ARGS`; the process and its address."""
+    server = subprocess.Popen(
+        [binary, "replay", "serve", "--listen", "127.0.0.1:0", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
+    line = server.stdout.readline()
+    if not line.startswith("replay server listening on "):
+        server.kill()
+        server.stdout.close()
+        raise AssertionError(f"unexpected first line from the server: {line!r}")
+    return server, line.split()[-1]
+
+
+def stop_server(server):
+    server.send_signal(signal.SIGTERM)
+    server.wait(timeout=30)
+    server.stdout.close()
+
+
 class ReplayClientTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -185,17 +208,8 @@ class AuthenticatedReplayTest(unittest.TestCase):
             config = pathlib.Path(tmp) / "auth.toml"
             config.write_text(f'[auth]\nread_token_file = "{read_token}"\n')
             env = dict(os.environ, FA_DDQN_TOKEN="python-s3cret")
-            server = subprocess.Popen(
-                [binary, "replay", "serve", "--listen", "127.0.0.1:0", "--config", str(config)],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.DEVNULL,
-                text=True,
-                env=env,
-            )
+            server, addr = start_server(binary, ["--config", str(config)], env)
             try:
-                line = server.stdout.readline()
-                self.assertTrue(line.startswith("replay server listening on "), line)
-                addr = line.split()[-1]
                 with grpc.insecure_channel(addr) as channel:
                     grpc.channel_ready_future(channel).result(timeout=30)
                     stub = rpc.ReplayStub(channel)
@@ -229,9 +243,7 @@ class AuthenticatedReplayTest(unittest.TestCase):
                 self.assertNotEqual(refused.returncode, 0)
                 self.assertIn("Unauthenticated", refused.stderr)
             finally:
-                server.send_signal(signal.SIGTERM)
-                server.wait(timeout=30)
-                server.stdout.close()
+                stop_server(server)
 
 
 class MutualTlsReplayTest(unittest.TestCase):
@@ -254,18 +266,10 @@ class MutualTlsReplayTest(unittest.TestCase):
             config = pathlib.Path(tmp) / "tls.toml"
             config.write_text("[tls]\nrequire_client_cert = true\n")
             env = dict(os.environ, FA_DDQN_TOKEN="python-s3cret")
-            server = subprocess.Popen(
-                [binary, "replay", "serve", "--listen", "127.0.0.1:0", "--config", str(config),
-                 "--tls-dir", str(certs)],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.DEVNULL,
-                text=True,
-                env=env,
+            server, addr = start_server(
+                binary, ["--config", str(config), "--tls-dir", str(certs)], env
             )
             try:
-                line = server.stdout.readline()
-                self.assertTrue(line.startswith("replay server listening on "), line)
-                addr = line.split()[-1]
                 ca = (certs / "ca.pem").read_bytes()
                 key = (certs / "key.pem").read_bytes()
                 cert = (certs / "cert.pem").read_bytes()
@@ -313,9 +317,7 @@ class MutualTlsReplayTest(unittest.TestCase):
                 )
                 self.assertNotEqual(refused.returncode, 0)
             finally:
-                server.send_signal(signal.SIGTERM)
-                server.wait(timeout=30)
-                server.stdout.close()
+                stop_server(server)
 
 
 if __name__ == "__main__":

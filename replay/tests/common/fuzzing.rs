@@ -1,7 +1,7 @@
 //! What the fuzz tests of the replay service (`replay/tests/fuzz.rs`) and of the learner's
 //! weight service (`runtime/tests/weights_fuzz.rs`, by `#[path]`) share: a gRPC codec that
 //! sends and receives message bodies as raw bytes (what a broken or hostile client puts on
-//! the wire), a runner from a fixed seed, and what counts as a precise answer.
+//! the wire), a runner from a fixed seed, their runtime, and what counts as a precise answer.
 
 use bytes::{Buf, BufMut, Bytes};
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
@@ -17,6 +17,15 @@ pub fn runner(cases: u32) -> TestRunner {
         ..Config::default()
     };
     TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha))
+}
+
+/// The runtime a fuzz test drives its server and client on (two workers).
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("cannot start the async runtime")
 }
 
 /// A status the server chose for the request, not a transport failure or a crash.
