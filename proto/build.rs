@@ -16,6 +16,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "fa_ddqn/learner/v1/weights.proto",
     ];
     tonic_prost_build::configure()
+        // prost's codec, but a request the server cannot decode is INVALID_ARGUMENT.
+        .codec_path("crate::codec::Codec")
         .file_descriptor_set_path(out.join("fa_ddqn_descriptor.bin"))
         .compile_with_config(config, &protos, &["."])?;
     for proto in protos {

@@ -76,6 +76,7 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
+    ignore_file_size_signal();
     let cli = Cli::parse();
     match cli.command {
         Command::Train(args) => commands::train::run(&args),
@@ -95,5 +96,19 @@ fn main() -> Result<()> {
         Command::Health(args) => commands::health::run(&args),
         Command::Tls(command) => commands::tls::run(&command),
         Command::Info => commands::info::run(),
+    }
+}
+
+/// A write past the process's file-size limit (`ulimit -f`) raises SIGXFSZ, whose default
+/// action kills the process: a replay server would lose everything since its last
+/// checkpoint. Ignored, the write fails with EFBIG instead, which the checkpoint writers
+/// report and survive like a full disk.
+#[allow(unsafe_code)] // nix's `signal` is unsafe for handlers; SIG_IGN runs no code
+fn ignore_file_size_signal() {
+    use nix::sys::signal::{SigHandler, Signal, signal};
+    // SAFETY: installs the SIG_IGN disposition (no handler code runs), before any thread
+    // that could race on signal dispositions is started.
+    if let Err(e) = unsafe { signal(Signal::SIGXFSZ, SigHandler::SigIgn) } {
+        tracing::warn!(error = %e, "cannot ignore SIGXFSZ");
     }
 }

@@ -132,6 +132,117 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
     assert!(eval.status.success(), "{}", stderr(&eval));
 }
 
+/// `distributed.lockstep`: a 1-actor cluster run (three processes, gRPC) is the embedded
+/// run of the same seed and config, step for step: the same actions' outcomes (rewards,
+/// causes, objects acted on, episode ends), the same loss at every update, and the same
+/// final policy, bit for bit. Whatever the two modes learn differently is then the
+/// asynchrony of the default mode, not its code.
+#[test]
+fn a_one_actor_cluster_in_lockstep_is_the_embedded_run_step_for_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut text = fs::read_to_string(CI).unwrap();
+    text.push_str("\n[distributed]\nlockstep = true\nreconnect_give_up_s = 60\n");
+    let config = dir.path().join("lockstep.toml");
+    fs::write(&config, text).unwrap();
+    let config = config.to_str().unwrap();
+    let iterations = 16u64;
+    let run = |name: &str, extra: &[&str]| {
+        let run = dir.path().join(name);
+        let mut args = vec![
+            "train",
+            "--config",
+            config,
+            "--run-dir",
+            run.to_str().unwrap(),
+            "--threads",
+            "1",
+            "--seed",
+            "3",
+        ];
+        args.extend_from_slice(extra);
+        let output = fa_ddqn(&args);
+        let logs = |role: &str| fs::read_to_string(run.join("logs").join(role)).unwrap_or_default();
+        assert!(
+            output.status.success(),
+            "{name}: {}\n--- learner ---\n{}\n--- actor ---\n{}",
+            stderr(&output),
+            logs("learner.log"),
+            logs("actor-0.log")
+        );
+        run
+    };
+    let its = iterations.to_string();
+    let embedded = run("embedded", &["--iterations", &its]);
+    let cluster = run("cluster", &["--iterations", &its, "--actors", "1"]);
+
+    // Every step's outcome, as each mode records it (booleans as 0/1).
+    let flag = |v: &str| match v {
+        "true" | "1" => "1".to_owned(),
+        "false" | "0" => "0".to_owned(),
+        other => other.to_owned(),
+    };
+    let embedded_rows = csv_rows(&embedded.join("metrics.csv"));
+    let actor_rows = csv_rows(&cluster.join("actors").join("actor-0.csv"));
+    let steps = |rows: &[std::collections::HashMap<String, String>], step: &str| -> Vec<String> {
+        rows.iter()
+            .map(|r| {
+                format!(
+                    "episode {} step {} reward {} explored {} end {} grasp {} cause {} on {}",
+                    r["episode"],
+                    r[step],
+                    r["reward"],
+                    flag(&r["explored"]),
+                    r["end"],
+                    flag(&r["grasp_success"]),
+                    r["reward_cause"],
+                    r["acted_on"]
+                )
+            })
+            .collect()
+    };
+    assert_eq!(embedded_rows.len() as u64, iterations);
+    assert_eq!(
+        steps(&embedded_rows, "step"),
+        steps(&actor_rows, "episode_step"),
+        "the actor's steps differ from the embedded loop's"
+    );
+    assert!(
+        actor_rows.iter().any(|r| r["explored"] == "0"),
+        "no greedy step: the weights were never used"
+    );
+
+    // The loss of every update: the embedded row of iteration i holds the last update
+    // made after it (one per step from learning_starts = 2).
+    let embedded_losses: Vec<&str> = embedded_rows
+        .iter()
+        .map(|r| r["loss"].as_str())
+        .filter(|l| !l.is_empty())
+        .collect();
+    let learner_rows = csv_rows(&cluster.join("metrics.csv"));
+    let learner_losses: Vec<&str> = learner_rows.iter().map(|r| r["loss"].as_str()).collect();
+    assert_eq!(embedded_losses.len() as u64, iterations + 1 - 2);
+    assert_eq!(embedded_losses, learner_losses, "the updates differ");
+    assert!(
+        embedded_losses
+            .iter()
+            .any(|l| l.parse::<f64>().unwrap() != 0.0),
+        "every loss is 0: nothing was compared"
+    );
+
+    let policy = |run: &Path, iteration: u64| {
+        fs::read(
+            run.join("checkpoints")
+                .join(format!("iter-{iteration:08}"))
+                .join("policy.safetensors"),
+        )
+        .unwrap()
+    };
+    assert!(
+        policy(&embedded, iterations) == policy(&cluster, iterations - 1),
+        "the final policies differ"
+    );
+}
+
 /// With the replay's rate limiter at the learner's own ratio (batch 2 × 1 update per
 /// insert) and an insert timeout of 1 ms, every insert the learner is not ready for comes
 /// back RATE_LIMITED to the actor, which offers it again: the run finishes with every

@@ -7,6 +7,8 @@
 
 #![allow(missing_docs, unused_qualifications, clippy::doc_markdown)]
 
+pub mod codec;
+
 /// The replay service and its messages (`fa_ddqn.replay.v1`).
 pub mod replay {
     /// Version 1.

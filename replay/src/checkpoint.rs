@@ -8,12 +8,17 @@
 //! set or the new one. Restoring verifies sizes and checksums; a truncated or corrupt
 //! checkpoint is refused with an error naming the file and the next older one is used.
 
+use std::cell::Cell;
 use std::fs::{self, File};
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
 
 use fa_ddqn_proto::replay::v1 as pb;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::registry::Registry;
 use prost::Message;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -83,11 +88,52 @@ fn corrupt(path: &Path, message: impl Into<String>) -> CheckpointError {
     }
 }
 
+/// What the checkpoints written through one [`Checkpointer`] and its clones did: the
+/// replay server's `fa_ddqn_replay_checkpoint*` metrics.
+#[derive(Debug, Clone, Default)]
+pub struct CheckpointStats {
+    /// Checkpoints written.
+    pub written: Counter,
+    /// Attempts that failed (each one's error is in the log).
+    pub failed: Counter,
+    /// Attempts that failed since the last checkpoint written: 0 while checkpoints work.
+    pub failing: Gauge,
+    /// When the newest checkpoint was written, seconds since the Unix epoch (0: none yet).
+    pub last_written: Gauge<f64, AtomicU64>,
+}
+
+impl CheckpointStats {
+    /// Registers the figures in `registry`.
+    pub fn register(&self, registry: &mut Registry) {
+        registry.register(
+            "fa_ddqn_replay_checkpoints_written",
+            "Replay checkpoints written.",
+            self.written.clone(),
+        );
+        registry.register(
+            "fa_ddqn_replay_checkpoint_failures",
+            "Replay checkpoint attempts that failed (disk full, read-only, I/O error).",
+            self.failed.clone(),
+        );
+        registry.register(
+            "fa_ddqn_replay_checkpoint_failing",
+            "Checkpoint attempts failed since the last one written (0: checkpoints work).",
+            self.failing.clone(),
+        );
+        registry.register(
+            "fa_ddqn_replay_checkpoint_last_written_seconds",
+            "When the newest replay checkpoint was written, Unix time (0: none yet).",
+            self.last_written.clone(),
+        );
+    }
+}
+
 /// Writes and finds checkpoints under one root directory.
 #[derive(Debug, Clone)]
 pub struct Checkpointer {
     root: PathBuf,
     keep: usize,
+    stats: CheckpointStats,
 }
 
 impl Checkpointer {
@@ -96,7 +142,13 @@ impl Checkpointer {
         Self {
             root: root.into(),
             keep: keep.max(1),
+            stats: CheckpointStats::default(),
         }
+    }
+
+    /// What its writes did so far.
+    pub fn stats(&self) -> &CheckpointStats {
+        &self.stats
     }
 
     /// The root directory.
@@ -129,7 +181,42 @@ impl Checkpointer {
     }
 
     /// Snapshots every table (briefly holding each table's lock) and writes the checkpoint.
+    /// A write that fails (a full or read-only disk) removes what it had written of the new
+    /// checkpoint and leaves every earlier one as it was; it is counted in
+    /// [`stats`](Self::stats).
     pub fn write(&self, store: &ReplayStore) -> Result<CheckpointSummary, CheckpointError> {
+        let tmp = Cell::new(None);
+        let written = self.write_new(store, &tmp);
+        match &written {
+            Ok(_) => {
+                self.stats.written.inc();
+                self.stats.failing.set(0);
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64());
+                self.stats.last_written.set(now);
+            }
+            Err(_) => {
+                self.stats.failed.inc();
+                self.stats.failing.inc();
+                if let Some(tmp) = tmp.take()
+                    && let Err(e) = fs::remove_dir_all(&tmp)
+                    && e.kind() != std::io::ErrorKind::NotFound
+                {
+                    warn!(path = %tmp.display(), error = %e, "cannot remove a failed checkpoint's files");
+                }
+            }
+        }
+        written
+    }
+
+    /// [`write`](Self::write) without the bookkeeping; `tmp` learns the temporary directory
+    /// once there is one to clean up.
+    fn write_new(
+        &self,
+        store: &ReplayStore,
+        tmp_dir: &Cell<Option<PathBuf>>,
+    ) -> Result<CheckpointSummary, CheckpointError> {
         let snapshots: Vec<(String, TableSnapshot)> = store
             .tables()
             .map(|t| (t.name().to_owned(), t.snapshot()))
@@ -146,6 +233,7 @@ impl Checkpointer {
             fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
         }
         fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        tmp_dir.set(Some(tmp.clone()));
         let mut files = Vec::new();
         let mut total_items = 0;
         for (table, snapshot) in &snapshots {
@@ -176,6 +264,7 @@ impl Checkpointer {
         sync_dir(&tmp)?;
         let final_path = self.root.join(format!("{PREFIX}{sequence:010}"));
         fs::rename(&tmp, &final_path).map_err(io(&final_path))?;
+        tmp_dir.set(None);
         sync_dir(&self.root)?;
         for (_, old) in Self::checkpoints(&self.root)?.into_iter().skip(self.keep) {
             if let Err(e) = fs::remove_dir_all(&old) {

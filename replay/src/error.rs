@@ -122,6 +122,27 @@ pub enum CheckpointError {
     NotFound(PathBuf),
 }
 
+impl CheckpointError {
+    /// The gRPC code of a `Checkpoint` call that failed so: a full disk is
+    /// RESOURCE_EXHAUSTED, a directory the server may not write FAILED_PRECONDITION (both
+    /// need an operator, not a retry), anything else INTERNAL.
+    pub fn code(&self) -> tonic::Code {
+        use std::io::ErrorKind;
+        match self {
+            CheckpointError::Io { source, .. } => match source.kind() {
+                ErrorKind::StorageFull | ErrorKind::QuotaExceeded | ErrorKind::FileTooLarge => {
+                    tonic::Code::ResourceExhausted
+                }
+                ErrorKind::ReadOnlyFilesystem
+                | ErrorKind::PermissionDenied
+                | ErrorKind::NotADirectory => tonic::Code::FailedPrecondition,
+                _ => tonic::Code::Internal,
+            },
+            CheckpointError::Corrupt { .. } | CheckpointError::NotFound(_) => tonic::Code::Internal,
+        }
+    }
+}
+
 impl From<ReplayError> for tonic::Status {
     fn from(e: ReplayError) -> Self {
         use tonic::Code;
@@ -132,7 +153,7 @@ impl From<ReplayError> for tonic::Status {
             ReplayError::RateLimited { .. } => Code::DeadlineExceeded,
             ReplayError::TooLarge { .. } => Code::ResourceExhausted,
             ReplayError::Closed(_) => Code::Unavailable,
-            ReplayError::Checkpoint(_) => Code::Internal,
+            ReplayError::Checkpoint(e) => e.code(),
         };
         tonic::Status::new(code, e.to_string())
     }

@@ -53,7 +53,9 @@ pub use auth::{
     Access, AuthConfig, AuthError, BearerToken, MAX_TOKEN_BYTES, READ_TOKEN_ENV, TOKEN_ENV, Tokens,
     client_token,
 };
-pub use checkpoint::{CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport};
+pub use checkpoint::{
+    CheckpointStats, CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport,
+};
 pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;
 pub use rate_limiter::{LimiterCounters, RateLimiterConfig};

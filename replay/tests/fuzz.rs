@@ -151,6 +151,8 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
                 *answers.borrow_mut().entry(answer).or_insert(0u32) += 1;
                 if let Err(status) = &result {
                     prop_assert!(precise(status.code()), "{rpc}: {status:?}");
+                    // Undecodable bytes are the caller's error (fa_ddqn_proto::codec).
+                    prop_assert!(status.code() != Code::Internal, "{rpc}: {status:?}");
                 }
                 // Random bytes never make a valid transition: nothing is added or lost.
                 prop_assert_eq!(f.size(), PRELOADED, "{}", rpc);

@@ -2,7 +2,9 @@
 //! pushes every transition with an initial priority (`train.initial_priority`: the replay's
 //! current maximum, or the TD error under the actor's own network as in Ape-X) to the
 //! replay server, and keeps its policy fresh by asking the learner for a newer
-//! weight version every `distributed.weight_poll_every` steps.
+//! weight version every `distributed.weight_poll_every` steps (in lockstep,
+//! `distributed.lockstep`: by waiting before each step for the weights that learned from
+//! the transitions stored so far).
 //!
 //! The exploration schedule and the curriculum follow the cluster's step count (the
 //! replay's insert counter, refreshed at every poll), so an actor that joins late or is
@@ -59,9 +61,10 @@ pub struct ActorSummary {
     pub interrupted: bool,
 }
 
-/// The seed of actor `id`'s episodes and exploration.
+/// The seed of actor `id`'s episodes and exploration: actor 0 has the run's seed, as the
+/// embedded loop's actor does, so that a 1-actor cluster run in lockstep is the embedded run.
 pub fn actor_seed(seed: u64, id: u32) -> u64 {
-    seed.wrapping_add(1_000_003 * (u64::from(id) + 1))
+    seed.wrapping_add(1_000_003 * u64::from(id))
 }
 
 /// Runs one actor until its steps are done, the cluster's are, or `stop` is raised.
@@ -83,9 +86,6 @@ pub fn run_actor(
     }
     tch::manual_seed(actor_seed(t.seed, settings.id) as i64);
     let device = t.device.device()?;
-    let similarity = fa_ddqn_training::siamese::load_or_train(config, &t.run_dir)?;
-    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
-    let rollout = parts::rollout(config, perceiver, actor_seed(t.seed, settings.id), &name);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -100,13 +100,20 @@ pub fn run_actor(
     let mut fetcher = weights_fetcher(config, &credentials)?;
     let mut net = QNetwork::new(&config.model, &config.qnet_geometry(), device)?;
     let origin = PathBuf::from(format!("{} (weight service)", d.learner));
-    let Some(held) = first_weights(config, &runtime, &mut fetcher, &mut net, &origin, stop)? else {
+    let Some((held, held_updates)) =
+        first_weights(config, &runtime, &mut fetcher, &mut net, &origin, stop)?
+    else {
         tracing::info!(actor = %name, "stopped before the learner published weights");
         return Ok(ActorSummary {
             interrupted: true,
             ..ActorSummary::default()
         });
     };
+    // Ψ_T after the first weights: the learner has trained it by then (it trains it before it
+    // publishes, from the run's seed, as the embedded loop does), so actors only load it.
+    let similarity = fa_ddqn_training::siamese::load_or_train(config, &t.run_dir)?;
+    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
+    let rollout = parts::rollout(config, perceiver, actor_seed(t.seed, settings.id), &name);
     let stats = ActorMetrics::new(&name);
     let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
     stats.weight_version.set(held.version);
@@ -132,6 +139,7 @@ pub fn run_actor(
         fetcher,
         origin,
         held,
+        held_updates,
         stats,
         csv,
         began: Instant::now(),
@@ -225,7 +233,8 @@ fn shm_publisher(config: &RunConfig) -> Result<Option<ShmPublisher>> {
 }
 
 /// Waits for the learner's first weights and loads them into `net` (acting on random
-/// weights would waste steps); `None` when `stop` was raised first.
+/// weights would waste steps); which they are and the learner's updates then, or `None`
+/// when `stop` was raised first.
 fn first_weights(
     config: &RunConfig,
     runtime: &tokio::runtime::Runtime,
@@ -233,7 +242,7 @@ fn first_weights(
     net: &mut QNetwork,
     origin: &Path,
     stop: &AtomicBool,
-) -> Result<Option<WeightsId>> {
+) -> Result<Option<(WeightsId, u64)>> {
     let d = &config.distributed;
     let backoff = d.backoff();
     let waiting = Instant::now();
@@ -245,7 +254,7 @@ fn first_weights(
         match runtime.block_on(fetcher.fetch_newer(None)) {
             Ok(Some(weights)) => {
                 net.load_bytes(&weights.bytes, origin)?;
-                return Ok(Some(weights.id));
+                return Ok(Some((weights.id, weights.updates)));
             }
             Ok(None) => {}
             Err(e) => tracing::debug!(error = %e, "learner not ready"),
@@ -321,6 +330,8 @@ struct RemoteActor<'a> {
     fetcher: WeightsFetcher,
     origin: PathBuf,
     held: WeightsId,
+    /// The learner's updates when the weights held were published.
+    held_updates: u64,
     stats: ActorMetrics,
     csv: fs::File,
     began: Instant,
@@ -375,7 +386,12 @@ impl ActorDriver for RemoteActor<'_> {
         stats.weight_staleness_steps.inc();
         count_to(&stats.replay_reconnects, recovered.reconnects);
         count_to(&stats.resent, recovered.resent);
-        if self
+        if self.config.distributed.lockstep {
+            self.cluster_step = self.cluster_step.max(self.sink.replay.info()?.inserts);
+            if self.cluster_step < self.config.train.iterations {
+                self.await_learner(acting)?;
+            }
+        } else if self
             .steps
             .is_multiple_of(self.config.distributed.weight_poll_every)
         {
@@ -387,8 +403,9 @@ impl ActorDriver for RemoteActor<'_> {
 }
 
 impl RemoteActor<'_> {
-    /// Loads the learner's newest weights if they are newer than the ones held.
-    fn refresh_weights(&mut self, acting: &mut Acting) -> Result<()> {
+    /// Loads the learner's newest weights if they are newer than the ones held; whether
+    /// the learner answered.
+    fn refresh_weights(&mut self, acting: &mut Acting) -> Result<bool> {
         match self
             .runtime
             .block_on(self.fetcher.fetch_newer(Some(self.held)))
@@ -401,19 +418,47 @@ impl RemoteActor<'_> {
                         tracing::info!(actor = %self.name, version = weights.id.version, "a new learner process publishes; following it");
                     }
                     self.held = weights.id;
+                    self.held_updates = weights.updates;
                     self.stats.weight_version.set(self.held.version);
                     self.stats.weight_staleness_steps.set(0);
                 }
+                Ok(true)
             }
-            Ok(None) => {}
+            Ok(None) => Ok(true),
             // A learner that is away (restarting) costs staleness, not the actor.
-            Err(e) => tracing::warn!(
-                actor = %self.name,
-                error = %e,
-                "cannot refresh weights; acting on version {}",
-                self.held.version
-            ),
+            Err(e) => {
+                tracing::warn!(
+                    actor = %self.name,
+                    error = %e,
+                    "cannot refresh weights; acting on version {}",
+                    self.held.version
+                );
+                Ok(false)
+            }
+        }
+    }
+
+    /// Lockstep: waits until the learner has published weights that have done every update
+    /// the cluster's stored transitions allow (those that learned from this actor's last
+    /// step), or `stop`. A learner that is away is waited for with the reconnection backoff.
+    fn await_learner(&mut self, acting: &mut Acting) -> Result<()> {
+        let pace = parts::pace(self.config);
+        let needed = pace.allowed(self.cluster_step).min(pace.planned());
+        let (backoff, mut failures) = (self.config.distributed.backoff(), 0);
+        while self.held_updates < needed && !self.sink.stop.load(Ordering::SeqCst) {
+            if self.refresh_weights(acting)? {
+                failures = 0;
+                if self.held_updates < needed {
+                    std::thread::sleep(LOCKSTEP_POLL);
+                }
+            } else {
+                std::thread::sleep(backoff.delay(failures));
+                failures += 1;
+            }
         }
         Ok(())
     }
 }
+
+/// How often a lockstep actor asks for the weights it waits for.
+const LOCKSTEP_POLL: Duration = Duration::from_millis(2);

@@ -153,17 +153,14 @@ struct Resolved {
     replay_port: u16,
 }
 
-/// Prepares the run directory and resolves what the roles must agree on: Ψ_T's weights,
-/// the thread count per role, the loopback ports; writes it to `<run_dir>/config.toml`.
+/// Prepares the run directory and resolves what the roles must agree on: the thread count
+/// per role, the loopback ports; writes it to `<run_dir>/config.toml`. Ψ_T's weights are the
+/// learner's to train (before its first publication, from the run's seed, as the embedded
+/// loop does); actors load them once they have the first weights.
 fn resolve(config: &RunConfig, settings: &ClusterSettings) -> Result<Resolved> {
     let run_dir = config.train.run_dir.clone();
     let mut config = config.clone();
     prepare_run_dir(&config)?;
-    // Train Ψ_T once, here, so that the actors load it instead of racing to train it.
-    if config.siamese.weights.is_none() {
-        fa_ddqn_training::siamese::load_or_train(&config, &run_dir)?;
-        config.siamese.weights = Some(run_dir.join(fa_ddqn_training::siamese::WEIGHTS_FILE));
-    }
     // Several libtorch processes on one machine: each spinning on all cores starves the
     // others (measured with `bench-cluster`), so unless the config fixes a count the cores
     // are shared out among the learner and the actors.

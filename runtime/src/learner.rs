@@ -9,7 +9,8 @@
 //! transition inserted (cluster-wide) once the replay holds `train.learning_starts`, and stops
 //! after the updates that `train.iterations` transitions allow. The next batch is sampled
 //! in the background while the current one is learned (prefetching), so its priorities may
-//! miss the current update's, as in Ape-X.
+//! miss the current update's, as in Ape-X; in lockstep (`distributed.lockstep`) it is not,
+//! and the weights are published after every update.
 
 use std::io::Write as _;
 use std::net::SocketAddr;
@@ -62,6 +63,11 @@ pub struct LearnerSummary {
     /// Whether it stopped early on request.
     pub interrupted: bool,
 }
+
+/// How long the learner waits before asking the replay again when it has nothing to do.
+const IDLE: Duration = Duration::from_millis(20);
+/// The same in lockstep, where an actor waits for the learner at every step.
+const LOCKSTEP_IDLE: Duration = Duration::from_millis(2);
 
 const METRICS_HEADER: &str = "update,loss,mean_q,mean_target,priorities_updated,weight_version,inserts,replay_size,sample_ms,learn_ms,elapsed_s";
 
@@ -122,10 +128,7 @@ pub fn run_learner(
     role.learn(&mut learner, &mut replay, stop)?;
     role.metrics.flush()?;
     // The last weights are published before the service closes, so actors may pick them up.
-    if !learner
-        .updates()
-        .is_multiple_of(config.distributed.publish_every)
-    {
+    if !role.publishes_after(learner.updates()) {
         role.publish(&learner)?;
     }
     let last = role.checkpoint(&learner)?;
@@ -278,6 +281,13 @@ impl LearnerRole<'_> {
         Ok(())
     }
 
+    /// Whether the weights are published after update `updates`: every
+    /// `distributed.publish_every` updates, or after every one in lockstep.
+    fn publishes_after(&self, updates: u64) -> bool {
+        let d = &self.config.distributed;
+        d.lockstep || updates.is_multiple_of(d.publish_every)
+    }
+
     /// Writes checkpoint `iter-<updates>`.
     fn checkpoint(&self, learner: &Learner) -> Result<PathBuf> {
         let t = &self.config.train;
@@ -310,7 +320,7 @@ impl LearnerRole<'_> {
         self.stats.mean_q.set(update.step.mean_q);
         self.stats.sample_seconds.inc_by(update.sample_ms / 1e3);
         self.stats.learn_seconds.inc_by(update.learn_ms / 1e3);
-        if updates.is_multiple_of(self.config.distributed.publish_every) {
+        if self.publishes_after(updates) {
             self.publish(learner)?;
         }
         writeln!(
@@ -359,7 +369,12 @@ impl LearnerRole<'_> {
             count_to(&self.stats.replay_reconnects, replay.stats().reconnects);
             if done == 0 {
                 let waiting = Instant::now();
-                std::thread::sleep(Duration::from_millis(20));
+                // In lockstep the actor waits for this learner at every step.
+                std::thread::sleep(if config.distributed.lockstep {
+                    LOCKSTEP_IDLE
+                } else {
+                    IDLE
+                });
                 self.stats
                     .wait_seconds
                     .inc_by(waiting.elapsed().as_secs_f64());

@@ -67,6 +67,10 @@ pub struct RemoteReplay {
     prefetched: Option<(usize, PendingSample)>,
     max_priority: f64,
     inserts_since_refresh: u32,
+    /// Read the table's maximum priority again after this many inserts.
+    max_priority_refresh: u32,
+    /// Whether [`prefetch`](ExperienceSource::prefetch) samples ahead.
+    prefetching: bool,
     stats: RemoteStats,
 }
 
@@ -112,21 +116,33 @@ impl RemoteReplay {
             prefetched: None,
             max_priority: 0.0,
             inserts_since_refresh: MAX_PRIORITY_REFRESH,
+            max_priority_refresh: MAX_PRIORITY_REFRESH,
+            prefetching: true,
             stats: RemoteStats::default(),
         };
         replay.with_retries("connect", |_| async { Ok(()) })?;
         Ok(replay)
     }
 
+    /// In lockstep (`distributed.lockstep`): every batch is sampled after the previous one's
+    /// priorities are in (no prefetch), and every insert's initial priority is the table's
+    /// maximum at that moment (no cache), as the embedded loop's in-process replay gives.
+    pub fn in_lockstep(mut self) -> Self {
+        self.prefetching = false;
+        self.max_priority_refresh = 1;
+        self
+    }
+
     /// The server of `config`'s `[distributed]` section, for its first table's shape, with
-    /// the read-write token and the TLS settings of `credentials`.
+    /// the read-write token and the TLS settings of `credentials`, in lockstep when the
+    /// section asks.
     pub fn for_run(
         runtime: Handle,
         config: &RunConfig,
         credentials: &Credentials,
     ) -> Result<Self, ExperienceError> {
         let d = &config.distributed;
-        Self::connect(
+        let replay = Self::connect(
             runtime,
             &d.replay,
             credentials.tls.clone(),
@@ -136,7 +152,12 @@ impl RemoteReplay {
             Duration::from_millis(d.sample_timeout_ms),
             config.replay.max_message_bytes,
             credentials.tokens.client(false),
-        )
+        )?;
+        Ok(if d.lockstep {
+            replay.in_lockstep()
+        } else {
+            replay
+        })
     }
 
     /// Starts sampling a batch of `size` in the background, so that the next
@@ -331,7 +352,7 @@ impl TransitionSink for RemoteReplay {
     }
 
     fn initial_priority(&mut self) -> Result<f64, ExperienceError> {
-        if self.inserts_since_refresh >= MAX_PRIORITY_REFRESH {
+        if self.inserts_since_refresh >= self.max_priority_refresh {
             self.max_priority = self.info()?.max_priority;
             self.inserts_since_refresh = 0;
         }
@@ -383,6 +404,8 @@ impl ExperienceSource for RemoteReplay {
     }
 
     fn prefetch(&mut self, size: usize) {
-        self.start_prefetch(size);
+        if self.prefetching {
+            self.start_prefetch(size);
+        }
     }
 }

@@ -154,6 +154,7 @@ impl Weights for WeightsService {
                             offset: offset as u64,
                             data: w.bytes.slice(offset..end),
                             incarnation,
+                            updates: w.updates,
                         })
                     })
                     .collect()
@@ -178,6 +179,8 @@ pub struct WeightsId {
 pub struct FetchedWeights {
     /// Which they are.
     pub id: WeightsId,
+    /// The learner's updates when they were published.
+    pub updates: u64,
     /// The safetensors file.
     pub bytes: Vec<u8>,
 }
@@ -228,9 +231,11 @@ impl WeightsFetcher {
             .await?
             .into_inner();
         let mut assembled: Option<(WeightsId, u64, Vec<u8>)> = None;
+        let mut updates = 0;
         while let Some(chunk) = stream.next().await {
             let chunk = chunk?;
             let (id, total, bytes) = assembled.get_or_insert_with(|| {
+                updates = chunk.updates;
                 let id = WeightsId {
                     incarnation: chunk.incarnation,
                     version: chunk.version,
@@ -280,7 +285,7 @@ impl WeightsFetcher {
                         id.version, have.version
                     )));
                 }
-                Ok(Some(FetchedWeights { id, bytes }))
+                Ok(Some(FetchedWeights { id, updates, bytes }))
             }
         }
     }

@@ -121,6 +121,8 @@ fn arbitrary_bytes_at_both_rpcs_are_refused_precisely() {
                 *answers.borrow_mut().entry(answer).or_insert(0u32) += 1;
                 if let Err(status) = &result {
                     prop_assert!(precise(status.code()), "{rpc}: {status:?}");
+                    // Undecodable bytes are the caller's error (fa_ddqn_proto::codec).
+                    prop_assert!(status.code() != Code::Internal, "{rpc}: {status:?}");
                 }
                 prop_assert_eq!(f.version(), 3);
                 Ok(())

@@ -214,10 +214,13 @@ async fn serve(args: ServeArgs) -> Result<()> {
                 .with_context(|| format!("cannot listen for metrics on {addr}"))?;
             let addr = listener.local_addr().context("no local address")?;
             println!("replay metrics on http://{addr}/metrics");
-            let store = Arc::clone(&store);
+            let mut registry = fa_ddqn_replay::metrics::registry(Arc::clone(&store));
+            if let Some(c) = &checkpointer {
+                c.stats().register(&mut registry);
+            }
             Some(tokio::spawn(fa_ddqn_replay::metrics::serve(
                 listener,
-                Arc::new(fa_ddqn_replay::metrics::registry(store)),
+                Arc::new(registry),
                 async {
                     let _ = metrics_stopped.await;
                 },

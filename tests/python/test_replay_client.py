@@ -5,6 +5,7 @@ reflection tells it. Runs against a real `fa-ddqn replay serve` on 127.0.0.1.
 Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 """
 
+import hashlib
 import importlib
 import math
 import os
@@ -13,7 +14,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 import unittest
+import urllib.request
 
 import grpc
 from google.protobuf import descriptor_pool, message_factory
@@ -72,20 +75,26 @@ def transition(pb, seed, reward=0.25):
     )
 
 
-def start_server(binary, args, env):
-    """Starts `fa-ddqn replay serve --listen 127.0.0.1:0 ARGS`; the process and its address."""
+def start_server(binary, args, env, wrapper=()):
+    """Starts `fa-ddqn replay serve --listen 127.0.0.1:0 ARGS` (under WRAPPER, a command such
+    as prlimit); the process and its address. Lines printed before the "listening" one (the
+    metrics address) are kept in `server.announced`."""
     server = subprocess.Popen(
-        [binary, "replay", "serve", "--listen", "127.0.0.1:0", *args],
+        [*wrapper, binary, "replay", "serve", "--listen", "127.0.0.1:0", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
         env=env,
     )
+    server.announced = []
     line = server.stdout.readline()
+    while line.startswith("replay metrics on "):
+        server.announced.append(line.strip())
+        line = server.stdout.readline()
     if not line.startswith("replay server listening on "):
         server.kill()
         server.stdout.close()
-        raise AssertionError(f"unexpected first line from the server: {line!r}")
+        raise AssertionError(f"unexpected line from the server: {line!r}")
     return server, line.split()[-1]
 
 
@@ -322,3 +331,107 @@ class MutualTlsReplayTest(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+def scrape(url):
+    """A Prometheus scrape as {sample name with labels: value}."""
+    with urllib.request.urlopen(url, timeout=10) as response:
+        text = response.read().decode()
+    samples = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            samples[name] = float(value)
+    return samples
+
+
+class DiskFaultTest(unittest.TestCase):
+    """A replay server whose checkpoints hit the disk's limit: `prlimit --fsize` makes the
+    kernel refuse writes past 2 MiB per file (EFBIG, as a full disk refuses them with
+    ENOSPC) for any user, root included. One transition here is 0.715 MB, so a checkpoint of
+    two fits and one of three does not."""
+
+    LIMIT = 2 << 20
+
+    def test_a_full_disk_fails_the_checkpoint_not_the_server_or_the_older_checkpoints(self):
+        binary = os.environ.get("FA_DDQN_BIN")
+        if not binary:
+            self.skipTest("FA_DDQN_BIN is not set")
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = pathlib.Path(tmp)
+            pb, rpc = generate_stubs(tmp)
+            config = tmp / "faults.toml"
+            config.write_text("[replay]\ncheckpoint_interval_s = 1\n")
+            checkpoints = tmp / "checkpoints"
+            server, addr = start_server(
+                binary,
+                ["--config", str(config), "--checkpoint-dir", str(checkpoints),
+                 "--metrics-listen", "127.0.0.1:0"],
+                dict(os.environ),
+                wrapper=("prlimit", f"--fsize={self.LIMIT}"),
+            )
+            metrics = server.announced[0].split()[-1]
+
+            def written():
+                """The complete checkpoints: {directory: {file: SHA-256}}."""
+                return {
+                    d.name: {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in d.iterdir()}
+                    for d in checkpoints.iterdir()
+                    if d.is_dir() and d.name.startswith("ckpt-")
+                }
+
+            try:
+                with grpc.insecure_channel(
+                    addr, options=[("grpc.max_receive_message_length", 64 << 20)]
+                ) as channel:
+                    grpc.channel_ready_future(channel).result(timeout=30)
+                    stub = rpc.ReplayStub(channel)
+
+                    def insert(seeds):
+                        requests = [pb.InsertRequest(transition=transition(pb, i), priority=1.0)
+                                    for i in seeds]
+                        return len(list(stub.Insert(iter(requests))))
+
+                    self.assertEqual(insert(range(2)), 2)
+                    self.assertEqual(stub.Checkpoint(pb.CheckpointRequest()).items, 2)
+                    # From the third item on, no checkpoint fits; let a periodic one that
+                    # started before it finish, then take what is on disk.
+                    self.assertEqual(insert([2]), 1)
+                    time.sleep(0.3)
+                    before = written()
+                    with self.assertRaises(grpc.RpcError) as caught:
+                        stub.Checkpoint(pb.CheckpointRequest())
+                    self.assertEqual(caught.exception.code(), grpc.StatusCode.RESOURCE_EXHAUSTED)
+                    self.assertIn("File too large", caught.exception.details())
+
+                    # The server goes on serving what it had accepted, and accepting more.
+                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, 3)
+                    self.assertEqual(len(stub.Sample(pb.SampleRequest(batch_size=4)).items), 4)
+                    self.assertEqual(insert([3]), 1)
+
+                    # The periodic writer retries (after 1 s, 2 s, … up to the interval)
+                    # and reports every failure.
+                    time.sleep(4.5)
+                    samples = scrape(metrics)
+                    self.assertGreaterEqual(samples["fa_ddqn_replay_checkpoints_written_total"], 1)
+                    self.assertGreaterEqual(samples["fa_ddqn_replay_checkpoint_failures_total"], 3)
+                    self.assertGreaterEqual(samples["fa_ddqn_replay_checkpoint_failing"], 3)
+                    self.assertGreater(
+                        samples["fa_ddqn_replay_checkpoint_last_written_seconds"], 1.7e9
+                    )
+                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, 4)
+
+                # The checkpoints written before are intact, and the failed ones left no
+                # partial files behind.
+                self.assertEqual(written(), before)
+                self.assertEqual([p.name for p in checkpoints.iterdir() if p.name.startswith(".tmp")], [])
+            finally:
+                stop_server(server)
+            restored, addr = start_server(binary, ["--restore", str(checkpoints)], dict(os.environ))
+            try:
+                with grpc.insecure_channel(addr) as channel:
+                    grpc.channel_ready_future(channel).result(timeout=30)
+                    stub = rpc.ReplayStub(channel)
+                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, 2)
+            finally:
+                stop_server(restored)

@@ -62,6 +62,13 @@ pub struct DistributedConfig {
     pub publish_every: u64,
     /// Actors ask for newer weights every this many env steps.
     pub weight_poll_every: u64,
+    /// Lockstep: before each step an actor waits for the weights that have learned from
+    /// every transition stored so far (the learner publishes after every update, samples
+    /// each batch after the last one's priorities are in, and actors read the replay's
+    /// maximum priority at every insert). With one actor a cluster run then takes the
+    /// embedded loop's steps and updates, one for one, at about its speed; without it the
+    /// actor runs ahead and acts on weights up to `publish_every` updates old, as in Ape-X.
+    pub lockstep: bool,
     /// Largest weight chunk in bytes.
     pub weight_chunk_bytes: u32,
     /// How long one `Sample` call waits for the replay's rate limiter.
@@ -86,6 +93,7 @@ impl Default for DistributedConfig {
             transport: Transport::Grpc,
             publish_every: 10,
             weight_poll_every: 10,
+            lockstep: false,
             weight_chunk_bytes: 1 << 20,
             sample_timeout_ms: 2000,
             reconnect_initial_ms: 100,
