@@ -50,6 +50,21 @@ fn column(row: &std::collections::HashMap<String, String>, name: &str) -> u64 {
         .unwrap_or_else(|_| panic!("{name} = {}", row[name]))
 }
 
+/// Asserts that a `train --actors N` run exited successfully, showing its stderr and the
+/// learner's, the first actor's and the replay's logs from `run/logs` when not.
+fn assert_cluster_succeeded(output: &std::process::Output, run: &Path) {
+    let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
+    assert!(
+        output.status.success(),
+        "{} ({})\n--- learner ---\n{}\n--- actor ---\n{}\n--- replay ---\n{}",
+        stderr(output),
+        run.display(),
+        logs("learner.log"),
+        logs("actor-0.log"),
+        logs("replay.log")
+    );
+}
+
 fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
     let dir = tempfile::tempdir().unwrap();
     let config = cluster_config(dir.path());
@@ -68,15 +83,7 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
         "--transport",
         transport,
     ]);
-    let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
-    assert!(
-        output.status.success(),
-        "{}\n--- learner ---\n{}\n--- actor ---\n{}\n--- replay ---\n{}",
-        stderr(&output),
-        logs("learner.log"),
-        logs("actor-0.log"),
-        logs("replay.log")
-    );
+    assert_cluster_succeeded(&output, &run);
 
     // The learner did every update ci.toml's schedule allows (learning_starts = 2), and
     // each sent priorities that the replay server applied to stored items.
@@ -161,14 +168,7 @@ fn a_one_actor_cluster_in_lockstep_is_the_embedded_run_step_for_step() {
         ];
         args.extend_from_slice(extra);
         let output = fa_ddqn(&args);
-        let logs = |role: &str| fs::read_to_string(run.join("logs").join(role)).unwrap_or_default();
-        assert!(
-            output.status.success(),
-            "{name}: {}\n--- learner ---\n{}\n--- actor ---\n{}",
-            stderr(&output),
-            logs("learner.log"),
-            logs("actor-0.log")
-        );
+        assert_cluster_succeeded(&output, &run);
         run
     };
     let its = iterations.to_string();
@@ -282,14 +282,7 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
         "--tls-dir",
         certs.to_str().unwrap(),
     ]);
-    let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
-    assert!(
-        output.status.success(),
-        "{}\n--- learner ---\n{}\n--- actor ---\n{}",
-        stderr(&output),
-        logs("learner.log"),
-        logs("actor-0.log")
-    );
+    assert_cluster_succeeded(&output, &run);
     let learner = csv_rows(&run.join("metrics.csv"));
     assert_eq!(
         learner.len() as u64,
@@ -298,6 +291,7 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
     );
     let actor = csv_rows(&run.join("actors").join("actor-0.csv"));
     assert_eq!(actor.len() as u64, iterations, "every step was stored");
+    let logs = |name: &str| fs::read_to_string(run.join("logs").join(name)).unwrap_or_default();
     for (role, listening) in [
         ("replay.log", "replay server listening"),
         ("learner.log", "weight service listening"),

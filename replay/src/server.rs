@@ -107,18 +107,13 @@ impl ReplayServer {
                 loop {
                     tokio::time::sleep(wait).await;
                     let (writer, store) = (c.clone(), Arc::clone(&store));
-                    let failed = match tokio::task::spawn_blocking(move || writer.write(&store)).await {
-                        Ok(Ok(_)) => false,
-                        Ok(Err(e)) => {
-                            error!(error = %e, failures = c.stats().failing.get(), "periodic checkpoint failed; the previous ones are kept, serving goes on, retrying");
-                            true
-                        }
-                        Err(e) => {
-                            error!(error = %e, "periodic checkpoint task failed");
-                            true
-                        }
-                    };
-                    wait = retry_wait(every, failed.then(|| c.stats().failing.get()));
+                    match tokio::task::spawn_blocking(move || writer.write(&store)).await {
+                        Ok(Ok(_)) => {}
+                        Ok(Err(e)) => error!(error = %e, failures = c.stats().failing.get(), "periodic checkpoint failed; the previous ones are kept, serving goes on, retrying"),
+                        Err(e) => error!(error = %e, "periodic checkpoint task failed"),
+                    }
+                    // The writer counts its failures in a row (0 after a success).
+                    wait = retry_wait(every, c.stats().failing.get());
                 }
             })
         });
@@ -191,16 +186,14 @@ impl ReplayServer {
     }
 }
 
-/// The wait before the next periodic checkpoint: `every`, or after the `failures`-th failure
-/// in a row a retry sooner, 1 s doubling per failure up to `every`.
-fn retry_wait(every: Duration, failures: Option<i64>) -> Duration {
-    match failures {
-        None => every,
-        Some(n) => {
-            let doubling = u32::try_from(n.saturating_sub(1).clamp(0, 16)).unwrap_or(16);
-            Duration::from_secs(1u64 << doubling).min(every)
-        }
+/// The wait before the next periodic checkpoint: `every` while checkpoints work (no
+/// `failures` in a row), else a retry sooner, 1 s doubling per failure up to `every`.
+fn retry_wait(every: Duration, failures: i64) -> Duration {
+    if failures <= 0 {
+        return every;
     }
+    let doubling = u32::try_from((failures - 1).min(16)).unwrap_or(16);
+    Duration::from_secs(1u64 << doubling).min(every)
 }
 
 #[cfg(test)]
@@ -210,14 +203,12 @@ mod tests {
     #[test]
     fn failed_checkpoints_are_retried_sooner_doubling_up_to_the_interval() {
         let every = Duration::from_secs(30);
-        assert_eq!(retry_wait(every, None), every);
-        let waits: Vec<u64> = (1..=7)
-            .map(|n| retry_wait(every, Some(n)).as_secs())
-            .collect();
+        assert_eq!(retry_wait(every, 0), every);
+        let waits: Vec<u64> = (1..=7).map(|n| retry_wait(every, n).as_secs()).collect();
         assert_eq!(waits, [1, 2, 4, 8, 16, 30, 30]);
-        assert_eq!(retry_wait(every, Some(i64::MAX)), every);
+        assert_eq!(retry_wait(every, i64::MAX), every);
         assert_eq!(
-            retry_wait(Duration::from_millis(500), Some(1)),
+            retry_wait(Duration::from_millis(500), 1),
             Duration::from_millis(500)
         );
     }

@@ -21,7 +21,7 @@ use bytes::Bytes;
 use common::{table_config, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{ReplayConfig, ReplayServer, ReplayStore, Tokens};
-use fuzzing::{RawCodec, precise, runner};
+use fuzzing::{Answers, RawCodec, precise, runner, tally_bytes_answer};
 use pb::replay_client::ReplayClient;
 use proptest::prelude::*;
 use tokio::net::TcpListener;
@@ -119,7 +119,7 @@ fn path(rpc: &str) -> tonic::codegen::http::uri::PathAndQuery {
 fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
     let f = fixture();
     let tried = std::cell::Cell::new(0u32);
-    let answers = std::cell::RefCell::new(std::collections::BTreeMap::new());
+    let answers = Answers::default();
     for rpc in UNARY.iter().copied().chain(["Insert"]) {
         runner(BYTE_CASES)
             .run(&proptest::collection::vec(any::<u8>(), 0..512), |bytes| {
@@ -144,16 +144,7 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
                             .map(|_| ())
                     }
                 });
-                let answer = match &result {
-                    Ok(()) => "OK".to_string(),
-                    Err(status) => format!("{:?}", status.code()),
-                };
-                *answers.borrow_mut().entry(answer).or_insert(0u32) += 1;
-                if let Err(status) = &result {
-                    prop_assert!(precise(status.code()), "{rpc}: {status:?}");
-                    // Undecodable bytes are the caller's error (fa_ddqn_proto::codec).
-                    prop_assert!(status.code() != Code::Internal, "{rpc}: {status:?}");
-                }
+                tally_bytes_answer(&answers, rpc, &result)?;
                 // Random bytes never make a valid transition: nothing is added or lost.
                 prop_assert_eq!(f.size(), PRELOADED, "{}", rpc);
                 Ok(())

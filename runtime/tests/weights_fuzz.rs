@@ -18,7 +18,7 @@ use bytes::Bytes;
 use fa_ddqn_proto::learner::v1 as pb;
 use fa_ddqn_replay::Tokens;
 use fa_ddqn_runtime::{PublishedWeights, WeightBoard, WeightsService};
-use fuzzing::{RawCodec, precise, runner};
+use fuzzing::{Answers, RawCodec, runner, tally_bytes_answer};
 use pb::weights_client::WeightsClient;
 use pb::weights_server::WeightsServer;
 use proptest::prelude::*;
@@ -94,7 +94,7 @@ impl Fixture {
 #[test]
 fn arbitrary_bytes_at_both_rpcs_are_refused_precisely() {
     let f = fixture();
-    let answers = std::cell::RefCell::new(std::collections::BTreeMap::new());
+    let answers = Answers::default();
     for rpc in ["Latest", "Fetch"] {
         runner(BYTE_CASES)
             .run(&proptest::collection::vec(any::<u8>(), 0..512), |bytes| {
@@ -114,16 +114,7 @@ fn arbitrary_bytes_at_both_rpcs_are_refused_precisely() {
                     }
                     Ok(())
                 });
-                let answer = match &result {
-                    Ok(()) => "OK".to_string(),
-                    Err(status) => format!("{:?}", status.code()),
-                };
-                *answers.borrow_mut().entry(answer).or_insert(0u32) += 1;
-                if let Err(status) = &result {
-                    prop_assert!(precise(status.code()), "{rpc}: {status:?}");
-                    // Undecodable bytes are the caller's error (fa_ddqn_proto::codec).
-                    prop_assert!(status.code() != Code::Internal, "{rpc}: {status:?}");
-                }
+                tally_bytes_answer(&answers, rpc, &result)?;
                 prop_assert_eq!(f.version(), 3);
                 Ok(())
             })

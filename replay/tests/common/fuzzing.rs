@@ -4,7 +4,8 @@
 //! the wire), a runner from a fixed seed, their runtime, and what counts as a precise answer.
 
 use bytes::{Buf, BufMut, Bytes};
-use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+use proptest::prop_assert;
+use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
 use tonic::Code;
 use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
 
@@ -34,6 +35,29 @@ pub fn precise(code: Code) -> bool {
         code,
         Code::Unknown | Code::Unavailable | Code::Cancelled | Code::DataLoss
     )
+}
+
+/// The answers to arbitrary bytes, by status code name (`OK` for a success).
+pub type Answers = std::cell::RefCell<std::collections::BTreeMap<String, u32>>;
+
+/// Counts the answer to a call of `rpc` with arbitrary bytes in `answers` and checks it: a
+/// precise status, and never INTERNAL (undecodable bytes are the caller's error,
+/// `fa_ddqn_proto::codec`).
+pub fn tally_bytes_answer(
+    answers: &Answers,
+    rpc: &str,
+    result: &Result<(), tonic::Status>,
+) -> Result<(), TestCaseError> {
+    let answer = match result {
+        Ok(()) => "OK".to_string(),
+        Err(status) => format!("{:?}", status.code()),
+    };
+    *answers.borrow_mut().entry(answer).or_insert(0) += 1;
+    if let Err(status) = result {
+        prop_assert!(precise(status.code()), "{rpc}: {status:?}");
+        prop_assert!(status.code() != Code::Internal, "{rpc}: {status:?}");
+    }
+    Ok(())
 }
 
 /// Sends and receives message bodies as raw bytes.
