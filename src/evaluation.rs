@@ -93,9 +93,9 @@ pub fn siamese_for(config: &RunConfig, checkpoint: Option<&Path>) -> Result<Targ
             .map(|dir| dir.join(WEIGHTS_FILE))
             .find(|p| p.exists())
     {
-        return load_siamese(config, &found);
+        return Ok(load_siamese(config, &found)?);
     }
-    load_or_train(config, &config.train.run_dir)
+    Ok(load_or_train(config, &config.train.run_dir)?)
 }
 
 /// Evaluates `system` (with its policy weights from `checkpoint`) on `sets`. The Siamese

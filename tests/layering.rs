@@ -88,9 +88,8 @@ fn forbidden(krate: &str) -> Vec<&'static str> {
         .collect()
 }
 
-/// Every workspace crate with the names of all packages it links (normal dependencies,
-/// transitively).
-fn closures() -> BTreeMap<String, BTreeSet<String>> {
+/// `cargo metadata` of the workspace, for this machine's platform.
+fn metadata() -> serde_json::Value {
     // This machine's packages only (another platform's would have to be downloaded).
     let rustc = Command::new("rustc")
         .arg("-vV")
@@ -113,7 +112,12 @@ fn closures() -> BTreeMap<String, BTreeSet<String>> {
         "cargo metadata: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata is JSON");
+    serde_json::from_slice(&out.stdout).expect("metadata is JSON")
+}
+
+/// Every workspace crate with the names of all packages it links (normal dependencies,
+/// transitively).
+fn closures(meta: &serde_json::Value) -> BTreeMap<String, BTreeSet<String>> {
     let name_of: BTreeMap<&str, &str> = meta["packages"]
         .as_array()
         .expect("packages")
@@ -167,7 +171,7 @@ fn closures() -> BTreeMap<String, BTreeSet<String>> {
 
 #[test]
 fn each_crate_depends_only_on_what_its_opening_doc_allows() {
-    let closures = closures();
+    let closures = closures(&metadata());
     assert!(
         closures.len() >= 12,
         "workspace members: {:?}",
@@ -196,4 +200,36 @@ fn each_crate_depends_only_on_what_its_opening_doc_allows() {
             "fa-ddqn should link {package}"
         );
     }
+}
+
+/// House style: libraries return `thiserror` types that name what is wrong; only the binary
+/// uses `anyhow` (to add what it was doing).
+#[test]
+fn only_the_binary_depends_on_anyhow() {
+    let meta = metadata();
+    let members: BTreeSet<&str> = meta["workspace_members"]
+        .as_array()
+        .expect("workspace_members")
+        .iter()
+        .map(|m| m.as_str().expect("member id"))
+        .collect();
+    let users: Vec<&str> = meta["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .filter(|p| members.contains(p["id"].as_str().expect("id")))
+        .filter(|p| {
+            p["dependencies"]
+                .as_array()
+                .expect("dependencies")
+                .iter()
+                .any(|d| d["name"] == "anyhow" && d["kind"].is_null())
+        })
+        .map(|p| p["name"].as_str().expect("name"))
+        .collect();
+    assert_eq!(
+        users,
+        ["fa-ddqn"],
+        "crates with anyhow as a normal dependency"
+    );
 }

@@ -49,6 +49,9 @@ pub struct Stepped<'a> {
     pub record: &'a StepRecord,
     /// Time spent choosing the priority and storing the transition.
     pub storing: Duration,
+    /// The key the store acknowledged the transition under (`None` where the store gives
+    /// none, as the shared-memory transport).
+    pub key: Option<u64>,
 }
 
 /// What happens around the steps: where transitions go, where the schedule stands, and what
@@ -107,7 +110,7 @@ pub fn run_actor_loop<D: ActorDriver>(
                 .initial_priority
                 .of(&record, rules.gamma, rules.priority_epsilon, sink)?;
         // The payloads are reference-counted: this clone copies no image.
-        sink.insert(record.transition.clone(), priority)?;
+        let key = sink.insert(record.transition.clone(), priority)?;
         let storing = storing.elapsed();
         summary.steps += 1;
         if record.end.is_some() {
@@ -120,6 +123,7 @@ pub fn run_actor_loop<D: ActorDriver>(
             scenes: source,
             record: &record,
             storing,
+            key,
         };
         driver.stepped(acting, &step)?;
     }

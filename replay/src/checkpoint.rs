@@ -217,6 +217,7 @@ impl Checkpointer {
         store: &ReplayStore,
         tmp_dir: &Cell<Option<PathBuf>>,
     ) -> Result<CheckpointSummary, CheckpointError> {
+        let began = std::time::Instant::now();
         let snapshots: Vec<(String, TableSnapshot)> = store
             .tables()
             .map(|t| (t.name().to_owned(), t.snapshot()))
@@ -271,7 +272,9 @@ impl Checkpointer {
                 warn!(path = %old.display(), error = %e, "cannot delete an old checkpoint");
             }
         }
-        info!(path = %final_path.display(), items = total_items, "replay checkpoint written");
+        // From the snapshot on: what a kill during the write can cost beyond the interval.
+        let seconds = began.elapsed().as_secs_f64();
+        info!(path = %final_path.display(), items = total_items, seconds, "replay checkpoint written");
         Ok(CheckpointSummary {
             path: final_path,
             items: total_items,
@@ -431,6 +434,13 @@ fn restore_one(store: &ReplayStore, dir: &Path) -> Result<u64, CheckpointError> 
     let mut items = 0;
     for (table, snapshot) in decoded {
         items += snapshot.items.len() as u64;
+        // Which keys survived: every one below `next_key` that was not evicted.
+        info!(
+            table = table.name(),
+            items = snapshot.items.len(),
+            next_key = snapshot.next_key,
+            "table restored"
+        );
         table.restore(snapshot);
     }
     info!(path = %dir.display(), items, "replay restored from checkpoint");

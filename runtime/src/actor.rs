@@ -9,17 +9,17 @@
 //! The exploration schedule and the curriculum follow the cluster's step count (the
 //! replay's insert counter, refreshed at every poll), so an actor that joins late or is
 //! restarted acts as the embedded loop would at that point. Each actor writes
-//! `actors/actor-<id>.csv` in the run directory, one row per step, with the weight version
-//! it acted with.
+//! `actors/actor-<id>.csv` in the run directory, one row per acknowledged step, with the
+//! weight version it acted with and the replay key its transition was stored under; a
+//! restarted actor appends to it (its `step` column starts again at 0).
 
 use std::fs;
-use std::io::Write as _;
+use std::io::{BufRead as _, Read as _, Seek as _, SeekFrom, Write as _};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
 use fa_ddqn_actor::{Acting, ActorDriver, Perceiver, Stepped, run_actor_loop};
 use fa_ddqn_experience::{ExperienceError, Transition, TransitionSink};
 use fa_ddqn_models::QNetwork;
@@ -27,9 +27,11 @@ use fa_ddqn_replay::endpoint;
 use fa_ddqn_replay::shm::ShmPublisher;
 
 use crate::credentials::Credentials;
+use crate::error::{Result, RuntimeError};
 use crate::metrics::{self, ActorMetrics, count_to};
 use crate::remote::RemoteReplay;
 use crate::weights::{WeightsFetcher, WeightsId};
+use fa_ddqn_training::IoContext as _;
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::config::Transport;
 use fa_ddqn_training::parts;
@@ -77,10 +79,13 @@ pub fn run_actor(
     let d = &config.distributed;
     let system = t.system;
     if !system.learns() {
-        bail!("system `{system}` has no network for an actor to fetch");
+        return Err(RuntimeError::Refused(format!(
+            "system `{system}` has no network for an actor to fetch"
+        )));
     }
     let name = format!("actor-{}", settings.id);
-    let csv = open_csv(config, &name)?;
+    let csv_path = t.run_dir.join("actors").join(format!("{name}.csv"));
+    let csv = open_csv(&csv_path)?;
     if t.threads > 0 {
         tch::set_num_threads(t.threads as i32);
     }
@@ -91,7 +96,7 @@ pub fn run_actor(
         .worker_threads(1)
         .enable_all()
         .build()
-        .context("cannot start the async runtime")?;
+        .map_err(RuntimeError::AsyncRuntime)?;
     let credentials = Credentials::of(config)?;
     let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &credentials)?;
     let shm = shm_publisher(config)?;
@@ -142,6 +147,7 @@ pub fn run_actor(
         held_updates,
         stats,
         csv,
+        csv_path,
         began: Instant::now(),
         steps: 0,
         cluster_step,
@@ -162,7 +168,7 @@ fn act(
         None => config.train.epsilon.at(at),
     };
     let acted = run_actor_loop(acting, &parts::rules(config, &epsilon), driver, stop)?;
-    driver.csv.flush()?;
+    driver.csv.flush().io("write", &driver.csv_path)?;
     let held = driver.held;
     tracing::info!(actor = %driver.name, steps = acted.steps, episodes = acted.episodes, successes = acted.successes, version = held.version, "actor finished");
     Ok(ActorSummary {
@@ -174,22 +180,54 @@ fn act(
     })
 }
 
-/// `actors/<name>.csv` in the run directory, with its header.
-fn open_csv(config: &RunConfig, name: &str) -> Result<fs::File> {
-    let dir = config.train.run_dir.join("actors");
-    fs::create_dir_all(&dir).with_context(|| format!("cannot create `{}`", dir.display()))?;
-    let path = dir.join(format!("{name}.csv"));
-    let mut csv =
-        fs::File::create(&path).with_context(|| format!("cannot create `{}`", path.display()))?;
-    writeln!(csv, "{CSV_HEADER}")?;
+/// The CSV file at `path` (`actors/<name>.csv` in the run directory), opened for appending (a restarted actor keeps
+/// its predecessor's rows; a row it was killed in the middle of is closed by a line break),
+/// with its header when new or written under another header.
+fn open_csv(path: &Path) -> Result<fs::File> {
+    if let Some(dir) = path.parent() {
+        fs::create_dir_all(dir).io("create", dir)?;
+    }
+    let ours = fs::File::open(path).ok().is_some_and(|file| {
+        let mut first = String::new();
+        std::io::BufReader::new(file).read_line(&mut first).is_ok()
+            && first.trim_end() == CSV_HEADER
+    });
+    let mut csv = fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(ours)
+        .truncate(!ours)
+        .open(path)
+        .io("open", path)?;
+    if !ours {
+        writeln!(csv, "{CSV_HEADER}").io("write", path)?;
+    } else if !ends_with_line_break(path).io("read", path)? {
+        writeln!(csv).io("write", path)?;
+    }
     Ok(csv)
+}
+
+/// Whether the file at `path` ends with a line break (or is empty).
+fn ends_with_line_break(path: &Path) -> std::io::Result<bool> {
+    let mut file = fs::File::open(path)?;
+    if file.seek(SeekFrom::End(0))? == 0 {
+        return Ok(true);
+    }
+    file.seek(SeekFrom::End(-1))?;
+    let mut last = [0u8];
+    file.read_exact(&mut last)?;
+    Ok(last[0] == b'\n')
 }
 
 /// A client of the learner's weight service (connecting when first used).
 fn weights_fetcher(config: &RunConfig, credentials: &Credentials) -> Result<WeightsFetcher> {
     let d = &config.distributed;
     let channel = endpoint(&d.learner, credentials.tls.as_ref())
-        .with_context(|| format!("bad learner address `{}`", d.learner))?
+        .map_err(|source| RuntimeError::Address {
+            what: "learner",
+            addr: d.learner.clone(),
+            source,
+        })?
         .connect_timeout(Duration::from_secs(2))
         .connect_lazy();
     Ok(WeightsFetcher::new(
@@ -215,11 +253,11 @@ fn shm_publisher(config: &RunConfig) -> Result<Option<ShmPublisher>> {
         .parse::<tonic::transport::Uri>()
         .ok()
         .and_then(|uri| uri.port_u16())
-        .with_context(|| {
-            format!(
+        .ok_or_else(|| {
+            RuntimeError::Refused(format!(
                 "the shared-memory transport needs the replay address with its port, got `{}`",
                 d.replay
-            )
+            ))
         })?;
     let shape = config.transition_shape();
     let publisher = ShmPublisher::new(
@@ -228,7 +266,7 @@ fn shm_publisher(config: &RunConfig) -> Result<Option<ShmPublisher>> {
         shape.width,
         Duration::from_millis(config.replay.insert_timeout_ms),
     )
-    .context("cannot open the iceoryx2 publisher (is the replay serving with --shm?)")?;
+    .map_err(RuntimeError::Shm)?;
     Ok(Some(publisher))
 }
 
@@ -260,18 +298,18 @@ fn first_weights(
             Err(e) => tracing::debug!(error = %e, "learner not ready"),
         }
         if backoff.give_up.is_some_and(|g| waiting.elapsed() >= g) {
-            bail!(
+            return Err(RuntimeError::Refused(format!(
                 "the learner at {} published no weights within {:?}",
                 d.learner,
                 waiting.elapsed()
-            );
+            )));
         }
         std::thread::sleep(backoff.delay(attempt));
         attempt += 1;
     }
 }
 
-const CSV_HEADER: &str = "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,reward_cause,acted_on,elapsed_s";
+const CSV_HEADER: &str = "step,cluster_step,episode,episode_step,epsilon,weight_version,reward,explored,end,grasp_success,reward_cause,acted_on,elapsed_s,key";
 
 /// Where an actor's transitions go: the replay server over gRPC, or its shared-memory
 /// service on the same host (priorities still come from the server).
@@ -334,13 +372,14 @@ struct RemoteActor<'a> {
     held_updates: u64,
     stats: ActorMetrics,
     csv: fs::File,
+    csv_path: PathBuf,
     began: Instant,
     steps: u64,
     cluster_step: u64,
 }
 
 impl ActorDriver for RemoteActor<'_> {
-    type Error = anyhow::Error;
+    type Error = RuntimeError;
 
     fn sink(&mut self) -> &mut dyn TransitionSink {
         &mut self.sink
@@ -354,9 +393,9 @@ impl ActorDriver for RemoteActor<'_> {
 
     fn stepped(&mut self, acting: &mut Acting, stepped: &Stepped<'_>) -> Result<()> {
         let (record, tr) = (stepped.record, &stepped.record.transition);
-        writeln!(
-            self.csv,
-            "{},{},{},{},{:.4},{},{},{},{},{},{},{},{:.3}",
+        // One write per row, so that a row is whole or absent when the process is killed.
+        let row = format!(
+            "{},{},{},{},{:.4},{},{},{},{},{},{},{},{:.3},{}\n",
             self.steps,
             stepped.at,
             tr.episode,
@@ -369,8 +408,12 @@ impl ActorDriver for RemoteActor<'_> {
             u8::from(record.grasp_success),
             record.reward_cause.name(),
             fa_ddqn_training::run_dir::acted_on_name(record),
-            self.began.elapsed().as_secs_f64()
-        )?;
+            self.began.elapsed().as_secs_f64(),
+            stepped.key.map(|k| k.to_string()).unwrap_or_default()
+        );
+        self.csv
+            .write_all(row.as_bytes())
+            .io("write", &self.csv_path)?;
         let stats = &self.stats;
         stats.insert_seconds.inc_by(stepped.storing.as_secs_f64());
         self.steps += 1;
@@ -462,3 +505,34 @@ impl RemoteActor<'_> {
 
 /// How often a lockstep actor asks for the weights it waits for.
 const LOCKSTEP_POLL: Duration = Duration::from_millis(2);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_restarted_actor_appends_to_its_csv_and_closes_a_row_cut_short() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("actor-0.csv");
+        let mut csv = open_csv(&path).unwrap();
+        csv.write_all(b"0,1\n1,2").unwrap(); // killed in the middle of its second row
+        drop(csv);
+        let mut csv = open_csv(&path).unwrap();
+        csv.write_all(b"0,3\n").unwrap();
+        drop(csv);
+        let text = fs::read_to_string(&path).unwrap();
+        assert_eq!(text, format!("{CSV_HEADER}\n0,1\n1,2\n0,3\n"));
+    }
+
+    #[test]
+    fn a_csv_under_another_header_is_started_afresh() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("actor-1.csv");
+        fs::write(&path, "step,elapsed_s\n0,0.5\n").unwrap();
+        drop(open_csv(&path).unwrap());
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            format!("{CSV_HEADER}\n")
+        );
+    }
+}

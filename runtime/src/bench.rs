@@ -8,11 +8,11 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-
 use crate::cluster::{ClusterSettings, run_cluster};
+use crate::error::{Result, RuntimeError};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::train::{NoProgress, train};
+use fa_ddqn_training::{IoContext as _, TrainingError};
 
 /// One measured mode.
 #[derive(Debug, Clone, PartialEq)]
@@ -66,22 +66,26 @@ impl fmt::Display for ThroughputReport {
 
 /// The values of column `name` of a run's CSV file.
 fn read_column(path: &Path, name: &str) -> Result<Vec<String>> {
-    let text =
-        fs::read_to_string(path).with_context(|| format!("cannot read `{}`", path.display()))?;
+    let text = fs::read_to_string(path).io("read", path)?;
+    let corrupt = |reason: String| TrainingError::Corrupt {
+        path: path.to_owned(),
+        what: "a run's CSV file".into(),
+        reason,
+    };
     let mut lines = text.lines();
     let header = lines.next().unwrap_or_default();
     let column = header
         .split(',')
         .position(|c| c == name)
-        .with_context(|| format!("`{}` has no {name} column", path.display()))?;
-    lines
+        .ok_or_else(|| corrupt(format!("no {name} column")))?;
+    Ok(lines
         .map(|line| {
             line.split(',')
                 .nth(column)
                 .map(str::to_owned)
-                .with_context(|| format!("short row in `{}`: {line}", path.display()))
+                .ok_or_else(|| corrupt(format!("short row: {line}")))
         })
-        .collect()
+        .collect::<Result<_, _>>()?)
 }
 
 /// The `elapsed_s` column of a run's CSV file.
@@ -89,8 +93,13 @@ fn elapsed_column(path: &Path) -> Result<Vec<f64>> {
     read_column(path, "elapsed_s")?
         .iter()
         .map(|v| {
-            v.parse()
-                .with_context(|| format!("bad elapsed_s `{v}` in `{}`", path.display()))
+            v.parse().map_err(|_| {
+                RuntimeError::from(TrainingError::Corrupt {
+                    path: path.to_owned(),
+                    what: "a run's CSV file".into(),
+                    reason: format!("bad elapsed_s `{v}`"),
+                })
+            })
         })
         .collect()
 }
@@ -118,7 +127,7 @@ pub fn cluster_throughput(
     config.train.checkpoint_every = 0;
     // One Siamese net for every mode, trained before any clock starts.
     let siamese_dir = work.join("siamese");
-    fs::create_dir_all(&siamese_dir)?;
+    fs::create_dir_all(&siamese_dir).io("create", &siamese_dir)?;
     if config.siamese.weights.is_none() {
         fa_ddqn_training::siamese::load_or_train(&config, &siamese_dir)?;
         config.siamese.weights = Some(siamese_dir.join(fa_ddqn_training::siamese::WEIGHTS_FILE));

@@ -14,13 +14,15 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 
+use fa_ddqn_training::IoContext as _;
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::config::Transport;
 use fa_ddqn_training::run_dir::prepare_run_dir;
+
+use crate::error::{Result, RuntimeError};
 
 /// How long a role may take to exit after SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(60);
@@ -50,6 +52,7 @@ pub struct ClusterSummary {
 /// One role's process.
 struct Role {
     name: String,
+    executable: PathBuf,
     child: Child,
     log: PathBuf,
     status: Option<ExitStatus>,
@@ -58,18 +61,26 @@ struct Role {
 impl Role {
     fn spawn(name: &str, executable: &Path, args: &[String], logs: &Path) -> Result<Self> {
         let log = logs.join(format!("{name}.log"));
-        let file =
-            fs::File::create(&log).with_context(|| format!("cannot create `{}`", log.display()))?;
+        let file = fs::File::create(&log).io("create", &log)?;
+        let process = |action: &'static str| {
+            move |source| RuntimeError::Process {
+                action,
+                role: name.to_owned(),
+                executable: executable.to_owned(),
+                source,
+            }
+        };
         let child = Command::new(executable)
             .args(args)
             .stdin(Stdio::null())
-            .stdout(file.try_clone()?)
+            .stdout(file.try_clone().io("open", &log)?)
             .stderr(file)
             .spawn()
-            .with_context(|| format!("cannot start the {name} ({})", executable.display()))?;
+            .map_err(process("start"))?;
         tracing::info!(role = name, pid = child.id(), log = %log.display(), "started");
         Ok(Self {
             name: name.to_owned(),
+            executable: executable.to_owned(),
             child,
             log,
             status: None,
@@ -79,7 +90,7 @@ impl Role {
     /// The exit status, once it has exited.
     fn poll(&mut self) -> Result<Option<ExitStatus>> {
         if self.status.is_none() {
-            self.status = self.child.try_wait()?;
+            self.status = self.child.try_wait().map_err(|e| self.failed("watch", e))?;
         }
         Ok(self.status)
     }
@@ -102,11 +113,21 @@ impl Role {
             if began.elapsed() > STOP_GRACE {
                 tracing::warn!(role = %self.name, "did not stop in time; killing it");
                 let _ = self.child.kill();
-                let status = self.child.wait()?;
+                let status = self.child.wait().map_err(|e| self.failed("stop", e))?;
                 self.status = Some(status);
                 return Ok(status);
             }
             std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// `source` as the error of `action` on this role.
+    fn failed(&self, action: &'static str, source: std::io::Error) -> RuntimeError {
+        RuntimeError::Process {
+            action,
+            role: self.name.clone(),
+            executable: self.executable.clone(),
+            source,
         }
     }
 
@@ -120,9 +141,15 @@ impl Role {
 
 /// A free TCP port on loopback (bound and released; the role binds it right after).
 fn free_loopback_port() -> Result<u16> {
-    let listener =
-        TcpListener::bind("127.0.0.1:0").context("cannot find a free port on 127.0.0.1")?;
-    Ok(listener.local_addr()?.port())
+    let any = SocketAddr::from(([127, 0, 0, 1], 0));
+    TcpListener::bind(any)
+        .and_then(|listener| listener.local_addr())
+        .map(|addr| addr.port())
+        .map_err(|source| RuntimeError::Listen {
+            what: "",
+            addr: any,
+            source,
+        })
 }
 
 /// Runs the cluster until the learner is done or `stop` is raised.
@@ -132,7 +159,9 @@ pub fn run_cluster(
     stop: &AtomicBool,
 ) -> Result<ClusterSummary> {
     if settings.actors == 0 {
-        bail!("a cluster needs at least one actor (--actors 0 is the embedded mode)");
+        return Err(RuntimeError::Refused(
+            "a cluster needs at least one actor (--actors 0 is the embedded mode)".into(),
+        ));
     }
     let run_dir = config.train.run_dir.clone();
     let resolved = resolve(config, settings)?;
@@ -209,7 +238,7 @@ impl Roles {
     fn spawn(resolved: &Resolved, settings: &ClusterSettings) -> Result<Self> {
         let run_dir = &resolved.config.train.run_dir;
         let logs = run_dir.join("logs");
-        fs::create_dir_all(&logs).with_context(|| format!("cannot create `{}`", logs.display()))?;
+        fs::create_dir_all(&logs).io("create", &logs)?;
         let exe = &settings.executable;
         let with_config = |args: &[&str]| -> Vec<String> {
             let mut all: Vec<String> = args.iter().map(|a| (*a).to_owned()).collect();
@@ -307,20 +336,22 @@ impl Roles {
                     )
                 })
                 .unwrap_or_default();
-            bail!("the cluster's {role} failed{tail}");
+            return Err(RuntimeError::Refused(format!(
+                "the cluster's {role} failed{tail}"
+            )));
         }
         if !learner_status.success() {
-            bail!(
+            return Err(RuntimeError::Refused(format!(
                 "the learner exited {learner_status}; see `{}`\n{}",
                 self.learner.log.display(),
                 self.learner.log_tail()
-            );
+            )));
         }
         if !replay_status.success() {
-            bail!(
+            return Err(RuntimeError::Refused(format!(
                 "the replay server exited {replay_status}; see `{}`",
                 self.replay.log.display()
-            );
+            )));
         }
         Ok(())
     }

@@ -19,7 +19,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, ensure};
 use bytes::Bytes;
 use fa_ddqn_proto::learner::v1::weights_server::WeightsServer;
 use fa_ddqn_replay::{server_builder, tls_mode};
@@ -28,10 +27,12 @@ use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
 use crate::credentials::Credentials;
+use crate::error::{Result, RuntimeError};
 use crate::metrics::{self, LearnerMetrics, count_to};
 use crate::remote::RemoteReplay;
 use crate::weights::{PublishedWeights, WeightBoard, WeightsService};
 use fa_ddqn_learner::{Learner, Update, catch_up};
+use fa_ddqn_training::IoContext as _;
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::parts::{self, build_learner};
 use fa_ddqn_training::run_dir::{
@@ -101,16 +102,17 @@ pub fn run_learner(
 ) -> Result<LearnerSummary> {
     let t = &config.train;
     let system = t.system;
-    ensure!(
-        system.learns(),
-        "system `{system}` has nothing to learn; evaluate it with `fa-ddqn eval --system {system}`"
-    );
+    if !system.learns() {
+        return Err(RuntimeError::Refused(format!(
+            "system `{system}` has nothing to learn; evaluate it with `fa-ddqn eval --system {system}`"
+        )));
+    }
     let (mut learner, version, resume) = restored_learner(config, settings.resume)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
-        .context("cannot start the async runtime")?;
+        .map_err(RuntimeError::AsyncRuntime)?;
     let credentials = Credentials::of(config)?;
     let service = WeightService::start(&runtime, config.distributed.learner_listen, &credentials)?;
     let stats = LearnerMetrics::default();
@@ -126,7 +128,9 @@ pub fn run_learner(
     role.publish(&learner)?;
     let mut replay = RemoteReplay::for_run(runtime.handle().clone(), config, &credentials)?;
     role.learn(&mut learner, &mut replay, stop)?;
-    role.metrics.flush()?;
+    role.metrics
+        .flush()
+        .io("write", &t.run_dir.join("metrics.csv"))?;
     // The last weights are published before the service closes, so actors may pick them up.
     if !role.publishes_after(learner.updates()) {
         role.publish(&learner)?;
@@ -149,11 +153,11 @@ fn restored_learner(config: &RunConfig, resume: Resume) -> Result<(Learner, u64,
     let run_dir = &t.run_dir;
     let resume_from = match resume {
         Resume::Fresh => None,
-        Resume::Required => Some(latest_checkpoint(run_dir)?.with_context(|| {
-            format!(
+        Resume::Required => Some(latest_checkpoint(run_dir)?.ok_or_else(|| {
+            RuntimeError::Refused(format!(
                 "--resume: `{}` holds no complete checkpoint",
                 run_dir.join("checkpoints").display()
-            )
+            ))
         })?),
         Resume::IfPresent => latest_checkpoint(run_dir)?,
     };
@@ -187,14 +191,21 @@ impl WeightService {
         listen: SocketAddr,
         credentials: &Credentials,
     ) -> Result<Self> {
-        let mut builder = server_builder(credentials.tls.as_ref())
-            .context("cannot serve the weight service over TLS")?;
+        let mut builder =
+            server_builder(credentials.tls.as_ref()).map_err(RuntimeError::ServeTls)?;
         let tokens = &credentials.tokens;
         let board = Arc::new(WeightBoard::default());
-        let listener = runtime
+        let (listener, bound) = runtime
             .block_on(TcpListener::bind(listen))
-            .with_context(|| format!("cannot listen on {listen}"))?;
-        let bound = listener.local_addr()?;
+            .and_then(|listener| {
+                let bound = listener.local_addr()?;
+                Ok((listener, bound))
+            })
+            .map_err(|source| RuntimeError::Listen {
+                what: "",
+                addr: listen,
+                source,
+            })?;
         let (closing, closed) = oneshot::channel::<()>();
         let (health, health_service) = runtime.block_on(async {
             let (health, service) = tonic_health::server::health_reporter();
@@ -303,6 +314,7 @@ impl LearnerRole<'_> {
             &state,
             |dir| Ok(learner.save(dir)?),
         )
+        .map_err(Into::into)
     }
 
     /// After each update: metrics, a `metrics.csv` row, publications and checkpoints when
@@ -336,7 +348,8 @@ impl LearnerRole<'_> {
             update.sample_ms,
             update.learn_ms,
             self.began.elapsed().as_secs_f64()
-        )?;
+        )
+        .io("write", &t.run_dir.join("metrics.csv"))?;
         let planned = parts::pace(self.config).planned();
         if t.checkpoint_every > 0 && updates.is_multiple_of(t.checkpoint_every) && updates < planned
         {

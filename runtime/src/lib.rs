@@ -12,6 +12,7 @@
 //!   shares (`fa_ddqn_replay::metrics::serve`).
 //! - [`run_cluster`]: the local multi-process cluster.
 //! - [`bench`](mod@bench): embedded vs. cluster throughput.
+//! - [`RuntimeError`]: every failure of a role, naming the address, file or process at fault.
 //!
 //! It sits on `fa-ddqn-training` (the run config, the parts, the run directory) and the
 //! replay crate's gRPC service; only the binary depends on it.
@@ -20,6 +21,7 @@ mod actor;
 pub mod bench;
 mod cluster;
 mod credentials;
+mod error;
 mod learner;
 mod metrics;
 mod remote;
@@ -28,6 +30,7 @@ mod weights;
 pub use actor::{ActorSettings, ActorSummary, actor_seed, run_actor};
 pub use cluster::{ClusterSettings, ClusterSummary, run_cluster};
 pub use credentials::Credentials;
+pub use error::{Result, RuntimeError};
 pub use learner::{LearnerSettings, LearnerState, LearnerSummary, Resume, run_learner};
 pub use remote::{RemoteReplay, RemoteStats};
 pub use weights::{

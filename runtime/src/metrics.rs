@@ -8,12 +8,13 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
 
-use anyhow::{Context, Result};
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::{Registry, Unit};
 use tokio::runtime::Runtime;
 use tokio::sync::oneshot;
+
+use crate::error::{Result, RuntimeError};
 
 /// A count that only grows (exposed as `<name>_total`).
 pub type Count = Counter<u64>;
@@ -262,8 +263,13 @@ pub fn serve(
     };
     let listener = runtime
         .block_on(tokio::net::TcpListener::bind(addr))
-        .with_context(|| format!("cannot listen for metrics on {addr}"))?;
-    let addr = listener.local_addr().context("no local address")?;
+        .and_then(|listener| Ok((listener.local_addr()?, listener)))
+        .map_err(|source| RuntimeError::Listen {
+            what: "for metrics ",
+            addr,
+            source,
+        })?;
+    let (addr, listener) = listener;
     let (stop, stopped) = oneshot::channel::<()>();
     runtime.spawn(fa_ddqn_replay::metrics::serve(listener, registry, async {
         let _ = stopped.await;

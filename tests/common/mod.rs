@@ -1,8 +1,10 @@
 //! Helpers shared by the end-to-end tests of the `fa-ddqn` binary (`tests/cli.rs`,
-//! `tests/train.rs`, `tests/cluster.rs`, `tests/compose.rs`).
+//! `tests/train.rs`, `tests/cluster.rs`, `tests/chaos.rs`, `tests/compose.rs`).
 
 // Each test binary uses a subset of these helpers.
 #![allow(dead_code)]
+
+pub mod roles;
 
 use std::path::Path;
 use std::process::{Command, Output};

@@ -7,9 +7,11 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 
 import hashlib
 import importlib
+import json
 import math
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -346,40 +348,101 @@ def scrape(url):
 
 
 class DiskFaultTest(unittest.TestCase):
-    """A replay server whose checkpoints hit the disk's limit: `prlimit --fsize` makes the
-    kernel refuse writes past 2 MiB per file (EFBIG, as a full disk refuses them with
-    ENOSPC) for any user, root included. One transition here is 0.715 MB, so a checkpoint of
-    two fits and one of three does not."""
+    """A replay server whose checkpoints the kernel refuses, on three disks:
 
-    LIMIT = 2 << 20
+    - a file-size limit (`prlimit --fsize`, EFBIG) for any user, root included: 2 MiB per
+      file, so a checkpoint of two transitions (0.715 MB each) fits and one of three does not;
+    - a real full disk: a 4 MiB tmpfs (ENOSPC) mounted for the server alone in its own user
+      and mount namespaces (`unshare --user --map-root-user --mount`), holding one
+      checkpoint (`keep_checkpoints = 1`): two transitions fit beside it, six do not at all;
+    - a disk that turns read-only while the server runs (EROFS), as the kernel remounts a
+      failing one: the same tmpfs remounted read-only from outside (`nsenter`).
+
+    Each time the server must answer the refused `Checkpoint` with a precise code, keep
+    serving and accepting, retry and count the failures in its metrics, and leave the
+    checkpoints written before byte-identical with no partial files; a server started on
+    them restores the newest."""
+
+    FSIZE_LIMIT = 2 << 20
+
+    @staticmethod
+    def namespaces_usable():
+        try:
+            return subprocess.run(
+                ["unshare", "--user", "--map-root-user", "--mount", "true"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            ).returncode == 0
+        except FileNotFoundError:
+            return False
+
+    def test_a_file_size_limit_fails_the_checkpoint_not_the_server_or_the_older_checkpoints(self):
+        self.refused_checkpoints(
+            wrapper=lambda checkpoints: ("prlimit", f"--fsize={self.FSIZE_LIMIT}"),
+            total=3, code=grpc.StatusCode.RESOURCE_EXHAUSTED, detail="File too large",
+        )
 
     def test_a_full_disk_fails_the_checkpoint_not_the_server_or_the_older_checkpoints(self):
+        self.refused_checkpoints(
+            wrapper=self.tmpfs, namespaced=True, keep=1,
+            total=6, code=grpc.StatusCode.RESOURCE_EXHAUSTED, detail="No space left on device",
+        )
+
+    def test_a_disk_turned_read_only_fails_the_checkpoint_not_the_server_or_the_older_ones(self):
+        def read_only(server, checkpoints):
+            remount = subprocess.run(
+                ["nsenter", "--target", str(server.pid), "--mount",
+                 "mount", "-o", "remount,ro", str(checkpoints)],
+                capture_output=True, text=True,
+            )
+            if remount.returncode != 0:
+                self.skipTest(f"cannot enter the server's mount namespace: {remount.stderr.strip()}")
+
+        self.refused_checkpoints(
+            wrapper=self.tmpfs, namespaced=True, break_disk=read_only,
+            total=3, code=grpc.StatusCode.FAILED_PRECONDITION, detail="Read-only file system",
+        )
+
+    @staticmethod
+    def tmpfs(checkpoints):
+        """Runs the server in its own user and mount namespaces on a 4 MiB tmpfs mounted at
+        CHECKPOINTS (seen only by the server; the test reads it through /proc/PID/root)."""
+        script = f'mount -t tmpfs -o size=4m tmpfs "{checkpoints}" && exec "$@"'
+        return ("unshare", "--user", "--map-root-user", "--mount", "sh", "-c", script, "sh")
+
+    def refused_checkpoints(self, wrapper, total, code, detail, namespaced=False, keep=3,
+                            break_disk=None):
         binary = os.environ.get("FA_DDQN_BIN")
         if not binary:
             self.skipTest("FA_DDQN_BIN is not set")
+        if namespaced and not self.namespaces_usable():
+            self.skipTest("this machine does not allow user and mount namespaces (unshare)")
         with tempfile.TemporaryDirectory() as tmp:
             tmp = pathlib.Path(tmp)
             pb, rpc = generate_stubs(tmp)
             config = tmp / "faults.toml"
-            config.write_text("[replay]\ncheckpoint_interval_s = 1\n")
+            config.write_text(f"[replay]\ncheckpoint_interval_s = 1\nkeep_checkpoints = {keep}\n")
             checkpoints = tmp / "checkpoints"
+            checkpoints.mkdir()
             server, addr = start_server(
                 binary,
                 ["--config", str(config), "--checkpoint-dir", str(checkpoints),
                  "--metrics-listen", "127.0.0.1:0"],
                 dict(os.environ),
-                wrapper=("prlimit", f"--fsize={self.LIMIT}"),
+                wrapper=wrapper(checkpoints),
             )
             metrics = server.announced[0].split()[-1]
+            # The checkpoints as the server sees them.
+            view = pathlib.Path(f"/proc/{server.pid}/root{checkpoints}") if namespaced else checkpoints
 
             def written():
                 """The complete checkpoints: {directory: {file: SHA-256}}."""
                 return {
                     d.name: {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in d.iterdir()}
-                    for d in checkpoints.iterdir()
+                    for d in view.iterdir()
                     if d.is_dir() and d.name.startswith("ckpt-")
                 }
 
+            saved = tmp / "saved"
             try:
                 with grpc.insecure_channel(
                     addr, options=[("grpc.max_receive_message_length", 64 << 20)]
@@ -394,20 +457,22 @@ class DiskFaultTest(unittest.TestCase):
 
                     self.assertEqual(insert(range(2)), 2)
                     self.assertEqual(stub.Checkpoint(pb.CheckpointRequest()).items, 2)
-                    # From the third item on, no checkpoint fits; let a periodic one that
-                    # started before it finish, then take what is on disk.
-                    self.assertEqual(insert([2]), 1)
+                    if break_disk:
+                        break_disk(server, checkpoints)
+                    # From here on no checkpoint fits; let a periodic one that started
+                    # before finish, then take what is on disk.
+                    self.assertEqual(insert(range(2, total)), total - 2)
                     time.sleep(0.3)
                     before = written()
                     with self.assertRaises(grpc.RpcError) as caught:
                         stub.Checkpoint(pb.CheckpointRequest())
-                    self.assertEqual(caught.exception.code(), grpc.StatusCode.RESOURCE_EXHAUSTED)
-                    self.assertIn("File too large", caught.exception.details())
+                    self.assertEqual(caught.exception.code(), code)
+                    self.assertIn(detail, caught.exception.details())
 
                     # The server goes on serving what it had accepted, and accepting more.
-                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, 3)
+                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, total)
                     self.assertEqual(len(stub.Sample(pb.SampleRequest(batch_size=4)).items), 4)
-                    self.assertEqual(insert([3]), 1)
+                    self.assertEqual(insert([total]), 1)
 
                     # The periodic writer retries (after 1 s, 2 s, … up to the interval)
                     # and reports every failure.
@@ -419,19 +484,25 @@ class DiskFaultTest(unittest.TestCase):
                     self.assertGreater(
                         samples["fa_ddqn_replay_checkpoint_last_written_seconds"], 1.7e9
                     )
-                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, 4)
+                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, total + 1)
 
                 # The checkpoints written before are intact, and the failed ones left no
                 # partial files behind.
                 self.assertEqual(written(), before)
-                self.assertEqual([p.name for p in checkpoints.iterdir() if p.name.startswith(".tmp")], [])
+                self.assertEqual([p.name for p in view.iterdir() if p.name.startswith(".tmp")], [])
+                newest = max(before)
+                # A namespace's tmpfs goes with its server: keep its checkpoints.
+                shutil.copytree(view / newest, saved / newest)
             finally:
                 stop_server(server)
-            restored, addr = start_server(binary, ["--restore", str(checkpoints)], dict(os.environ))
+            manifest = json.loads((saved / newest / "MANIFEST.json").read_text())
+            items = sum(f["items"] for f in manifest["files"])
+            self.assertGreaterEqual(items, 2)
+            restored, addr = start_server(binary, ["--restore", str(saved)], dict(os.environ))
             try:
                 with grpc.insecure_channel(addr) as channel:
                     grpc.channel_ready_future(channel).result(timeout=30)
                     stub = rpc.ReplayStub(channel)
-                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, 2)
+                    self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, items)
             finally:
                 stop_server(restored)

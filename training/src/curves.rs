@@ -16,8 +16,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Once;
 
-use anyhow::{Context, Result, anyhow};
 use plotters::prelude::*;
+
+use crate::error::{IoContext as _, Result, TrainingError};
 
 /// One row of `metrics.csv`, the columns the curves need.
 #[derive(Debug, Clone, Default)]
@@ -57,24 +58,26 @@ pub fn register_font() -> Result<()> {
     let mut result = Ok(());
     ONCE.call_once(|| {
         result = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular())
-            .map_err(|_| anyhow!("the embedded DejaVu font does not load"));
+            .map_err(|_| TrainingError::Refused("the embedded DejaVu font does not load".into()));
     });
     result
 }
 
 fn read_rows(csv: &Path) -> Result<Vec<Row>> {
-    let text =
-        std::fs::read_to_string(csv).with_context(|| format!("cannot read `{}`", csv.display()))?;
+    let text = std::fs::read_to_string(csv).io("read", csv)?;
+    let corrupt = |reason: String| TrainingError::Corrupt {
+        path: csv.to_owned(),
+        what: "a run's metrics".into(),
+        reason,
+    };
     let mut lines = text.lines();
     let header: Vec<&str> = lines
         .next()
-        .with_context(|| format!("`{}` is empty", csv.display()))?
+        .ok_or_else(|| corrupt("it is empty".into()))?
         .split(',')
         .collect();
     let col = |name: &str| header.iter().position(|h| *h == name);
-    let need = |name: &str| {
-        col(name).with_context(|| format!("`{}` has no `{name}` column", csv.display()))
-    };
+    let need = |name: &str| col(name).ok_or_else(|| corrupt(format!("no `{name}` column")));
     let (it, sc, eps, ep, rw, end, succ) = (
         need("iteration")?,
         need("scenes")?,
@@ -98,7 +101,7 @@ fn read_rows(csv: &Path) -> Result<Vec<Row>> {
         rows.push(Row {
             iteration: get(it)
                 .parse()
-                .with_context(|| format!("`{}` row {}: bad iteration", csv.display(), n + 2))?,
+                .map_err(|_| corrupt(format!("row {}: bad iteration", n + 2)))?,
             scenes: get(sc).to_string(),
             epsilon: num(Some(eps)).unwrap_or(0.0),
             episode: get(ep).parse().unwrap_or(0),
@@ -166,7 +169,9 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
+/// Draws one panel of the picture `out`.
 fn panel(
+    out: &Path,
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,
     y_label: &str,
@@ -192,14 +197,14 @@ fn panel(
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(0f64..x_max.max(1.0), y_min..top)
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(drawing(out))?;
     chart
         .configure_mesh()
         .x_desc("iteration")
         .y_desc(y_label)
         .label_style((FONT, 12))
         .draw()
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(drawing(out))?;
     for (i, (name, points)) in series.iter().enumerate() {
         let colour = PALETTE[i % PALETTE.len()];
         chart
@@ -207,7 +212,7 @@ fn panel(
                 points.iter().copied(),
                 colour.stroke_width(2),
             ))
-            .map_err(|e| anyhow!("{e}"))?
+            .map_err(drawing(out))?
             .label(name.as_str())
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
@@ -219,8 +224,16 @@ fn panel(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(drawing(out))?;
     Ok(())
+}
+
+/// The plotting library's errors while drawing `path`.
+fn drawing<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> TrainingError + '_ {
+    move |e| TrainingError::Draw {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    }
 }
 
 /// One line of a panel: its legend, its TensorBoard tag (below the panel's) and its
@@ -381,7 +394,7 @@ fn draw_png(rows: &[Row], out: &Path, gamma: f64, window: u64) -> Result<()> {
     let x_max = rows.last().map_or(1.0, |r| r.iteration as f64 + 1.0);
     let x = |w: u64| ((w * window) as f64 + window as f64 / 2.0).min(x_max);
     let root = BitMapBackend::new(out, (1400, 1200)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    root.fill(&WHITE).map_err(drawing(out))?;
     let areas = root.split_evenly((3, 2));
     for (area, p) in areas.iter().zip(panels(rows, gamma, window)) {
         let lines: Vec<(String, Vec<(f64, f64)>)> = p
@@ -389,10 +402,12 @@ fn draw_png(rows: &[Row], out: &Path, gamma: f64, window: u64) -> Result<()> {
             .into_iter()
             .map(|s| (s.label, s.points.iter().map(|&(k, v)| (x(k), v)).collect()))
             .collect();
-        panel(area, &p.title, p.y_label, x_max, &lines)?;
+        panel(out, area, &p.title, p.y_label, x_max, &lines)?;
     }
-    root.present()
-        .with_context(|| format!("cannot write `{}`", out.display()))?;
+    root.present().map_err(|e| TrainingError::Draw {
+        path: out.to_owned(),
+        reason: e.to_string(),
+    })?;
     Ok(())
 }
 
@@ -470,7 +485,7 @@ fn tensorboard_from(
         return Ok(None);
     };
     scalars.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create `{}`", dir.display()))?;
+    std::fs::create_dir_all(dir).io("create", dir)?;
     let path = dir.join(format!("{EVENTS_PREFIX}{last:010}{EVENTS_SUFFIX}"));
     let tmp = dir.join(format!(".{last:010}.tmp"));
     let write = || -> std::io::Result<()> {
@@ -483,8 +498,8 @@ fn tensorboard_from(
         }
         Ok(())
     };
-    write().with_context(|| format!("cannot write `{}`", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("cannot write `{}`", path.display()))?;
+    write().io("write", &tmp)?;
+    std::fs::rename(&tmp, &path).io("write", &path)?;
     Ok(Some(path))
 }
 

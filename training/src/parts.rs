@@ -2,13 +2,13 @@
 //! policy, and the learner. The embedded loop, the actor role and the learner role call
 //! these, so a setting reaches all three modes or none.
 
-use anyhow::Result;
 use fa_ddqn_actor::{ActingRules, InitialPriority, Perceiver, Policy, Rollout};
 use fa_ddqn_learner::{Learner, Pace};
 use fa_ddqn_models::QNetwork;
 use tch::Device;
 
 use crate::config::RunConfig;
+use crate::error::Result;
 
 /// The rollout of an actor named `name` whose episodes and exploration draw from `seed`.
 pub fn rollout(config: &RunConfig, perceiver: Perceiver, seed: u64, name: &str) -> Rollout {

@@ -6,11 +6,11 @@ use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, ensure};
 use fa_ddqn_learner::Learner;
 use serde::Serialize;
 
 use crate::config::RunConfig;
+use crate::error::{IoContext as _, Result, TrainingError};
 use crate::systems::System;
 
 /// The directory of the newest complete checkpoint of `run_dir`.
@@ -58,16 +58,21 @@ pub fn write_checkpoint(
     let tmp = root.join(format!("{name}.tmp"));
     let done = root.join(&name);
     if tmp.exists() {
-        fs::remove_dir_all(&tmp).with_context(|| format!("cannot clear `{}`", tmp.display()))?;
+        fs::remove_dir_all(&tmp).io("clear", &tmp)?;
     }
-    fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
+    fs::create_dir_all(&tmp).io("create", &tmp)?;
     fill(&tmp)?;
-    fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state)?)?;
+    let state_path = tmp.join("state.json");
+    let json = serde_json::to_string_pretty(state).map_err(|e| TrainingError::Corrupt {
+        path: state_path.clone(),
+        what: "serialisable".into(),
+        reason: e.to_string(),
+    })?;
+    fs::write(&state_path, json).io("write", &state_path)?;
     if done.exists() {
-        fs::remove_dir_all(&done)
-            .with_context(|| format!("cannot replace `{}`", done.display()))?;
+        fs::remove_dir_all(&done).io("replace", &done)?;
     }
-    fs::rename(&tmp, &done).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
+    fs::rename(&tmp, &done).io("rename", &tmp)?;
     prune(&root, keep)?;
     tracing::info!(checkpoint = %done.display(), "checkpoint written");
     Ok(done)
@@ -83,9 +88,9 @@ pub fn open_metrics(run_dir: &Path, resume: bool, header: &str) -> Result<fs::Fi
         .write(true)
         .truncate(!resume)
         .open(&path)
-        .with_context(|| format!("cannot open `{}`", path.display()))?;
+        .io("open", &path)?;
     if file.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        writeln!(file, "{header}")?;
+        writeln!(file, "{header}").io("write", &path)?;
     }
     Ok(file)
 }
@@ -93,9 +98,12 @@ pub fn open_metrics(run_dir: &Path, resume: bool, header: &str) -> Result<fs::Fi
 /// Reads the `state.json` of checkpoint `dir`, which must be `what` (named in the error).
 pub fn read_checkpoint_state<T: serde::de::DeserializeOwned>(dir: &Path, what: &str) -> Result<T> {
     let path = dir.join("state.json");
-    let text =
-        fs::read_to_string(&path).with_context(|| format!("cannot read `{}`", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("`{}` is not {what}", path.display()))
+    let text = fs::read_to_string(&path).io("read", &path)?;
+    serde_json::from_str(&text).map_err(|e| TrainingError::Corrupt {
+        path,
+        what: what.to_owned(),
+        reason: e.to_string(),
+    })
 }
 
 /// Restores `learner` from checkpoint `dir`, written for `checkpoint_system`, into a run of
@@ -106,21 +114,24 @@ pub fn restore_learner(
     checkpoint_system: System,
     system: System,
 ) -> Result<()> {
-    ensure!(
-        checkpoint_system == system,
-        "--resume: the checkpoint is of system `{checkpoint_system}`, the config trains `{system}`"
-    );
+    if checkpoint_system != system {
+        return Err(TrainingError::Refused(format!(
+            "--resume: the checkpoint is of system `{checkpoint_system}`, the config trains `{system}`"
+        )));
+    }
     learner
         .restore(dir)
-        .with_context(|| format!("cannot restore the learner from `{}`", dir.display()))
+        .map_err(|source| TrainingError::RestoreLearner {
+            dir: dir.to_owned(),
+            source,
+        })
 }
 
 /// Creates the run directory, fixes libtorch's thread count and seed, and writes the
 /// resolved config (with the thread count used, which results depend on) into it.
 pub fn prepare_run_dir(config: &RunConfig) -> Result<()> {
     let t = &config.train;
-    fs::create_dir_all(&t.run_dir)
-        .with_context(|| format!("cannot create run directory `{}`", t.run_dir.display()))?;
+    fs::create_dir_all(&t.run_dir).io("create run directory", &t.run_dir)?;
     let mut resolved = config.clone();
     if t.threads > 0 {
         tch::set_num_threads(t.threads as i32);
@@ -136,8 +147,7 @@ fn prune(root: &Path, keep: usize) -> Result<()> {
     let found = checkpoint_dirs(root);
     let excess = found.len().saturating_sub(keep);
     for (_, path) in found.into_iter().take(excess) {
-        fs::remove_dir_all(&path)
-            .with_context(|| format!("cannot remove old checkpoint `{}`", path.display()))?;
+        fs::remove_dir_all(&path).io("remove old checkpoint", &path)?;
     }
     Ok(())
 }

@@ -4,7 +4,6 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{Context, Result};
 use fa_ddqn_actor::siamese_data::{self, CLASSES, CropSet};
 use fa_ddqn_models::similarity_matrix;
 use fa_ddqn_models::{SiameseNet, TargetSimilarity};
@@ -16,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::Device;
 
 use crate::config::RunConfig;
+use crate::error::{IoContext as _, Result, TrainingError};
 use crate::images::grey_levels;
 
 /// The file name of Siamese weights in a run directory.
@@ -86,7 +86,7 @@ pub fn train_siamese(config: &RunConfig, out: &Path) -> Result<(TargetSimilarity
     let section = &config.siamese;
     let sim = &config.sim;
     let perception = &config.perception;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
+    std::fs::create_dir_all(out).io("create", out)?;
     let train = siamese_data::generate(
         sim,
         perception,
@@ -112,8 +112,8 @@ pub fn train_siamese(config: &RunConfig, out: &Path) -> Result<(TargetSimilarity
     let model = TargetSimilarity::new(net, &reference)?;
     let report = evaluate(&model, &heldout, final_loss, train.crops.len())?;
     model.save(&out.join(WEIGHTS_FILE))?;
-    std::fs::write(out.join("similarity.md"), report.markdown())
-        .with_context(|| format!("cannot write `{}`", out.join("similarity.md").display()))?;
+    let markdown = out.join("similarity.md");
+    std::fs::write(&markdown, report.markdown()).io("write", &markdown)?;
     write_matrix_png(&report.class_means, &out.join("similarity.png"))?;
     Ok((model, report))
 }
@@ -186,25 +186,27 @@ pub fn load_or_train(config: &RunConfig, run_dir: &Path) -> Result<TargetSimilar
 /// Waits for and takes an exclusive advisory lock on `run_dir/name` (created if missing);
 /// the lock is released when the returned file is dropped.
 fn lock_run_file(run_dir: &Path, name: &str) -> Result<std::fs::File> {
-    std::fs::create_dir_all(run_dir)
-        .with_context(|| format!("cannot create `{}`", run_dir.display()))?;
+    std::fs::create_dir_all(run_dir).io("create", run_dir)?;
     let path = run_dir.join(name);
     let file = std::fs::OpenOptions::new()
         .create(true)
         .truncate(false)
         .write(true)
         .open(&path)
-        .with_context(|| format!("cannot open `{}`", path.display()))?;
-    file.lock()
-        .with_context(|| format!("cannot lock `{}`", path.display()))?;
+        .io("open", &path)?;
+    file.lock().io("lock", &path)?;
     Ok(file)
 }
 
 /// Loads Siamese weights from `path` into a net built from `config`'s `[siamese.net]`.
 pub fn load_siamese(config: &RunConfig, path: &Path) -> Result<TargetSimilarity> {
     let side = crop_side(&config.perception);
-    TargetSimilarity::load(path, &config.siamese.net, side, Device::Cpu)
-        .with_context(|| format!("cannot load the Siamese weights `{}`", path.display()))
+    TargetSimilarity::load(path, &config.siamese.net, side, Device::Cpu).map_err(|source| {
+        TrainingError::LoadSiamese {
+            path: path.to_owned(),
+            source,
+        }
+    })
 }
 
 #[cfg(test)]

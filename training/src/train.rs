@@ -21,7 +21,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
 use fa_ddqn_actor::{
     Acting, ActorDriver, Perceiver, Rollout, SceneSource, Stepped, run_actor_loop,
 };
@@ -35,6 +34,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
+use crate::error::{IoContext as _, Result, TrainingError, corrupt_state, report};
 use crate::parts::{self, build_learner};
 use crate::run_dir::{
     acted_on_name, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
@@ -77,13 +77,13 @@ impl RunState {
             .rng_seed
             .clone()
             .try_into()
-            .map_err(|_| anyhow::anyhow!("state.json: rng_seed must be 32 bytes"))?;
+            .map_err(|_| corrupt_state("rng_seed must be 32 bytes"))?;
         let mut rng = ChaCha8Rng::from_seed(seed);
         rng.set_stream(self.rng_stream);
         rng.set_word_pos(
             self.rng_word_pos
                 .parse()
-                .context("state.json: bad rng_word_pos")?,
+                .map_err(|_| corrupt_state("bad rng_word_pos"))?,
         );
         Ok(rng)
     }
@@ -188,9 +188,9 @@ pub fn train(
     let t = &config.train;
     let system = t.system;
     if !system.learns() {
-        bail!(
+        return Err(TrainingError::Refused(format!(
             "system `{system}` has nothing to train; evaluate it directly with `fa-ddqn eval --system {system}`"
-        );
+        )));
     }
     let run_dir = &t.run_dir;
     let resume_from = if resume {
@@ -223,7 +223,10 @@ pub fn train(
         &mut driver,
         stop,
     )?;
-    driver.metrics.flush()?;
+    driver
+        .metrics
+        .flush()
+        .io("write", &run_dir.join("metrics.csv"))?;
     let iteration = driver.iteration;
     let last_checkpoint =
         driver
@@ -243,11 +246,11 @@ pub fn train(
 
 /// The newest complete checkpoint of `run_dir`, for `--resume`.
 fn resume_point(run_dir: &Path) -> Result<PathBuf> {
-    latest_checkpoint(run_dir)?.with_context(|| {
-        format!(
+    latest_checkpoint(run_dir)?.ok_or_else(|| {
+        TrainingError::Refused(format!(
             "--resume: `{}` holds no complete checkpoint",
             run_dir.join("checkpoints").display()
-        )
+        ))
     })
 }
 
@@ -273,8 +276,12 @@ fn build_parts(
     if let Some(dir) = resume_from {
         let state: RunState = read_checkpoint_state(dir, "an embedded run's checkpoint state")?;
         restore_learner(&mut learner, dir, state.system, t.system)?;
-        Checkpointer::restore(&store, &dir.join("replay"))
-            .with_context(|| format!("cannot restore the replay from `{}`", dir.display()))?;
+        Checkpointer::restore(&store, &dir.join("replay")).map_err(|source| {
+            TrainingError::RestoreReplay {
+                dir: dir.to_owned(),
+                source,
+            }
+        })?;
         rollout.set_rng(state.rng()?);
         rollout.set_episodes(state.episodes);
         start = state.iteration;
@@ -304,7 +311,7 @@ struct Embedded<'a> {
 }
 
 impl ActorDriver for Embedded<'_> {
-    type Error = anyhow::Error;
+    type Error = TrainingError;
 
     fn sink(&mut self) -> &mut dyn TransitionSink {
         &mut self.replay
@@ -320,7 +327,7 @@ impl ActorDriver for Embedded<'_> {
         let iteration = self.iteration;
         // The last update's figures for the metrics row (none before learning starts).
         let mut last: Option<LearnStep> = None;
-        catch_up::<anyhow::Error>(
+        catch_up::<TrainingError>(
             &mut self.learner,
             &mut self.replay,
             &parts::pace(config),
@@ -375,7 +382,7 @@ impl ActorDriver for Embedded<'_> {
             },
             elapsed_s: self.began.elapsed().as_secs_f64(),
         };
-        writeln!(self.metrics, "{}", row.csv())?;
+        writeln!(self.metrics, "{}", row.csv()).io("write", &t.run_dir.join("metrics.csv"))?;
         self.progress.iteration(&row);
         self.iteration += 1;
         let done = self.iteration;
@@ -400,8 +407,8 @@ pub(crate) fn write_curves(run_dir: &Path, config: &RunConfig, finished: bool) {
         run_dir.join("learning-curves.png"),
         run_dir.join("tensorboard"),
     );
-    let warn = |what: &str, e: anyhow::Error| {
-        tracing::warn!(error = %format!("{e:#}"), "cannot write the {what}");
+    let warn = |what: &str, e: TrainingError| {
+        tracing::warn!(error = %report(&e), "cannot write the {what}");
     };
     match crate::curves::write_curves_and_tensorboard(&csv, &png, &tb, gamma, window, finished) {
         Ok((drawn, scalars)) => {
@@ -455,6 +462,6 @@ pub fn stop_on_signal() -> Result<Arc<AtomicBool>> {
     ctrlc::set_handler(move || {
         flag.store(true, Ordering::SeqCst);
     })
-    .context("cannot install the Ctrl-C handler")?;
+    .map_err(TrainingError::Signal)?;
     Ok(stop)
 }

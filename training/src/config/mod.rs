@@ -4,7 +4,6 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
 use fa_ddqn_actor::RewardConfig;
 use fa_ddqn_check::{InvalidField, require};
 use fa_ddqn_experience::TransitionShape;
@@ -15,6 +14,7 @@ use fa_ddqn_replay::{AuthConfig, ReplayConfig, TableConfig, TlsConfig};
 use fa_ddqn_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Result, TrainingError};
 use crate::systems::System;
 
 mod distributed;
@@ -70,33 +70,41 @@ impl RunConfig {
     pub fn load_with(path: Option<&Path>, overrides: impl FnOnce(&mut Self)) -> Result<Self> {
         let mut config: RunConfig = match path {
             Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("cannot read config file `{}`", path.display()))?;
-                toml::from_str(&text)
-                    .with_context(|| format!("invalid config file `{}`", path.display()))?
+                let text = std::fs::read_to_string(path).map_err(|source| TrainingError::Io {
+                    action: "read config file",
+                    path: path.to_owned(),
+                    source,
+                })?;
+                toml::from_str(&text).map_err(|source| TrainingError::ConfigFile {
+                    path: path.to_owned(),
+                    source,
+                })?
             }
             None => RunConfig::default(),
         };
         overrides(&mut config);
         config.derive_replay_shapes();
-        let context = || match path {
-            Some(path) => format!(
-                "invalid config (file `{}` with the command's flags)",
-                path.display()
-            ),
-            None => "invalid config (the defaults with the command's flags)".to_owned(),
+        let origin = match path {
+            Some(path) => format!("file `{}` with the command's flags", path.display()),
+            None => "the defaults with the command's flags".to_owned(),
         };
-        config.sim.validate().with_context(context)?;
-        config.replay.validate().with_context(context)?;
-        config.perception.validate().with_context(context)?;
-        config.siamese.net.validate().with_context(context)?;
-        config.learner.validate().with_context(context)?;
-        config.reward.validate().with_context(context)?;
-        config.train.validate().with_context(context)?;
-        config.eval.validate().with_context(context)?;
-        config.distributed.validate().with_context(context)?;
-        config.tls.validate().with_context(context)?;
-        config.check_consistency().with_context(context)?;
+        let checked = |result: Result<(), Box<dyn std::error::Error + Send + Sync>>| {
+            result.map_err(|source| TrainingError::Config {
+                origin: origin.clone(),
+                source,
+            })
+        };
+        checked(config.sim.validate().map_err(Into::into))?;
+        checked(config.replay.validate().map_err(Into::into))?;
+        checked(config.perception.validate().map_err(Into::into))?;
+        checked(config.siamese.net.validate().map_err(Into::into))?;
+        checked(config.learner.validate().map_err(Into::into))?;
+        checked(config.reward.validate().map_err(Into::into))?;
+        checked(config.train.validate().map_err(Into::into))?;
+        checked(config.eval.validate().map_err(Into::into))?;
+        checked(config.distributed.validate().map_err(Into::into))?;
+        checked(config.tls.validate().map_err(Into::into))?;
+        checked(config.check_consistency().map_err(Into::into))?;
         Ok(config)
     }
 
@@ -237,12 +245,15 @@ impl RunConfig {
 
     /// Writes the resolved config (every value, defaults included) to `path`.
     pub fn write_resolved(&self, path: &Path) -> Result<()> {
-        let text = toml::to_string(self).context("cannot serialise the config")?;
+        let text = toml::to_string(self)
+            .map_err(|e| TrainingError::Refused(format!("cannot serialise the config: {e}")))?;
         // Atomically: the roles of a local cluster read the run's config.toml while the
         // learner writes its own resolved copy there (a reader once saw it truncated, and
         // ran on the defaults).
-        fa_ddqn_models::weights::write_atomic(path, text.as_bytes())
-            .with_context(|| format!("cannot write resolved config `{}`", path.display()))
+        Ok(fa_ddqn_models::weights::write_atomic(
+            path,
+            text.as_bytes(),
+        )?)
     }
 }
 
@@ -257,7 +268,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
         std::fs::write(&path, text).unwrap();
-        let err = format!("{:#}", RunConfig::load(Some(&path)).unwrap_err());
+        let err = crate::report(&RunConfig::load(Some(&path)).unwrap_err());
         assert!(
             err.contains(
                 "`replay.tables[0].rate_limiter.samples_per_insert`: is 4 in table `transitions`, \
@@ -273,7 +284,7 @@ mod tests {
         // starts (a run of round 10 that waited so).
         let tight = text.replace("4.0", "2.0").replace("8.0", "2.0");
         std::fs::write(&path, &tight).unwrap();
-        let err = format!("{:#}", RunConfig::load(Some(&path)).unwrap_err());
+        let err = crate::report(&RunConfig::load(Some(&path)).unwrap_err());
         assert!(
             err.contains(
                 "`replay.tables[0].rate_limiter.error_buffer`: is 2 in table `transitions`, \

@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, ensure};
 use fa_ddqn_actor::{
     AvoidRepeats, CurriculumConfig, EpsilonConfig, Exploration, GreedyTies, InitialPriority,
     StepLimit,
@@ -13,6 +12,7 @@ use fa_ddqn_check::{InvalidField, at_least, in_range, require};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
+use crate::error::{Result, TrainingError};
 use crate::systems::System;
 
 /// Where the networks run.
@@ -33,10 +33,11 @@ impl DeviceChoice {
         Ok(match self {
             Self::Cpu => Device::Cpu,
             Self::Cuda => {
-                ensure!(
-                    tch::Cuda::is_available(),
-                    "`train.device = \"cuda\"` but libtorch sees no CUDA GPU"
-                );
+                if !tch::Cuda::is_available() {
+                    return Err(TrainingError::Refused(
+                        "`train.device = \"cuda\"` but libtorch sees no CUDA GPU".into(),
+                    ));
+                }
                 Device::Cuda(0)
             }
             Self::Auto => Device::cuda_if_available(),
