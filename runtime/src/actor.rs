@@ -14,7 +14,7 @@
 //! restarted actor appends to it (its `step` column starts again at 0).
 
 use std::fs;
-use std::io::{BufRead as _, Read as _, Seek as _, SeekFrom, Write as _};
+use std::io::Write as _;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -34,7 +34,7 @@ use crate::weights::{WeightsFetcher, WeightsId};
 use fa_ddqn_training::IoContext as _;
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::config::Transport;
-use fa_ddqn_training::parts;
+use fa_ddqn_training::{parts, run_dir};
 
 /// Settings of one actor process.
 #[derive(Debug, Clone, PartialEq)]
@@ -114,20 +114,12 @@ pub fn run_actor(
             ..ActorSummary::default()
         });
     };
-    // Ψ_T after the first weights: the learner has trained it by then (it trains it before it
-    // publishes, from the run's seed, as the embedded loop does), so actors only load it.
-    let similarity = fa_ddqn_training::siamese::load_or_train(config, &t.run_dir)?;
-    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
-    let rollout = parts::rollout(config, perceiver, actor_seed(t.seed, settings.id), &name);
+    let mut acting = acting_with(config, settings.id, &name, net)?;
     let stats = ActorMetrics::new(&name);
     let _metrics = metrics::serve(&runtime, settings.metrics_listen, stats.registry())?;
     stats.weight_version.set(held.version);
     let first_version = held.version;
     tracing::info!(actor = %name, version = held.version, "acting with the learner's weights");
-    let mut acting = Acting {
-        rollout,
-        policy: parts::policy(config, net),
-    };
 
     let cluster_step = replay.info()?.inserts;
     let mut driver = RemoteActor {
@@ -155,6 +147,18 @@ pub fn run_actor(
     act(&mut acting, &mut driver, first_version, stop)
 }
 
+/// Actor `id`'s rollout and its policy on `net`. Ψ_T is loaded after the first weights: the
+/// learner has trained it by then (before it publishes, from the run's seed, as the embedded
+/// loop does), so actors only load it.
+fn acting_with(config: &RunConfig, id: u32, name: &str, net: QNetwork) -> Result<Acting> {
+    let similarity = fa_ddqn_training::siamese::load_or_train(config, &config.train.run_dir)?;
+    let perceiver = Perceiver::new(&config.perception, &config.sim, similarity)?;
+    Ok(Acting {
+        rollout: parts::rollout(config, perceiver, actor_seed(config.train.seed, id), name),
+        policy: parts::policy(config, net),
+    })
+}
+
 /// Runs the actor loop with `driver` and reports what it did.
 fn act(
     acting: &mut Acting,
@@ -180,43 +184,15 @@ fn act(
     })
 }
 
-/// The CSV file at `path` (`actors/<name>.csv` in the run directory), opened for appending (a restarted actor keeps
-/// its predecessor's rows; a row it was killed in the middle of is closed by a line break),
-/// with its header when new or written under another header.
+/// The CSV file at `path` (`actors/<name>.csv` in the run directory), appended to when it
+/// was written under this header (a restarted actor keeps its predecessor's rows), else
+/// started anew.
 fn open_csv(path: &Path) -> Result<fs::File> {
-    if let Some(dir) = path.parent() {
-        fs::create_dir_all(dir).io("create", dir)?;
-    }
-    let ours = fs::File::open(path).ok().is_some_and(|file| {
-        let mut first = String::new();
-        std::io::BufReader::new(file).read_line(&mut first).is_ok()
-            && first.trim_end() == CSV_HEADER
-    });
-    let mut csv = fs::OpenOptions::new()
-        .create(true)
-        .write(true)
-        .append(ours)
-        .truncate(!ours)
-        .open(path)
-        .io("open", path)?;
-    if !ours {
-        writeln!(csv, "{CSV_HEADER}").io("write", path)?;
-    } else if !ends_with_line_break(path).io("read", path)? {
-        writeln!(csv).io("write", path)?;
-    }
-    Ok(csv)
-}
-
-/// Whether the file at `path` ends with a line break (or is empty).
-fn ends_with_line_break(path: &Path) -> std::io::Result<bool> {
-    let mut file = fs::File::open(path)?;
-    if file.seek(SeekFrom::End(0))? == 0 {
-        return Ok(true);
-    }
-    file.seek(SeekFrom::End(-1))?;
-    let mut last = [0u8];
-    file.read_exact(&mut last)?;
-    Ok(last[0] == b'\n')
+    Ok(run_dir::open_csv(
+        path,
+        CSV_HEADER,
+        run_dir::written_under(path, CSV_HEADER),
+    )?)
 }
 
 /// A client of the learner's weight service (connecting when first used).
@@ -407,7 +383,7 @@ impl ActorDriver for RemoteActor<'_> {
             record.end.map(|e| e.to_string()).unwrap_or_default(),
             u8::from(record.grasp_success),
             record.reward_cause.name(),
-            fa_ddqn_training::run_dir::acted_on_name(record),
+            run_dir::acted_on_name(record),
             self.began.elapsed().as_secs_f64(),
             stepped.key.map(|k| k.to_string()).unwrap_or_default()
         );

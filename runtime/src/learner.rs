@@ -335,9 +335,9 @@ impl LearnerRole<'_> {
         if self.publishes_after(updates) {
             self.publish(learner)?;
         }
-        writeln!(
-            self.metrics,
-            "{updates},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{:.2},{:.3}",
+        // One write per row (`run_dir::open_csv`): whole or absent if the process is killed.
+        let row = format!(
+            "{updates},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{:.2},{:.3}\n",
             update.step.loss,
             update.step.mean_q,
             update.step.mean_target,
@@ -348,8 +348,10 @@ impl LearnerRole<'_> {
             update.sample_ms,
             update.learn_ms,
             self.began.elapsed().as_secs_f64()
-        )
-        .io("write", &t.run_dir.join("metrics.csv"))?;
+        );
+        self.metrics
+            .write_all(row.as_bytes())
+            .io("write", &t.run_dir.join("metrics.csv"))?;
         let planned = parts::pace(self.config).planned();
         if t.checkpoint_every > 0 && updates.is_multiple_of(t.checkpoint_every) && updates < planned
         {

@@ -176,27 +176,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
     })?;
     let Credentials { tokens, tls } = Credentials::of(&config)?;
     let store = Arc::new(ReplayStore::new(&config.replay_config())?);
-    let restore_from = match (&args.restore, args.resume_if_present) {
-        (Some(path), _) => Some((path, false)),
-        (None, true) => args.checkpoint_dir.as_ref().map(|dir| (dir, true)),
-        (None, false) => None,
-    };
-    if let Some((path, if_present)) = restore_from {
-        match Checkpointer::restore(&store, path) {
-            Ok(report) => {
-                for refused in &report.refused {
-                    warn!(error = %refused, "refused a checkpoint");
-                }
-                info!(path = %report.path.display(), items = report.items, "restored");
-            }
-            Err(CheckpointError::NotFound(_)) if if_present => {
-                info!(dir = %path.display(), "no checkpoint yet: starting empty");
-            }
-            Err(e) => {
-                return Err(e).with_context(|| format!("cannot restore from `{}`", path.display()));
-            }
-        }
-    }
+    restore_on_start(&store, &args)?;
     let checkpointer = args
         .checkpoint_dir
         .as_ref()
@@ -249,6 +229,32 @@ async fn serve(args: ServeArgs) -> Result<()> {
         let _ = task.await;
     }
     served?;
+    Ok(())
+}
+
+/// Restores `store` as `--restore` or `--resume-if-present` ask (nothing without them).
+fn restore_on_start(store: &ReplayStore, args: &ServeArgs) -> Result<()> {
+    let restore_from = match (&args.restore, args.resume_if_present) {
+        (Some(path), _) => Some((path, false)),
+        (None, true) => args.checkpoint_dir.as_ref().map(|dir| (dir, true)),
+        (None, false) => None,
+    };
+    if let Some((path, if_present)) = restore_from {
+        match Checkpointer::restore(store, path) {
+            Ok(report) => {
+                for refused in &report.refused {
+                    warn!(error = %refused, "refused a checkpoint");
+                }
+                info!(path = %report.path.display(), items = report.items, "restored");
+            }
+            Err(CheckpointError::NotFound(_)) if if_present => {
+                info!(dir = %path.display(), "no checkpoint yet: starting empty");
+            }
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot restore from `{}`", path.display()));
+            }
+        }
+    }
     Ok(())
 }
 

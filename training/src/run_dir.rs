@@ -3,7 +3,7 @@
 //! and the learner they restore. The embedded loop and the distributed roles share these.
 
 use std::fs;
-use std::io::Write as _;
+use std::io::{BufRead as _, Read as _, Seek as _, SeekFrom, Write as _};
 use std::path::{Path, PathBuf};
 
 use fa_ddqn_learner::Learner;
@@ -81,18 +81,50 @@ pub fn write_checkpoint(
 /// Opens the run's `metrics.csv`: appended to when resuming, else started anew; `header`
 /// is written first into an empty file.
 pub fn open_metrics(run_dir: &Path, resume: bool, header: &str) -> Result<fs::File> {
-    let path = run_dir.join("metrics.csv");
+    open_csv(&run_dir.join("metrics.csv"), header, resume)
+}
+
+/// Opens the CSV file `path` for rows under `header`: appended to when `append` (a row that
+/// a killed process left without its line break is closed first), else started anew; the
+/// header goes first into an empty file. Write each row with one `write_all`, so that a
+/// killed process leaves it whole or absent.
+pub fn open_csv(path: &Path, header: &str, append: bool) -> Result<fs::File> {
+    if let Some(dir) = path.parent() {
+        fs::create_dir_all(dir).io("create", dir)?;
+    }
     let mut file = fs::OpenOptions::new()
         .create(true)
-        .append(resume)
+        .append(append)
         .write(true)
-        .truncate(!resume)
-        .open(&path)
-        .io("open", &path)?;
+        .truncate(!append)
+        .open(path)
+        .io("open", path)?;
     if file.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        writeln!(file, "{header}").io("write", &path)?;
+        writeln!(file, "{header}").io("write", path)?;
+    } else if !ends_with_line_break(path).io("read", path)? {
+        writeln!(file).io("write", path)?;
     }
     Ok(file)
+}
+
+/// Whether the CSV file at `path` exists and its first line is `header`.
+pub fn written_under(path: &Path, header: &str) -> bool {
+    fs::File::open(path).ok().is_some_and(|file| {
+        let mut first = String::new();
+        std::io::BufReader::new(file).read_line(&mut first).is_ok() && first.trim_end() == header
+    })
+}
+
+/// Whether the file at `path` ends with a line break (or is empty).
+fn ends_with_line_break(path: &Path) -> std::io::Result<bool> {
+    let mut file = fs::File::open(path)?;
+    if file.seek(SeekFrom::End(0))? == 0 {
+        return Ok(true);
+    }
+    file.seek(SeekFrom::End(-1))?;
+    let mut last = [0u8];
+    file.read_exact(&mut last)?;
+    Ok(last[0] == b'\n')
 }
 
 /// Reads the `state.json` of checkpoint `dir`, which must be `what` (named in the error).

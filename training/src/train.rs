@@ -382,7 +382,11 @@ impl ActorDriver for Embedded<'_> {
             },
             elapsed_s: self.began.elapsed().as_secs_f64(),
         };
-        writeln!(self.metrics, "{}", row.csv()).io("write", &t.run_dir.join("metrics.csv"))?;
+        // One write per row (`open_csv`): whole or absent if the process is killed.
+        let line = format!("{}\n", row.csv());
+        self.metrics
+            .write_all(line.as_bytes())
+            .io("write", &t.run_dir.join("metrics.csv"))?;
         self.progress.iteration(&row);
         self.iteration += 1;
         let done = self.iteration;
