@@ -59,6 +59,45 @@ fn render_writes_images_before_and_after_an_action() {
 }
 
 #[test]
+fn render_with_the_camera_writes_the_frame_in_millimetres_and_its_reprojection() {
+    let out = tempfile::tempdir().unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--scene",
+        "phase1",
+        "--seed",
+        "2",
+        "--camera",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let path = |name: &str| out.path().join(format!("00-before-{name}.png"));
+    assert_eq!(
+        png_size(&path("camera-color")),
+        (640, 480, png::ColorType::Rgb)
+    );
+    let file = std::fs::File::open(path("camera-depth")).unwrap();
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(
+        (info.width, info.height, info.bit_depth),
+        (640, 480, png::BitDepth::Sixteen)
+    );
+    // The image centre looks along the optical axis at the workspace's centre, 0.632 m away
+    // (0.6 m up, 0.2 m in front), or at an object in front of it.
+    let centre = 2 * (240 * 640 + 320);
+    let mm = u16::from_be_bytes([buf[centre], buf[centre + 1]]);
+    assert!((500..=640).contains(&mm), "{mm} mm at the centre");
+    for name in ["reprojected-color", "reprojected-height"] {
+        assert_eq!(png_size(&path(name)).0, 224, "{name}");
+    }
+}
+
+#[test]
 fn rendering_a_written_scene_file_reproduces_the_images() {
     let first = tempfile::tempdir().unwrap();
     let output = fa_ddqn(&[

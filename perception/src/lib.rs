@@ -10,6 +10,9 @@
 //!   ([`FixtureUpdate::likelihood_changed_by_more_than`]);
 //! - **the S, F and 𝒢 channel maps** painted from masks ([`paint_channels`]);
 //! - **object crops** for the Siamese target-similarity network Ψ_T ([`object_crop`]);
+//! - **reprojection** of a perspective RGB-D frame ([`RgbdFrame`](fa_ddqn_sim::RgbdFrame))
+//!   into the orthographic heightmap ([`reproject`]), and its agreement with the
+//!   orthographic render ([`compare_heightmaps`]);
 //! - a **segmentation quality report** against the simulator's ground truth
 //!   ([`segmentation_report`]).
 //!
@@ -81,6 +84,7 @@ mod mask;
 mod matching;
 mod push;
 mod report;
+mod reproject;
 mod segment;
 
 pub use channels::{
@@ -94,4 +98,7 @@ pub use fixture::{
 pub use mask::ObjectMask;
 pub use matching::{Matching, match_objects};
 pub use report::{MaskScore, SegmentationReport, score_masks, segmentation_report};
+pub use reproject::{
+    CellPoint, HeightmapAgreement, ReprojectOptions, Reprojection, compare_heightmaps, reproject,
+};
 pub use segment::{ClassicalSegmenter, OracleSegmenter, Segmenter, segmenter};

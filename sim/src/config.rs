@@ -1,4 +1,4 @@
-//! Simulator configuration: workspace and camera, physics, the Shovel-and-Grasp primitive,
+//! Simulator configuration: workspace and heightmap, the perspective camera, physics, the Shovel-and-Grasp primitive,
 //! rotations, episodes and rendering. Every threshold the simulator uses lives here.
 
 use serde::{Deserialize, Serialize};
@@ -7,6 +7,7 @@ use fa_ddqn_check::{
     InvalidField, at_least, at_most, in_range, less_than, non_negative, positive, require,
 };
 
+use crate::camera::CameraConfig;
 use crate::error::SimError;
 
 /// Everything that parameterises the simulator. Deserialises from the `[sim]` table of a run
@@ -26,6 +27,8 @@ pub struct SimConfig {
     pub episode: EpisodeConfig,
     /// Rendering options (noise, colours).
     pub render: RenderConfig,
+    /// The perspective RGB-D camera ([`Env::observe_camera`](crate::Env::observe_camera)).
+    pub camera: CameraConfig,
 }
 
 impl SimConfig {
@@ -77,6 +80,7 @@ impl SimConfig {
         at_least("sim.episode.max_steps", self.episode.max_steps, 1)?;
         non_negative("sim.render.depth_noise_m", self.render.depth_noise_m)?;
         non_negative("sim.render.color_jitter", self.render.color_jitter)?;
+        self.camera.validate()?;
         Ok(())
     }
 }

@@ -7,11 +7,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tracing::debug;
 
+use crate::camera::RgbdFrame;
 use crate::config::SimConfig;
 use crate::error::{ActionError, SimError};
 use crate::generators::SceneGenerator;
 use crate::grasp::{Action, SagResult, shovel_and_grasp};
-use crate::render::{Heightmap, render};
+use crate::render::{Heightmap, render, render_camera};
 use crate::scene::{Role, SceneSpec};
 use crate::world::World;
 
@@ -187,8 +188,17 @@ impl Env {
     /// Renders the current state. Noise, when configured, is drawn from the episode seed and
     /// the step count, so the same run renders the same images.
     pub fn observe(&self) -> Heightmap {
-        let noise_seed = self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ u64::from(self.steps);
-        render(&self.world, &self.config, noise_seed)
+        render(&self.world, &self.config, self.noise_seed())
+    }
+
+    /// The current state through the perspective RGB-D camera of `sim.camera`, with its
+    /// depth noise and missing pixels (seeded like [`observe`](Self::observe)'s noise).
+    pub fn observe_camera(&self) -> RgbdFrame {
+        render_camera(&self.world, &self.config, self.noise_seed() ^ 0x00CA_FE00)
+    }
+
+    fn noise_seed(&self) -> u64 {
+        self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ u64::from(self.steps)
     }
 
     /// Ground truth about every object (tests and oracle modes only).

@@ -1,6 +1,6 @@
 //! The Slide-to-Wall simulator of FA-DDQN: scenes as data, rapier3d rigid-body physics on a
-//! table, the Shovel-and-Grasp primitive with a documented lift rule, and orthographic
-//! top-down rendering (colour, height, instance ids).
+//! table, the Shovel-and-Grasp primitive with a documented lift rule, orthographic
+//! top-down rendering (colour, height, instance ids) and a perspective RGB-D camera.
 //!
 //! This crate owns the task's physics and its ground truth. It must not depend on torch,
 //! gRPC or an async runtime, nor on any fa-ddqn crate but `fa-ddqn-check` (whose checks
@@ -8,6 +8,8 @@
 //! and see the simulator only through [`Env`], [`Heightmap`] and [`StepOutcome`].
 //!
 //! # Layout
+//! - [`camera`]: the perspective RGB-D camera ([`CameraConfig`], [`RgbdFrame`]): intrinsics,
+//!   pose in the table frame, depth noise and missing pixels.
 //! - [`config`]: every parameter and threshold ([`SimConfig`]), with defaults.
 //! - [`scene`]: scene specs ([`SceneSpec`]) read from TOML files, placement, footprints.
 //! - [`generators`]: the curriculum and evaluation scene families ([`SceneGenerator`]).
@@ -27,6 +29,7 @@
 //! # Ok::<(), fa_ddqn_sim::SimError>(())
 //! ```
 
+pub mod camera;
 pub mod config;
 pub mod env;
 mod error;
@@ -37,6 +40,7 @@ mod render;
 pub mod scene;
 mod world;
 
+pub use camera::{CameraConfig, CameraIntrinsics, CameraPose, RgbdFrame};
 pub use config::{RotationSet, SimConfig, WorkspaceConfig, push_direction};
 pub use env::{Env, EpisodeEnd, ObjectId, ObjectState, Refusal, StepOutcome};
 pub use error::{ActionError, SceneError, SimError};

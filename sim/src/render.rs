@@ -5,6 +5,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::Vector;
 
+use crate::camera::{RgbdFrame, degrade};
 use crate::config::SimConfig;
 use crate::scene::Shape;
 use crate::world::World;
@@ -122,8 +123,107 @@ fn add_noise(obs: &mut Heightmap, config: &SimConfig, seed: u64) {
     }
 }
 
+/// Renders the world through the perspective camera of `config.camera`: exact ray casts of
+/// every object and the table plane, then the camera's depth noise and missing pixels and
+/// the colour jitter of `config.render`. Shading is the orthographic render's, so an
+/// object's top has the same colour in both.
+pub(crate) fn render_camera(world: &World, config: &SimConfig, noise_seed: u64) -> RgbdFrame {
+    let camera = &config.camera;
+    let k = camera.intrinsics;
+    let pose = camera
+        .pose()
+        .expect("the camera config is validated with the sim config");
+    let origin = Vector::from(pose.translation_m);
+    struct Visible {
+        index: usize,
+        centre: Vector,
+        reach_sq: f32,
+        rotation: rapier3d::prelude::Rotation,
+        shape: Shape,
+        extents: [f32; 3],
+    }
+    let objects: Vec<Visible> = (0..world.object_count())
+        .filter_map(|index| {
+            let pose = world.pose(index)?;
+            let shape = world.spec(index).shape;
+            let extents = shape.half_extents();
+            Some(Visible {
+                index,
+                centre: pose.translation,
+                reach_sq: Vector::from(extents).length_squared(),
+                rotation: pose.rotation,
+                shape,
+                extents,
+            })
+        })
+        .collect();
+    let n = k.pixel_count();
+    let mut rgb = config.render.table_color.repeat(n);
+    let mut depth = vec![0.0f32; n];
+    for v in 0..k.height {
+        for u in 0..k.width {
+            let dir = Vector::from(pose.direction_to_table(k.ray(u as f32, v as f32)));
+            let i = v * k.width + u;
+            // The table plane z = 0 (it extends beyond the workspace).
+            let mut nearest = if dir.z < 0.0 {
+                -origin.z / dir.z
+            } else {
+                f32::INFINITY
+            };
+            let mut hit = None;
+            let dir_sq = dir.length_squared();
+            for object in &objects {
+                let to_centre = object.centre - origin;
+                let along = to_centre.dot(dir) / dir_sq;
+                if (to_centre - dir * along).length_squared() > object.reach_sq {
+                    continue;
+                }
+                let inverse = object.rotation.conjugate();
+                let local_origin = inverse * (origin - object.centre);
+                let local_dir = inverse * dir;
+                let Some((s, normal)) =
+                    ray_hit(&object.shape, object.extents, local_origin, local_dir)
+                else {
+                    continue;
+                };
+                if s > 0.0 && s < nearest {
+                    nearest = s;
+                    hit = Some((object.index, object.rotation * normal));
+                }
+            }
+            if !nearest.is_finite() {
+                continue;
+            }
+            depth[i] = nearest;
+            if let Some((index, normal)) = hit {
+                let shade = 0.55 + 0.45 * normal.z.abs();
+                let color = &world.spec(index).color;
+                for (channel, &c) in rgb[3 * i..3 * i + 3].iter_mut().zip(color) {
+                    *channel = (f32::from(c) * shade).round() as u8;
+                }
+            }
+        }
+    }
+    degrade(&mut depth, &k, camera, noise_seed);
+    let color_sigma = config.render.color_jitter;
+    if color_sigma > 0.0 {
+        let mut rng = ChaCha8Rng::seed_from_u64(noise_seed ^ 0xC010_u64);
+        for c in &mut rgb {
+            *c = (f32::from(*c) + color_sigma * standard_normal(&mut rng))
+                .round()
+                .clamp(0.0, 255.0) as u8;
+        }
+    }
+    RgbdFrame {
+        intrinsics: k,
+        pose,
+        rgb,
+        depth,
+    }
+}
+
 /// A standard normal sample (Box–Muller).
-fn standard_normal(rng: &mut impl Rng) -> f32 {
+pub(crate) fn standard_normal(rng: &mut impl Rng) -> f32 {
     let u1: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
     let u2: f32 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()

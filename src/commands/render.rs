@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 use anyhow::{Context, Result};
-use fa_ddqn_sim::export::write_observation_pngs;
+use fa_ddqn_perception::{ReprojectOptions, reproject};
+use fa_ddqn_sim::export::{height_image, write_frame_pngs, write_observation_pngs, write_png};
 use fa_ddqn_sim::{Action, Env, StepOutcome};
 
 use crate::ConfigArgs;
@@ -31,6 +32,11 @@ pub struct RenderArgs {
     /// Repeat to execute several in order.
     #[arg(long = "action", value_name = "X,Y,PHI")]
     actions: Vec<PixelAction>,
+    /// Also write each state through the perspective camera of `[sim.camera]`
+    /// (`camera-color.png`, 16-bit `camera-depth.png` in millimetres) and that frame
+    /// reprojected into the heightmap (`reprojected-color.png`, `reprojected-height.png`).
+    #[arg(long)]
+    camera: bool,
 }
 
 /// An action given in heightmap pixels and degrees.
@@ -78,7 +84,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
     let scene_path = args.out.join("scene.toml");
     std::fs::write(&scene_path, env.scene().to_toml())
         .with_context(|| format!("cannot write `{}`", scene_path.display()))?;
-    write_observation_pngs(&env.observe(), &args.out, "00-before-")?;
+    write_pngs(&env, args, &config, "00-before-")?;
     print_objects(&env);
 
     let mut outcomes: Vec<StepOutcome> = Vec::new();
@@ -87,7 +93,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         let outcome = env
             .step(action)
             .with_context(|| format!("action {} ({pixel:?})", i + 1))?;
-        write_observation_pngs(&env.observe(), &args.out, &format!("{:02}-after-", i + 1))?;
+        write_pngs(&env, args, &config, &format!("{:02}-after-", i + 1))?;
         print_outcome(&env, &outcome);
         let done = outcome.end.is_some();
         outcomes.push(outcome);
@@ -108,6 +114,37 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             .with_context(|| format!("cannot write `{}`", path.display()))?;
     }
     println!("wrote images to {}", args.out.display());
+    Ok(())
+}
+
+/// The orthographic images and, with `--camera`, the camera frame and its reprojection.
+fn write_pngs(env: &Env, args: &RenderArgs, config: &RunConfig, prefix: &str) -> Result<()> {
+    write_observation_pngs(&env.observe(), &args.out, prefix)?;
+    if args.camera {
+        let frame = env.observe_camera();
+        write_frame_pngs(&frame, &args.out, prefix)?;
+        let options = ReprojectOptions {
+            table_color: config.sim.render.table_color,
+            ..ReprojectOptions::default()
+        };
+        let reprojected = reproject(&frame, &config.sim.workspace, &options)
+            .context("cannot reproject the camera frame")?;
+        let n = reprojected.heightmap.resolution;
+        let dir = &args.out;
+        write_png(
+            &dir.join(format!("{prefix}reprojected-color.png")),
+            n,
+            png::ColorType::Rgb,
+            &reprojected.heightmap.rgb,
+        )?;
+        let height = height_image(&reprojected.heightmap.height);
+        write_png(
+            &dir.join(format!("{prefix}reprojected-height.png")),
+            n,
+            png::ColorType::Grayscale,
+            &height,
+        )?;
+    }
     Ok(())
 }
 
