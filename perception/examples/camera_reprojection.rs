@@ -21,12 +21,15 @@
 use std::error::Error;
 use std::time::{Duration, Instant};
 
+mod common;
+use common::random_push;
+
 use fa_ddqn_perception::{
     MaskScore, OracleSegmenter, PerceptionConfig, ReprojectOptions, Segmenter, compare_heightmaps,
     reproject, score_masks, segmenter,
 };
-use fa_ddqn_sim::{Action, Env, SceneGenerator, SimConfig};
-use rand::{Rng, SeedableRng};
+use fa_ddqn_sim::{Env, SceneGenerator, SimConfig};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 struct Args {
@@ -178,17 +181,10 @@ fn main() -> Result<(), Box<dyn Error>> {
             )?;
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
             for _ in 0..args.pushes {
-                let present: Vec<_> = env.objects().into_iter().filter(|o| o.present).collect();
-                if present.is_empty() || env.end().is_some() {
+                let Some(outcome) = random_push(&mut env, &mut rng, &angles)? else {
                     break;
-                }
-                let object = &present[rng.random_range(0..present.len())];
-                let phi = angles[rng.random_range(0..angles.len())].to_radians();
-                let reach = rng.random_range(0.0..0.04);
-                let (ux, uy) = (-phi.sin(), phi.cos());
-                let x = (object.position[0] + ux * reach).clamp(-0.22, 0.22);
-                let y = (object.position[1] + uy * reach).clamp(-0.22, 0.22);
-                if env.step(Action { x, y, phi })?.refused.is_none() && env.end().is_none() {
+                };
+                if outcome.refused.is_none() && env.end().is_none() {
                     tally.measure(
                         &env,
                         segment.as_ref(),

@@ -16,12 +16,15 @@
 
 use std::error::Error;
 
+mod common;
+use common::random_push;
+
 use fa_ddqn_perception::{
     MaskScore, OracleSegmenter, PerceptionConfig, Segmenter, score_masks, segmentation_report,
     segmenter,
 };
-use fa_ddqn_sim::{Action, Env, SceneGenerator, SimConfig};
-use rand::{Rng, SeedableRng};
+use fa_ddqn_sim::{Env, SceneGenerator, SimConfig};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 struct Args {
@@ -68,17 +71,9 @@ fn after_pushes(
         let mut env = Env::generate(sim, generator, seed)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
         for _ in 0..args.pushes {
-            let present: Vec<_> = env.objects().into_iter().filter(|o| o.present).collect();
-            if present.is_empty() || env.end().is_some() {
+            let Some(outcome) = random_push(&mut env, &mut rng, &angles)? else {
                 break;
-            }
-            let object = &present[rng.random_range(0..present.len())];
-            let phi = angles[rng.random_range(0..angles.len())].to_radians();
-            let reach = rng.random_range(0.0..0.04);
-            let (ux, uy) = (-phi.sin(), phi.cos());
-            let x = (object.position[0] + ux * reach).clamp(-0.22, 0.22);
-            let y = (object.position[1] + uy * reach).clamp(-0.22, 0.22);
-            let outcome = env.step(Action { x, y, phi })?;
+            };
             if outcome.refused.is_some() {
                 continue;
             }

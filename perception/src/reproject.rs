@@ -18,6 +18,7 @@
 //! the bare table (height 0, the table colour), as VPG does.
 
 use fa_ddqn_check::InvalidField;
+use fa_ddqn_sim::config::RenderConfig;
 use fa_ddqn_sim::{Heightmap, RgbdFrame, WorkspaceConfig};
 
 /// Which of the points binned into a cell gives its height and colour.
@@ -39,7 +40,7 @@ pub struct ReprojectOptions {
     pub fill_min_neighbours: usize,
     /// Passes of gap filling.
     pub fill_passes: usize,
-    /// Colour of cells left empty (the bare table).
+    /// Colour of cells left empty (the bare table); the default is `sim.render`'s default.
     pub table_color: [u8; 3],
 }
 
@@ -49,7 +50,7 @@ impl Default for ReprojectOptions {
             cell_point: CellPoint::default(),
             fill_min_neighbours: 5,
             fill_passes: 2,
-            table_color: [150, 150, 150],
+            table_color: RenderConfig::default().table_color,
         }
     }
 }

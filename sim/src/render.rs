@@ -115,11 +115,16 @@ fn add_noise(obs: &mut Heightmap, config: &SimConfig, seed: u64) {
         }
     }
     if color_sigma > 0.0 {
-        for c in &mut obs.rgb {
-            *c = (f32::from(*c) + color_sigma * standard_normal(&mut rng))
-                .round()
-                .clamp(0.0, 255.0) as u8;
-        }
+        jitter_colors(&mut obs.rgb, color_sigma, &mut rng);
+    }
+}
+
+/// Adds Gaussian noise of `sigma` (0–255 units) to every colour channel.
+fn jitter_colors(rgb: &mut [u8], sigma: f32, rng: &mut impl Rng) {
+    for c in rgb {
+        *c = (f32::from(*c) + sigma * standard_normal(rng))
+            .round()
+            .clamp(0.0, 255.0) as u8;
     }
 }
 
@@ -208,11 +213,7 @@ pub(crate) fn render_camera(world: &World, config: &SimConfig, noise_seed: u64) 
     let color_sigma = config.render.color_jitter;
     if color_sigma > 0.0 {
         let mut rng = ChaCha8Rng::seed_from_u64(noise_seed ^ 0xC010_u64);
-        for c in &mut rgb {
-            *c = (f32::from(*c) + color_sigma * standard_normal(&mut rng))
-                .round()
-                .clamp(0.0, 255.0) as u8;
-        }
+        jitter_colors(&mut rgb, color_sigma, &mut rng);
     }
     RgbdFrame {
         intrinsics: k,
