@@ -40,15 +40,22 @@ if grep -q 'not found' <<<"$libs"; then
 fi
 lib_paths=$(awk '/=> \// { print $3 } /^\t\// { print $1 }' <<<"$libs")
 
-# The stage holds the binary and the libraries once (stripped in the copy, never beside it);
-# refuse early, naming the folder, where it cannot: a full disk half-way through reads as a
-# broken strip.
-stage_parent=${TMPDIR:-/tmp}
+# The stage holds the binary and the libraries once (stripped in the copy, never beside it):
+# in TMPDIR (or /tmp) where that has room, else in target/ (machines where /tmp is a small
+# tmpfs: this project's CI once had 350 MB there). Refuse early, naming both folders, where
+# neither has room: a full disk half-way through reads as a broken strip.
 # shellcheck disable=SC2086 # one path per line, none with spaces (ldd's own output)
 need_mb=$(( ($(du -cbL "$binary" $lib_paths | tail -1 | cut -f1) + 999999) / 1000000 ))
 free_mb() { df -Pm "$1" | awk 'NR == 2 { print $4 }'; }
-if [ "$(free_mb "$stage_parent")" -lt "$need_mb" ]; then
-  log "error: staging the image needs up to $need_mb MB in $stage_parent (TMPDIR), which has $(free_mb "$stage_parent") MB free"
+stage_parent=
+tried=()
+mkdir -p "$root/target"
+for candidate in "${TMPDIR:-/tmp}" "$root/target"; do
+  tried+=("$candidate: $(free_mb "$candidate") MB free")
+  if [ "$(free_mb "$candidate")" -ge "$need_mb" ]; then stage_parent=$candidate; break; fi
+done
+if [ -z "$stage_parent" ]; then
+  log "error: staging the image needs up to $need_mb MB in TMPDIR or target/, and neither has it ($(IFS=';'; echo "${tried[*]}"))"
   exit 1
 fi
 # The engine stores the image as well (as much again, on the same disk on one-disk machines).
@@ -62,6 +69,7 @@ if [ -d "$docker_root" ]; then
   fi
 fi
 stage=$(mktemp -d "$stage_parent/fa-ddqn-image.XXXXXX")
+log "staging in $stage"
 trap 'rm -rf "$stage"' EXIT
 rootfs=$stage/rootfs
 mkdir -p "$rootfs/usr/local/bin" "$rootfs/opt/fa-ddqn/lib" "$rootfs/tmp" \

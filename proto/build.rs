@@ -14,6 +14,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "fa_ddqn/replay/v1/replay.proto",
         "fa_ddqn/replay/v1/checkpoint.proto",
         "fa_ddqn/learner/v1/weights.proto",
+        "fa_ddqn/policy/v1/policy.proto",
     ];
     tonic_prost_build::configure()
         // prost's codec, but a request the server cannot decode is INVALID_ARGUMENT.

@@ -14,8 +14,10 @@
 #   FA_DDQN_TABLE1_SCENES   scene files evaluated after Table I by Random and the systems
 #                           of FA_DDQN_TABLE1_SYSTEMS (default: scenes/ood-*.toml; "" skips)
 #   FA_DDQN_TABLE1_SCENE_EPISODES  episodes per scene file (default 50)
-# A training whose run directory already holds its final checkpoint is not run again, and an
-# interrupted one continues (--resume), so the script can be stopped and started again.
+# Each run is evaluated with its policy (`RUN/policy/`, the checkpoint that `[train.selection]`
+# chose when its training ended). A training whose run directory already holds its policy is
+# not run again, and an interrupted one continues (--resume), so the script can be stopped and
+# started again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
@@ -27,7 +29,6 @@ jobs=${FA_DDQN_TABLE1_JOBS:-2}
 read -r -a systems <<< "${FA_DDQN_TABLE1_SYSTEMS:-fa-ddqn to-dqn}"
 read -r -a seeds <<< "${FA_DDQN_TABLE1_SEEDS:-0 1 2}"
 read -r -a ablations <<< "${FA_DDQN_TABLE1_ABLATIONS-fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum}"
-iterations=$("$bin" config --config "$config" | sed -n '/^\[train\]/,/^\[/s/^iterations = //p' | head -1)
 mkdir -p "$out"
 
 runs=()
@@ -36,12 +37,13 @@ for system in "${systems[@]}"; do
 done
 for system in "${ablations[@]}"; do runs+=("$system:${seeds[0]}"); done
 
-final_checkpoint() { printf '%s/checkpoints/iter-%08d' "$1" "$iterations"; }
+# The run's policy: the checkpoint that `[train.selection]` chose when training ended.
+policy() { printf '%s/policy' "$1"; }
 
 train_one() {
   local system=${1%%:*} seed=${1##*:} threads=${2:-1}
   local dir="$out/$system-s$seed"
-  if [ -f "$(final_checkpoint "$dir")/state.json" ]; then
+  if [ -f "$(policy "$dir")/selected.json" ]; then
     echo "[table1] $system seed $seed: done already"
     return
   fi
@@ -65,7 +67,7 @@ wait
 args=(--system random)
 for run in "${runs[@]}"; do
   system=${run%%:*} seed=${run##*:}
-  args+=(--system "$system" --checkpoint "$(final_checkpoint "$out/$system-s$seed")")
+  args+=(--system "$system" --checkpoint "$(policy "$out/$system-s$seed")")
 done
 "$bin" eval --config "$config" "${args[@]}" --out "$out/eval"
 
@@ -76,7 +78,7 @@ if [ "${#scene_files[@]}" -gt 0 ]; then
   args=(--system random)
   for system in "${systems[@]}"; do
     for seed in "${seeds[@]}"; do
-      args+=(--system "$system" --checkpoint "$(final_checkpoint "$out/$system-s$seed")")
+      args+=(--system "$system" --checkpoint "$(policy "$out/$system-s$seed")")
     done
   done
   for f in "${scene_files[@]}"; do args+=(--scene "$f"); done

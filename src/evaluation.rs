@@ -4,9 +4,12 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
 
 use anyhow::{Context, Result};
 use fa_ddqn_actor::eval::{TrialResult, run_trial, success_summary};
+use fa_ddqn_actor::siamese_data::scene_target_reference;
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::{QNetwork, TargetSimilarity};
 use fa_ddqn_sim::{SceneGenerator, SceneSpec};
@@ -26,6 +29,39 @@ pub struct EvalSet {
     pub trials: usize,
     /// Episodes per trial.
     pub episodes: usize,
+    /// The object the Siamese similarity S looks for in this set.
+    pub target: TargetReference,
+}
+
+/// Which object the S channel marks as the target.
+#[derive(Debug, Clone, Default)]
+pub enum TargetReference {
+    /// The reference the Siamese net was trained with (the generators' target).
+    #[default]
+    Trained,
+    /// The target of a scene (a user's own, from a scene file): its crop becomes the
+    /// reference, the paper's zero-shot swap of Section IV-C.
+    SceneTarget(Box<SceneSpec>),
+}
+
+impl TargetReference {
+    /// The target of the scene file at `path`.
+    pub fn from_scene_file(path: &Path) -> Result<Self> {
+        Ok(Self::SceneTarget(Box::new(SceneSpec::from_file(path)?)))
+    }
+
+    /// The reference crop (`None`: the trained one), the scene placed with `seed`.
+    pub fn crop(&self, config: &RunConfig, seed: u64) -> Result<Option<Vec<f32>>> {
+        Ok(match self {
+            Self::Trained => None,
+            Self::SceneTarget(spec) => Some(scene_target_reference(
+                &config.sim,
+                &config.perception,
+                spec,
+                seed,
+            )?),
+        })
+    }
 }
 
 impl EvalSet {
@@ -37,17 +73,19 @@ impl EvalSet {
                 scenes: SceneSource::Generator(SceneGenerator::Known),
                 trials: eval.known_trials,
                 episodes: eval.known_episodes,
+                target: TargetReference::Trained,
             },
             EvalSet {
                 name: "Novel Fixture".into(),
                 scenes: SceneSource::Generator(SceneGenerator::NovelFixture),
                 trials: eval.novel_trials,
                 episodes: eval.novel_episodes,
+                target: TargetReference::Trained,
             },
         ]
     }
 
-    /// A set of trials on a user's scene file.
+    /// A set of trials on a user's scene file, whose own target is the S channel's reference.
     pub fn from_scene_file(path: &Path, trials: usize, episodes: usize) -> Result<Self> {
         let spec = SceneSpec::from_file(path)?;
         Ok(Self {
@@ -56,6 +94,7 @@ impl EvalSet {
                 .and_then(|s| s.to_str())
                 .unwrap_or("scene")
                 .to_owned(),
+            target: TargetReference::SceneTarget(Box::new(spec.clone())),
             scenes: SceneSource::Spec(Box::new(spec)),
             trials,
             episodes,
@@ -83,19 +122,67 @@ pub fn policy_file(checkpoint: &Path) -> PathBuf {
     }
 }
 
-/// The Siamese model for evaluating `checkpoint`: `[siamese].weights`, else the one in the
-/// checkpoint's run directory, else the configured run directory's (trained when missing).
-pub fn siamese_for(config: &RunConfig, checkpoint: Option<&Path>) -> Result<TargetSimilarity> {
-    if config.siamese.weights.is_none()
-        && let Some(found) = checkpoint
-            .into_iter()
-            .flat_map(Path::ancestors)
-            .map(|dir| dir.join(WEIGHTS_FILE))
-            .find(|p| p.exists())
-    {
-        return Ok(load_siamese(config, &found)?);
+/// The run config a checkpoint was trained with: `explicit` (a `--config`) if given, else
+/// the first `config.toml` among the checkpoint's ancestors (`<run>/checkpoints/iter-N/` →
+/// `<run>/config.toml`; every run writes one), else the defaults. The network must be
+/// built as it was trained.
+pub fn config_for_checkpoint(checkpoint: &Path, explicit: Option<&Path>) -> Result<RunConfig> {
+    let resolved = checkpoint
+        .ancestors()
+        .map(|dir| dir.join("config.toml"))
+        .find(|path| path.is_file());
+    Ok(match (explicit, resolved) {
+        (Some(path), _) => RunConfig::load(Some(path))?,
+        (None, Some(path)) => RunConfig::load(Some(&path))?,
+        (None, None) => RunConfig::load(None)?,
+    })
+}
+
+/// The Siamese weights file for evaluating `checkpoint`: `[siamese].weights`, else the one
+/// in the checkpoint's run directory, else the configured run directory's (trained first
+/// when missing).
+pub fn siamese_file_for(config: &RunConfig, checkpoint: Option<&Path>) -> Result<PathBuf> {
+    if let Some(path) = &config.siamese.weights {
+        return Ok(path.clone());
     }
-    Ok(load_or_train(config, &config.train.run_dir)?)
+    if let Some(found) = checkpoint
+        .into_iter()
+        .flat_map(Path::ancestors)
+        .map(|dir| dir.join(WEIGHTS_FILE))
+        .find(|p| p.exists())
+    {
+        return Ok(found);
+    }
+    load_or_train(config, &config.train.run_dir)?;
+    Ok(config.train.run_dir.join(WEIGHTS_FILE))
+}
+
+/// The Siamese model of [`siamese_file_for`].
+pub fn siamese_for(config: &RunConfig, checkpoint: Option<&Path>) -> Result<TargetSimilarity> {
+    Ok(load_siamese(
+        config,
+        &siamese_file_for(config, checkpoint)?,
+    )?)
+}
+
+/// The greedy policy of a learning `system` with its network loaded from `checkpoint` (a
+/// checkpoint directory or a `policy.safetensors`), built as `config` says.
+pub fn load_policy(config: &RunConfig, system: System, checkpoint: &Path) -> Result<Policy> {
+    let geometry = config.qnet_geometry();
+    let mut net = QNetwork::new(&config.model, &geometry, config.train.device.device()?)?;
+    let file = policy_file(checkpoint);
+    net.load(&file).with_context(|| {
+        format!(
+            "cannot load the policy of `{system}` from `{}`",
+            file.display()
+        )
+    })?;
+    Ok(Policy::q_network(
+        net,
+        system.channels(),
+        system.action_mask(),
+        config.descent_footprint(),
+    ))
 }
 
 /// Evaluates `system` (with its policy weights from `checkpoint`) on `sets`. The Siamese
@@ -110,21 +197,7 @@ pub fn evaluate(
 ) -> Result<SystemResult> {
     let policy = if system.learns() {
         let checkpoint = checkpoint.with_context(|| format!("system `{system}` needs --checkpoint (a run's checkpoint directory or policy.safetensors)"))?;
-        let geometry = config.qnet_geometry();
-        let mut net = QNetwork::new(&config.model, &geometry, config.train.device.device()?)?;
-        let file = policy_file(checkpoint);
-        net.load(&file).with_context(|| {
-            format!(
-                "cannot load the policy of `{system}` from `{}`",
-                file.display()
-            )
-        })?;
-        Policy::q_network(
-            net,
-            system.channels(),
-            system.action_mask(),
-            config.descent_footprint(),
-        )
+        load_policy(config, system, checkpoint)?
     } else {
         let footprint = match system {
             System::RandomUnmasked => None,
@@ -143,8 +216,19 @@ pub fn evaluate(
     )
     .discount(config.learner.gamma)
     .avoid_repeats(config.train.avoid_repeats);
+    let trained = rollout
+        .perceiver_mut()
+        .similarity_mut()
+        .reference()
+        .context("cannot read the Siamese reference")?;
     let mut results = Vec::new();
     for set in sets {
+        let reference = set.target.crop(config, config.eval.seed)?;
+        rollout
+            .perceiver_mut()
+            .similarity_mut()
+            .set_reference(reference.as_deref().unwrap_or(&trained))
+            .with_context(|| format!("cannot swap in the target of `{}`", set.name))?;
         let mut trials = Vec::new();
         for trial in 0..set.trials {
             let result = run_trial(
@@ -166,6 +250,57 @@ pub fn evaluate(
         checkpoint: checkpoint.map(Path::to_path_buf),
         sets: results,
     })
+}
+
+/// Evaluates `entries` with `jobs` worker threads taking the next entry as they finish;
+/// the results come back in the order of `entries`. Each system's episodes depend only on
+/// `eval.seed`, so the count changes the wall time, not the scenes.
+pub fn evaluate_many(
+    config: &RunConfig,
+    entries: &[(System, Option<&Path>)],
+    near: Option<&Path>,
+    sets: &[EvalSet],
+    jobs: usize,
+) -> Result<Vec<SystemResult>> {
+    if jobs <= 1 {
+        return entries
+            .iter()
+            .map(|&(system, checkpoint)| evaluate(config, system, checkpoint, near, sets))
+            .collect();
+    }
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<Result<SystemResult>>>> =
+        entries.iter().map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                // libtorch's intra-op thread count is per calling thread (OpenMP).
+                tch::set_num_threads(1);
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(system, checkpoint)) = entries.get(i) else {
+                        break;
+                    };
+                    let result = evaluate(config, system, checkpoint, near, sets);
+                    let failed = result.is_err();
+                    *slots[i].lock().unwrap_or_else(PoisonError::into_inner) = Some(result);
+                    if failed {
+                        // The others stop at their next entry; the first error is reported.
+                        next.store(entries.len(), Ordering::Relaxed);
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    let mut results = Vec::with_capacity(entries.len());
+    for (slot, &(system, _)) in slots.into_iter().zip(entries) {
+        match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
+            Some(result) => results.push(result?),
+            None => anyhow::bail!("system `{system}` was not evaluated (an earlier system failed)"),
+        }
+    }
+    Ok(results)
 }
 
 /// The training seed of the run a checkpoint belongs to: `train.seed` of the first

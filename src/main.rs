@@ -29,6 +29,12 @@ enum Command {
     Actor(commands::roles::ActorArgs),
     /// Evaluate systems with the protocol of Table I (or on scene files).
     Eval(commands::eval::EvalArgs),
+    /// Choose a run's policy among its checkpoints as `[train.selection]` says (training
+    /// does it at its end): `run_dir/policy/`, `run_dir/selection.csv`.
+    Select(commands::select::SelectArgs),
+    /// Serve a trained policy over gRPC (`Policy`: a camera frame or heightmap in, a push
+    /// in the table frame out; one session per episode).
+    ServePolicy(commands::serve_policy::ServePolicyArgs),
     /// Train the Siamese target-similarity net and write its similarity matrix.
     TrainSiamese(commands::siamese::TrainSiameseArgs),
     /// Segmentation quality (mean IoU) against the simulator's ground truth.
@@ -83,6 +89,8 @@ fn main() -> Result<()> {
         Command::Learner(args) => commands::roles::learner(&args),
         Command::Actor(args) => commands::roles::actor(&args),
         Command::Eval(args) => commands::eval::run(&args),
+        Command::Select(args) => commands::select::run(&args),
+        Command::ServePolicy(args) => commands::serve_policy::run(&args),
         Command::TrainSiamese(args) => commands::siamese::run(&args),
         Command::PerceptionReport(args) => commands::perception::run(&args),
         Command::Qmap(args) => commands::qmap::run(&args),

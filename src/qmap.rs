@@ -13,8 +13,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use fa_ddqn_actor::{Perceiver, Policy};
-use fa_ddqn_models::QNetwork;
+use fa_ddqn_actor::Perceiver;
 use fa_ddqn_models::{masks_to_grid, valid_actions};
 use fa_ddqn_sim::Env;
 use fa_ddqn_sim::export::write_png;
@@ -24,7 +23,7 @@ use plotters::style::colors::colormaps::ViridisRGB;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::evaluation::{policy_file, siamese_for};
+use crate::evaluation::{TargetReference, load_policy, siamese_for};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::curves::{FONT, register_font};
 use fa_ddqn_training::images::grey_levels;
@@ -43,30 +42,29 @@ pub struct QmapSummary {
     pub files: Vec<String>,
 }
 
-/// Renders `env`'s current state through perception and `system`'s network from
-/// `checkpoint`, and writes `qmap-sheet.png` (every rotation) and the channels as PNGs.
+/// Renders `env`'s current state through perception (S for `target`) and `system`'s
+/// network from `checkpoint`, and writes `qmap-sheet.png` (every rotation) and the channels as PNGs.
 pub fn write_qmaps(
     config: &RunConfig,
     system: System,
     checkpoint: &Path,
+    target: &TargetReference,
     env: &Env,
     out: &Path,
 ) -> Result<QmapSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
-    let geometry = config.qnet_geometry();
-    let mut net = QNetwork::new(&config.model, &geometry, config.train.device.device()?)?;
-    let file = policy_file(checkpoint);
-    net.load(&file)
-        .with_context(|| format!("cannot load `{}`", file.display()))?;
     let cell = config.model.qmap_downsample;
     let footprint = config.descent_footprint();
-    let policy = Policy::q_network(net, system.channels(), system.action_mask(), footprint);
+    let policy = load_policy(config, system, checkpoint)?;
     let mut perceiver = Perceiver::new(
         &config.perception,
         &config.sim,
         siamese_for(config, Some(checkpoint))?,
     )?;
-    let perceived = perceiver.reset(&env.observe())?;
+    if let Some(reference) = target.crop(config, config.eval.seed)? {
+        perceiver.similarity_mut().set_reference(&reference)?;
+    }
+    let perceived = perceiver.reset(&perceiver.observe(env)?)?;
     let choice = policy.choose(&perceived, 0.0, &mut ChaCha8Rng::seed_from_u64(0))?;
     let maps = policy
         .q_maps(&perceived)?

@@ -418,13 +418,21 @@ fn replay_bench_prints_every_path_side_by_side() {
         "1000",
         "--side",
         "32",
+        "--priority-updates",
+        "512",
     ]);
     assert!(output.status.success(), "{}", stderr(&output));
     let stdout = String::from_utf8_lossy(&output.stdout);
     for row in [
         "sum tree",
-        "gRPC insert",
-        "gRPC sample",
+        "gRPC insert (stream, in-process)",
+        "gRPC sample (batches of 8, in-process)",
+        "gRPC priority updates (64 per call, in-process)",
+        "gRPC priority updates (256 per call, in-process)",
+        "gRPC insert (stream, separate process)",
+        "gRPC sample (batches of 8, separate process)",
+        "gRPC priority updates (64 per call, separate process)",
+        "gRPC priority updates (256 per call, separate process)",
         "iceoryx2 insert",
         "memcpy",
     ] {

@@ -35,6 +35,13 @@ fn assert_cluster_succeeded(output: &std::process::Output, run: &Path) {
         logs("actor-0.log"),
         logs("replay.log")
     );
+    // The run's policy, as in the embedded mode: the learner's newest checkpoint
+    // (`train.selection.kind = "final"`).
+    assert!(
+        run.join("policy/policy.safetensors").exists() && run.join("policy/selected.json").exists(),
+        "the cluster run wrote no policy/ ({})",
+        run.display()
+    );
 }
 
 fn one_actor_cluster_learns_and_broadcasts(transport: &str) {

@@ -272,6 +272,109 @@ fn train_writes_the_run_directory_with_pruned_checkpoints() {
             .count();
         assert!(replay > 0, "{name}/replay is empty");
     }
+    // `[train.selection]` defaults to the paper's choice: the final network is the policy.
+    let selected: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("policy/selected.json")).unwrap())
+            .unwrap();
+    assert_eq!(selected["kind"], "final", "{selected}");
+    assert_eq!(
+        selected["candidates"][selected["chosen"].as_u64().unwrap() as usize]["iteration"],
+        12
+    );
+    assert_eq!(
+        fs::read(run.join("policy/policy.safetensors")).unwrap(),
+        fs::read(run.join("checkpoints/iter-00000012/policy.safetensors")).unwrap()
+    );
+    assert!(stdout.contains("policy: iteration 12"), "{stdout}");
+}
+
+/// configs/ci.toml with `[train.selection]` set to `selection` (TOML keys), in `dir`.
+fn ci_config_with_selection(dir: &Path, selection: &str) -> PathBuf {
+    let file = dir.join("selection.toml");
+    let text = fs::read_to_string(CI).unwrap();
+    fs::write(&file, format!("{text}\n[train.selection]\n{selection}\n")).unwrap();
+    file
+}
+
+#[test]
+fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ci_config_with_selection(
+        dir.path(),
+        "kind = \"validation\"\nfrom_iteration = 5\nknown_episodes = 2\nnovel_episodes = 1\nmin_gain_se = 0.0",
+    );
+    let run = dir.path().join("run");
+    let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    assert!(out.status.success(), "train failed:\n{}", stderr(&out));
+    let printed = stdout(&out);
+    assert!(printed.contains("validation episodes"), "{printed}");
+
+    let scores = fs::read_to_string(run.join("selection.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = scores
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let iterations: Vec<&str> = rows.iter().map(|r| r[0]).collect();
+    assert_eq!(iterations, ["5", "10", "12"], "{scores}");
+    for row in &rows {
+        assert_eq!(row[2], "3", "each candidate plays 2 + 1 episodes: {scores}");
+    }
+    let chosen: Vec<&Vec<&str>> = rows.iter().filter(|r| r[5] == "true").collect();
+    assert_eq!(chosen.len(), 1, "{scores}");
+    let best_successes: u64 = chosen[0][3].parse().unwrap();
+    assert!(
+        rows.iter()
+            .all(|r| r[3].parse::<u64>().unwrap() <= best_successes),
+        "the chosen candidate is not the best: {scores}"
+    );
+    assert_eq!(
+        fs::read(run.join("policy/policy.safetensors")).unwrap(),
+        fs::read(PathBuf::from(chosen[0][1]).join("policy.safetensors")).unwrap(),
+        "policy/ is not the chosen checkpoint's network"
+    );
+    let selected = fs::read_to_string(run.join("policy/selected.json")).unwrap();
+    assert!(selected.contains("\"seed\": 7000"), "{selected}");
+
+    // Selecting again from the same checkpoints gives the same scores.
+    let again = fa_ddqn(&["select", "--run-dir", path(&run), "--jobs", "2"]);
+    assert!(again.status.success(), "select failed:\n{}", stderr(&again));
+    assert_eq!(
+        fs::read_to_string(run.join("selection.csv")).unwrap(),
+        scores
+    );
+    // The policy is what `eval --checkpoint` takes.
+    let table = eval_ok(
+        dir.path(),
+        &[
+            "--system",
+            "fa-ddqn",
+            "--checkpoint",
+            path(&run.join("policy")),
+        ],
+    );
+    assert!(table.contains("FA-DDQN"), "{table}");
+}
+
+#[test]
+fn validation_on_the_evaluation_seed_is_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ci_config_with_selection(
+        dir.path(),
+        "kind = \"validation\"\nfrom_iteration = 5\nseed = 1000",
+    );
+    let out = fa_ddqn(&[
+        "train",
+        "--config",
+        path(&config),
+        "--run-dir",
+        path(&dir.path().join("run")),
+    ]);
+    assert_refused(&out, &["train.selection.seed", "eval.seed"]);
+    assert!(
+        !dir.path().join("run").exists(),
+        "a refused config started a run"
+    );
 }
 
 #[test]
@@ -833,4 +936,45 @@ fn curves_redraws_a_runs_learning_curves_and_names_a_missing_metrics_file() {
         .output()
         .unwrap();
     assert_refused(&bad, &["metrics.csv"]);
+}
+
+#[test]
+fn training_and_evaluation_run_from_the_camera_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camera.toml");
+    let text = fs::read_to_string(CI).unwrap();
+    fs::write(
+        &config,
+        format!("{text}\n[perception]\nobservation = \"camera\"\n"),
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    assert!(out.status.success(), "train failed:\n{}", stderr(&out));
+    let resolved = fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(resolved.contains("observation = \"camera\""), "{resolved}");
+    let out = fa_ddqn(&[
+        "eval",
+        "--config",
+        path(&config),
+        "--system",
+        "fa-ddqn",
+        "--checkpoint",
+        path(&run.join("policy")),
+    ]);
+    assert!(out.status.success(), "eval failed:\n{}", stderr(&out));
+    assert!(stdout(&out).contains("| FA-DDQN |"), "{}", stdout(&out));
+    // The oracle segmenter needs the simulator's instance ids, which a camera lacks.
+    fs::write(
+        &config,
+        format!("{text}\n[perception]\nobservation = \"camera\"\nsegmenter = \"oracle\"\n"),
+    )
+    .unwrap();
+    let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("perception.observation"),
+        "{}",
+        stderr(&out)
+    );
 }

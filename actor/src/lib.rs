@@ -24,7 +24,7 @@ pub use perceiver::{Perceived, Perceiver};
 pub use policy::{Choice, Exploration, GreedyTies, Policy};
 pub use priority::InitialPriority;
 pub use rollout::{
-    AvoidRepeats, DEFAULT_GAMMA, NO_EFFECT_HEIGHT_M, RewardCause, RewardConfig, RewardInputs,
-    Rollout, SceneSource, Shaping, StepLimit, StepRecord, StepValues,
+    AvoidRepeats, DEFAULT_GAMMA, NO_EFFECT_HEIGHT_M, RepeatMemory, RewardCause, RewardConfig,
+    RewardInputs, Rollout, SceneSource, Shaping, StepLimit, StepRecord, StepValues,
 };
 pub use schedule::{CurriculumConfig, EpsilonConfig};

@@ -7,7 +7,7 @@ use fa_ddqn_perception::{
     FixtureTracker, FixtureUpdate, ObjectMask, PerceptionConfig, Segmenter, object_crop,
     paint_channels, segmenter,
 };
-use fa_ddqn_sim::{Action, Heightmap, SimConfig};
+use fa_ddqn_sim::{Action, Env, Heightmap, SimConfig};
 
 use crate::error::ActorError;
 
@@ -68,6 +68,12 @@ impl Perceiver {
             tracker: FixtureTracker::from_sim(config, sim),
             similarity,
         })
+    }
+
+    /// What the agent observes of `env` (`perception.observation`: the orthographic
+    /// heightmap, or the camera frame reprojected onto its grid).
+    pub fn observe(&self, env: &Env) -> Result<Heightmap, ActorError> {
+        Ok(fa_ddqn_perception::observe(env, &self.config)?)
     }
 
     /// The similarity model (to swap the reference image).

@@ -183,22 +183,7 @@ impl Policy {
             Chooser::Random { angles_deg } => (None, angles_deg.len()),
         };
         // valid[r · pixels + p]: pixel p at rotation r.
-        let mut valid = self.valid_pixels(perceived, rotations);
-        let cell = net.map_or(1, |n| n.config().qmap_downsample);
-        for a in refused {
-            let (r0, c0) = (
-                (a.row as usize / cell) * cell,
-                (a.col as usize / cell) * cell,
-            );
-            let base = a.rotation as usize * pixels;
-            for r in r0..(r0 + cell).min(side) {
-                for c in c0..(c0 + cell).min(side) {
-                    if let Some(v) = valid.get_mut(base + r * side + c) {
-                        *v = false;
-                    }
-                }
-            }
-        }
+        let valid = self.valid_pixels_without(perceived, rotations, refused);
         let explore = net.is_none() || rng.random_bool(epsilon.clamp(0.0, 1.0));
         if explore || !valid.contains(&true) {
             let (rotation, pixel) = if !valid.contains(&true) {
@@ -301,6 +286,78 @@ impl Policy {
         let valid = self.valid_pixels(perceived, net.rotations());
         let side = perceived.stored.width as usize;
         best_valid_cell(&valid_grid(&valid, side, net), net, maps).map(|(_, _, value)| value)
+    }
+
+    /// The `count` best actions of `perceived` by their value in `maps` (`[R, A, A]` of this
+    /// policy's network), best first, one per Q-map cell and rotation, among the valid
+    /// actions less the cells of `excluded` (as [`Policy::choose_with_maps`] leaves them
+    /// out); equal values in (rotation, row, column) order, so the first is the greedy
+    /// choice with [`GreedyTies::First`]. Empty without a network.
+    pub fn ranked(
+        &self,
+        perceived: &Perceived,
+        maps: &Tensor,
+        excluded: &[GridAction],
+        count: usize,
+    ) -> Vec<(GridAction, f32)> {
+        let Some(net) = self.network() else {
+            return Vec::new();
+        };
+        let side = perceived.stored.width as usize;
+        let pixels = side * side;
+        let valid = self.valid_pixels_without(perceived, net.rotations(), excluded);
+        let (grid, cell) = (net.qmap_side(), net.config().qmap_downsample);
+        let cells = grid * grid;
+        let grid_valid = masks_to_grid(&valid, side, cell);
+        let values = Vec::<f32>::try_from(maps.flatten(0, -1)).unwrap_or_default();
+        let mut order: Vec<usize> = (0..grid_valid.len().min(values.len()))
+            .filter(|&i| grid_valid[i])
+            .collect();
+        // Stable: ties (0.0 and -0.0 among them, as for argmax) keep (rotation, row,
+        // column) order.
+        order.sort_by(|&a, &b| {
+            values[b]
+                .partial_cmp(&values[a])
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        order
+            .into_iter()
+            .take(count)
+            .map(|i| {
+                let (rotation, flat) = (i / cells, i % cells);
+                let rotation_valid = &valid[rotation * pixels..(rotation + 1) * pixels];
+                let pixel = pixel_in_cell(flat, grid, cell, side, rotation_valid);
+                (grid_action(pixel, side, rotation), values[i])
+            })
+            .collect()
+    }
+
+    /// [`Policy::valid_pixels`] less the Q-map cells (at their rotations) of `excluded`.
+    fn valid_pixels_without(
+        &self,
+        perceived: &Perceived,
+        rotations: usize,
+        excluded: &[GridAction],
+    ) -> Vec<bool> {
+        let side = perceived.stored.width as usize;
+        let pixels = side * side;
+        let mut valid = self.valid_pixels(perceived, rotations);
+        let cell = self.network().map_or(1, |n| n.config().qmap_downsample);
+        for a in excluded {
+            let (r0, c0) = (
+                (a.row as usize / cell) * cell,
+                (a.col as usize / cell) * cell,
+            );
+            let base = a.rotation as usize * pixels;
+            for r in r0..(r0 + cell).min(side) {
+                for c in c0..(c0 + cell).min(side) {
+                    if let Some(v) = valid.get_mut(base + r * side + c) {
+                        *v = false;
+                    }
+                }
+            }
+        }
+        valid
     }
 
     /// Valid pixels per rotation, `valid[r · pixels + p]`.

@@ -322,6 +322,80 @@ pub enum StepLimit {
 /// A heightmap that changed by less than this everywhere did not change (`NoEffect`).
 pub const NO_EFFECT_HEIGHT_M: f32 = 0.002;
 
+/// What an episode remembers of its actions that changed nothing, so that the next choices
+/// leave them out ([`AvoidRepeats`]): the rollout's, and a policy-service session's (which
+/// learns whether an action ran from its client rather than from the simulator).
+#[derive(Debug, Clone, Default)]
+pub struct RepeatMemory {
+    avoid: AvoidRepeats,
+    compare_heights: bool,
+    repeats: Vec<GridAction>,
+    /// The scene's heightmap after the last step (when heights are compared).
+    heights: Vec<f32>,
+}
+
+impl RepeatMemory {
+    /// A memory that leaves out what `avoid` says; with `compare_heights` (implied by
+    /// [`AvoidRepeats::NoEffect`]) it also finds the actions that moved nothing.
+    pub fn new(avoid: AvoidRepeats, compare_heights: bool) -> Self {
+        Self {
+            avoid,
+            compare_heights: compare_heights || avoid == AvoidRepeats::NoEffect,
+            ..Self::default()
+        }
+    }
+
+    /// Starts an episode whose first heightmap is `heights`.
+    pub fn reset(&mut self, heights: &[f32]) {
+        self.repeats.clear();
+        if self.compare_heights {
+            // Only then: no heightmap copy per step otherwise.
+            self.heights.clear();
+            self.heights.extend_from_slice(heights);
+        } else {
+            self.heights.clear();
+        }
+    }
+
+    /// Forgets the episode (nothing is left out until the next [`Self::reset`]).
+    pub fn clear(&mut self) {
+        self.repeats.clear();
+    }
+
+    /// Records that `action` was `refused` (not executed) or ran, leaving the scene at
+    /// `heights`; returns whether it moved nothing (heights within [`NO_EFFECT_HEIGHT_M`]
+    /// everywhere; always false when heights are not compared).
+    pub fn record(&mut self, action: GridAction, refused: bool, heights: &[f32]) -> bool {
+        let moved_nothing = self.compare_heights
+            && self.heights.len() == heights.len()
+            && self
+                .heights
+                .iter()
+                .zip(heights)
+                .all(|(a, b)| (a - b).abs() < NO_EFFECT_HEIGHT_M);
+        let repeat = match self.avoid {
+            AvoidRepeats::Off => false,
+            AvoidRepeats::Refused => refused,
+            AvoidRepeats::NoEffect => refused || moved_nothing,
+        };
+        if repeat {
+            self.repeats.push(action);
+        } else {
+            self.repeats.clear();
+        }
+        if self.compare_heights {
+            self.heights.clear();
+            self.heights.extend_from_slice(heights);
+        }
+        moved_nothing
+    }
+
+    /// The actions to leave out of the next choice.
+    pub fn repeats(&self) -> &[GridAction] {
+        &self.repeats
+    }
+}
+
 /// The paper's γ, the discount a rollout assumes unless told ([`Rollout::discount`]).
 pub const DEFAULT_GAMMA: f64 = 0.95;
 
@@ -337,12 +411,10 @@ pub struct Rollout {
     estimate_values: bool,
     gamma: f64,
     /// Actions that changed nothing since the scene last changed, as `avoid_repeats` says
-    /// (left out of the next choices: they would change nothing again).
-    repeats: Vec<GridAction>,
-    avoid_repeats: AvoidRepeats,
+    /// (left out of the next choices: they would change nothing again), and the heights
+    /// that tell (for `AvoidRepeats::NoEffect` and `reward.no_effect`).
+    memory: RepeatMemory,
     step_limit: StepLimit,
-    /// The current scene's heightmap (for `AvoidRepeats::NoEffect` and `reward.no_effect`).
-    heights: Vec<f32>,
     /// The policy's Q-maps of the current perception, computed for the last step's
     /// [`StepValues::next`] and reused by the next choice.
     current_maps: Option<Tensor>,
@@ -377,17 +449,15 @@ impl Rollout {
             current: None,
             estimate_values: false,
             gamma: DEFAULT_GAMMA,
-            repeats: Vec::new(),
-            avoid_repeats: AvoidRepeats::default(),
+            memory: RepeatMemory::new(AvoidRepeats::default(), reward.no_effect != 0.0),
             step_limit: StepLimit::default(),
-            heights: Vec::new(),
             current_maps: None,
         }
     }
 
     /// Which repeated actions the rollout avoids (default: refused ones).
     pub fn avoid_repeats(mut self, avoid: AvoidRepeats) -> Self {
-        self.avoid_repeats = avoid;
+        self.memory = RepeatMemory::new(avoid, self.reward.no_effect != 0.0);
         self
     }
 
@@ -395,11 +465,6 @@ impl Rollout {
     pub fn step_limit(mut self, limit: StepLimit) -> Self {
         self.step_limit = limit;
         self
-    }
-
-    /// Whether steps compare heightmaps (to find actions that moved nothing).
-    fn compares_heights(&self) -> bool {
-        self.avoid_repeats == AvoidRepeats::NoEffect || self.reward.no_effect != 0.0
     }
 
     /// The discount γ the learner uses (potential-based shaping needs it; default 0.95,
@@ -451,7 +516,7 @@ impl Rollout {
     pub fn abandon_episode(&mut self) {
         self.current = None;
         self.current_maps = None;
-        self.repeats.clear();
+        self.memory.clear();
     }
 
     /// Starts an episode from `scenes` with seed `seed` and returns its first perception.
@@ -461,14 +526,11 @@ impl Rollout {
         seed: u64,
     ) -> Result<&Perceived, ActorError> {
         let env = scenes.env(&self.sim, seed)?;
-        let obs = env.observe();
+        let obs = self.perceiver.observe(&env)?;
         let perceived = self.perceiver.reset(&obs)?;
-        if self.compares_heights() {
-            self.heights = obs.height;
-        }
+        self.memory.reset(&obs.height);
         self.episode += 1;
         self.current_maps = None;
-        self.repeats.clear();
         let (_, perceived) = self.current.insert((env, perceived));
         Ok(perceived)
     }
@@ -502,35 +564,17 @@ impl Rollout {
             maps.as_ref(),
             epsilon,
             &mut self.rng,
-            &self.repeats,
+            self.memory.repeats(),
         )?;
         let a = choice.action;
         let angle = self.sim.rotations.angle_deg(a.rotation as usize);
         let action = Action::from_pixel(&self.sim.workspace, a.row as usize, a.col as usize, angle)
             .map_err(fa_ddqn_sim::SimError::from)?;
         let outcome = env.step(action)?;
-        let obs = env.observe();
-        let moved_nothing = self.compares_heights()
-            && self.heights.len() == obs.height.len()
-            && self
-                .heights
-                .iter()
-                .zip(&obs.height)
-                .all(|(a, b)| (a - b).abs() < NO_EFFECT_HEIGHT_M);
-        let repeat = match self.avoid_repeats {
-            AvoidRepeats::Off => false,
-            AvoidRepeats::Refused => outcome.refused.is_some(),
-            AvoidRepeats::NoEffect => outcome.refused.is_some() || moved_nothing,
-        };
-        if repeat {
-            self.repeats.push(a);
-        } else {
-            self.repeats.clear();
-        }
-        if self.compares_heights() {
-            // Only then: no heightmap copy per step otherwise.
-            self.heights.clone_from(&obs.height);
-        }
+        let obs = self.perceiver.observe(&env)?;
+        let moved_nothing = self
+            .memory
+            .record(a, outcome.refused.is_some(), &obs.height);
         let (after, update) = if outcome.refused.is_some() {
             // Nothing was touched: no evidence for Algorithm 1.
             (self.perceiver.refresh(&obs)?, None)
@@ -649,6 +693,50 @@ mod tests {
             shaping,
             ..RewardConfig::default()
         }
+    }
+
+    #[test]
+    fn repeat_memory_leaves_out_what_moved_nothing_until_the_scene_changes() {
+        let a = GridAction {
+            row: 1,
+            col: 2,
+            rotation: 3,
+        };
+        let b = GridAction { row: 4, ..a };
+        let flat = vec![0.0; 4];
+        let mut moved = flat.clone();
+        moved[2] = 0.01;
+        let mut memory = RepeatMemory::new(AvoidRepeats::NoEffect, false);
+        memory.reset(&flat);
+        assert!(
+            memory.record(a, false, &flat),
+            "heights within 2 mm: moved nothing"
+        );
+        assert!(memory.record(b, true, &flat));
+        assert_eq!(
+            memory.repeats(),
+            &[a, b],
+            "refused and ineffective both left out"
+        );
+        assert!(!memory.record(a, false, &moved));
+        assert!(
+            memory.repeats().is_empty(),
+            "the scene changed: nothing left out"
+        );
+        // Refused only: an action that ran but moved nothing stays available.
+        let mut memory = RepeatMemory::new(AvoidRepeats::Refused, false);
+        memory.reset(&flat);
+        assert!(!memory.record(a, false, &flat), "heights are not compared");
+        assert!(memory.repeats().is_empty());
+        memory.record(b, true, &flat);
+        assert_eq!(memory.repeats(), &[b]);
+        memory.reset(&flat);
+        assert!(memory.repeats().is_empty(), "a new episode forgets");
+        // reward.no_effect compares heights without leaving anything out.
+        let mut memory = RepeatMemory::new(AvoidRepeats::Off, true);
+        memory.reset(&flat);
+        assert!(memory.record(a, true, &flat));
+        assert!(memory.repeats().is_empty());
     }
 
     #[test]

@@ -101,16 +101,27 @@ pub fn target_reference(
     let scene = generator
         .generate(sim, &mut rng)
         .map_err(fa_ddqn_sim::SimError::from)?;
-    scene_crops(sim, perception, &scene, rng.random())?
+    scene_target_reference(sim, perception, &scene, rng.random()).map_err(|_| {
+        ActorError::unable(
+            "siamese reference",
+            format!("`{generator}` scenes show no target"),
+        )
+    })
+}
+
+/// A reference crop of the target of `scene` (placed with `seed`): a user's own target,
+/// from a scene file, to swap in (`eval`, `qmap`).
+pub fn scene_target_reference(
+    sim: &SimConfig,
+    perception: &PerceptionConfig,
+    scene: &SceneSpec,
+    seed: u64,
+) -> Result<Vec<f32>, ActorError> {
+    scene_crops(sim, perception, scene, seed)?
         .into_iter()
         .find(|(role, _)| *role == Role::Target)
         .map(|(_, crop)| crop)
-        .ok_or_else(|| {
-            ActorError::unable(
-                "siamese reference",
-                format!("`{generator}` scenes show no target"),
-            )
-        })
+        .ok_or_else(|| ActorError::unable("siamese reference", "the scene shows no target"))
 }
 
 /// Mean similarity between the crops of class `i` and class `j` from a full similarity

@@ -19,6 +19,20 @@ pub enum SegmenterKind {
     Oracle,
 }
 
+/// What the agent observes each step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObservationSource {
+    /// The simulator's orthographic heightmap (`Env::observe`): exact heights, the paper's
+    /// and VPG's input. The default.
+    #[default]
+    Heightmap,
+    /// The perspective RGB-D camera of `[sim.camera]` (`Env::observe_camera`: depth noise,
+    /// missing pixels, occlusion) reprojected onto the heightmap grid ([`crate::reproject`]),
+    /// what a robot's camera gives.
+    Camera,
+}
+
 /// Perception settings. Every field has a default (the values below); unknown keys are errors.
 ///
 /// The defaults follow from the simulator's 224 × 224 heightmap at 2 mm per pixel and its
@@ -48,6 +62,9 @@ pub enum SegmenterKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PerceptionConfig {
+    /// What the agent observes: `"heightmap"` (the simulator's orthographic one) or
+    /// `"camera"` (the RGB-D camera's frame reprojected).
+    pub observation: ObservationSource,
     /// The segmenter Ψ_M: `"classical"` or `"oracle"`.
     pub segmenter: SegmenterKind,
     /// A pixel belongs to an object when its height above the table exceeds this (metres).
@@ -74,6 +91,7 @@ pub struct PerceptionConfig {
 impl Default for PerceptionConfig {
     fn default() -> Self {
         Self {
+            observation: ObservationSource::Heightmap,
             segmenter: SegmenterKind::Classical,
             min_object_height_m: 0.004,
             min_object_area_px: 40,
@@ -91,6 +109,14 @@ impl PerceptionConfig {
     /// Checks every field; returns the first problem found, naming the field by its key in
     /// a run config (`perception.motion_threshold_m`).
     pub fn validate(&self) -> Result<(), PerceptionError> {
+        require(
+            !(self.observation == ObservationSource::Camera
+                && self.segmenter == SegmenterKind::Oracle),
+            "perception.observation",
+            "\"camera\" cannot go with perception.segmenter = \"oracle\": a reprojected camera \
+             frame carries no instance ids"
+                .to_string(),
+        )?;
         positive("perception.min_object_height_m", self.min_object_height_m)?;
         at_least("perception.min_object_area_px", self.min_object_area_px, 1)?;
         positive("perception.split_height_step_m", self.split_height_step_m)?;
@@ -128,6 +154,26 @@ mod tests {
     #[test]
     fn defaults_are_valid() {
         PerceptionConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn the_camera_path_refuses_the_oracle_segmenter() {
+        let config = PerceptionConfig {
+            observation: ObservationSource::Camera,
+            segmenter: SegmenterKind::Oracle,
+            ..PerceptionConfig::default()
+        };
+        let message = config.validate().unwrap_err().to_string();
+        assert!(
+            message.contains("`perception.observation`") && message.contains("instance ids"),
+            "{message}"
+        );
+        PerceptionConfig {
+            observation: ObservationSource::Camera,
+            ..PerceptionConfig::default()
+        }
+        .validate()
+        .unwrap();
     }
 
     #[test]

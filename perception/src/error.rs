@@ -12,6 +12,9 @@ pub enum PerceptionError {
     /// (anyhow's `Caused by:`) prints the field once.
     #[error("invalid perception config: {0}")]
     Config(InvalidField),
+    /// A camera frame that cannot be reprojected, naming its field (`frame.depth`).
+    #[error("invalid camera frame: {0}")]
+    Frame(InvalidField),
     /// The observation's side does not match the workspace the pipeline was built for.
     #[error(
         "image is {got}×{got} but the perception config expects {expected}×{expected} \

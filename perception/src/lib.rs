@@ -90,7 +90,7 @@ mod segment;
 pub use channels::{
     CROP_CHANNELS, CROP_HEIGHT_SCALE_M, Channels, crop_side, object_crop, paint_channels,
 };
-pub use config::{PerceptionConfig, SegmenterKind};
+pub use config::{ObservationSource, PerceptionConfig, SegmenterKind};
 pub use error::PerceptionError;
 pub use fixture::{
     FixtureTracker, FixtureUpdate, LIKELIHOOD_STEP, PRIOR_LIKELIHOOD, updated_likelihood,
@@ -99,6 +99,7 @@ pub use mask::ObjectMask;
 pub use matching::{Matching, match_objects};
 pub use report::{MaskScore, SegmentationReport, score_masks, segmentation_report};
 pub use reproject::{
-    CellPoint, HeightmapAgreement, ReprojectOptions, Reprojection, compare_heightmaps, reproject,
+    CellPoint, HeightmapAgreement, ReprojectOptions, Reprojection, compare_heightmaps, observe,
+    reproject,
 };
 pub use segment::{ClassicalSegmenter, OracleSegmenter, Segmenter, segmenter};

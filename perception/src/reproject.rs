@@ -19,7 +19,10 @@
 
 use fa_ddqn_check::InvalidField;
 use fa_ddqn_sim::config::RenderConfig;
-use fa_ddqn_sim::{Heightmap, RgbdFrame, WorkspaceConfig};
+use fa_ddqn_sim::{Env, Heightmap, RgbdFrame, WorkspaceConfig};
+
+use crate::config::{ObservationSource, PerceptionConfig};
+use crate::error::PerceptionError;
 
 /// Which of the points binned into a cell gives its height and colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -236,6 +239,24 @@ pub fn compare_heightmaps(
         occupied_cells: either,
         spurious_cells: spurious,
         missed_cells: missed,
+    }
+}
+
+/// What the agent observes of `env` under `config.observation`: the orthographic heightmap,
+/// or the camera frame reprojected onto its grid (instance ids all 0).
+pub fn observe(env: &Env, config: &PerceptionConfig) -> Result<Heightmap, PerceptionError> {
+    match config.observation {
+        ObservationSource::Heightmap => Ok(env.observe()),
+        ObservationSource::Camera => {
+            let frame = env.observe_camera();
+            reproject(
+                &frame,
+                &env.config().workspace,
+                &ReprojectOptions::default(),
+            )
+            .map(|r| r.heightmap)
+            .map_err(PerceptionError::Frame)
+        }
     }
 }
 

@@ -14,6 +14,7 @@ use tonic::{Code, Status};
 use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
 
 use crate::learner::v1 as weights;
+use crate::policy::v1 as policy;
 use crate::replay::v1 as replay;
 
 /// The status code of a message that does not decode.
@@ -42,6 +43,10 @@ decode_failure!(Code::InvalidArgument =>
     replay::ResetRequest,
     weights::LatestRequest,
     weights::FetchRequest,
+    policy::StartSessionRequest,
+    policy::StepRequest,
+    policy::EndSessionRequest,
+    policy::InfoRequest,
 );
 decode_failure!(Code::Internal =>
     replay::InsertResponse,
@@ -55,6 +60,10 @@ decode_failure!(Code::Internal =>
     replay::ResetResponse,
     weights::LatestResponse,
     weights::WeightsChunk,
+    policy::StartSessionResponse,
+    policy::StepResponse,
+    policy::EndSessionResponse,
+    policy::InfoResponse,
 );
 
 /// prost's codec with [`DecodeFailure`]'s status codes (`codec_path` of `build.rs`).

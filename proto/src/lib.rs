@@ -25,5 +25,13 @@ pub mod learner {
     }
 }
 
+/// The policy service and its messages (`fa_ddqn.policy.v1`).
+pub mod policy {
+    /// Version 1.
+    pub mod v1 {
+        tonic::include_proto!("fa_ddqn.policy.v1");
+    }
+}
+
 /// Encoded `FileDescriptorSet` of every `.proto` file, for `tonic-reflection`.
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("fa_ddqn_descriptor");

@@ -1,8 +1,14 @@
 //! Throughput figures of the replay paths, measured side by side in one run: sum-tree
-//! sample+update, gRPC insert and sample on loopback, iceoryx2 insert, and memcpy of the
-//! same bytes as the limit (`fa-ddqn replay bench`). Inserts are timed into a full table
-//! (each one evicts the oldest item), the state a replay server spends its life in; the
-//! limit they are compared with copies into a full FIFO ring of the same size.
+//! sample+update, gRPC insert, sample and priority updates on loopback, iceoryx2 insert,
+//! and memcpy of the same bytes as the limit (`fa-ddqn replay bench`). Inserts are timed
+//! into a full table (each one evicts the oldest item), the state a replay server spends
+//! its life in; the limit they are compared with copies into a full FIFO ring of the same
+//! size.
+//!
+//! The gRPC figures come from one client routine, [`grpc_figures`], run against a server in
+//! this process and, when one is given, against a server in another process
+//! ([`serve_bench_table`] runs it there): the roles of a training are separate processes,
+//! so that is the figure that counts; the in-process one is kept beside it for comparison.
 
 use std::fmt;
 use std::sync::Arc;
@@ -35,6 +41,8 @@ pub struct BenchSettings {
     pub side: u32,
     /// Items per sample batch.
     pub batch: u32,
+    /// Priority updates per measurement (each batch size of [`UPDATE_BATCHES`]).
+    pub priority_updates: usize,
 }
 
 impl Default for BenchSettings {
@@ -44,7 +52,30 @@ impl Default for BenchSettings {
             tree_ops: 2_000_000,
             side: 224,
             batch: 8,
+            priority_updates: 500_000,
         }
+    }
+}
+
+/// Keys per `UpdatePriorities` call in the priority-update figures (a learner sends one
+/// call per batch it learned from).
+pub const UPDATE_BATCHES: [usize; 2] = [64, 256];
+
+/// Where a gRPC client ran.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Placement {
+    /// A client task in the server's process.
+    InProcess,
+    /// A client in another process (as actors and learner are).
+    SeparateProcess,
+}
+
+impl fmt::Display for Placement {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::InProcess => "in-process",
+            Self::SeparateProcess => "separate process",
+        })
     }
 }
 
@@ -52,7 +83,7 @@ impl Default for BenchSettings {
 #[derive(Debug, Clone)]
 pub struct Figure {
     /// What was measured.
-    pub name: &'static str,
+    pub name: String,
     /// Operations per second.
     pub ops_per_s: f64,
     /// Megabytes (10^6 bytes) per second, where bytes move.
@@ -78,7 +109,7 @@ impl fmt::Display for BenchReport {
         writeln!(f, "transition payload: {} bytes", self.transition_bytes)?;
         writeln!(
             f,
-            "{:<34} {:>14} {:>12} {:>10}",
+            "{:<52} {:>14} {:>12} {:>10}",
             "path", "ops/s", "MB/s", "vs memcpy"
         )?;
         for x in &self.figures {
@@ -91,7 +122,7 @@ impl fmt::Display for BenchReport {
             };
             writeln!(
                 f,
-                "{:<34} {:>14.0} {:>12} {:>10}",
+                "{:<52} {:>14.0} {:>12} {:>10}",
                 x.name, x.ops_per_s, mb, ratio
             )?;
         }
@@ -153,14 +184,14 @@ fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
 }
 
 fn figure(
-    name: &'static str,
+    name: impl Into<String>,
     ops: usize,
     bytes_per_op: Option<usize>,
     elapsed: Duration,
 ) -> Figure {
     let secs = elapsed.as_secs_f64().max(1e-9);
     Figure {
-        name,
+        name: name.into(),
         ops_per_s: ops as f64 / secs,
         mb_per_s: bytes_per_op.map(|b| (b * ops) as f64 / secs / 1e6),
     }
@@ -233,84 +264,169 @@ fn bench_memcpy_ring(t: &Transition, count: usize) -> Figure {
     figure(MEMCPY_RING, count, Some(payload_bytes(t)), elapsed)
 }
 
-async fn bench_grpc(
-    settings: &BenchSettings,
-    t: &Transition,
-) -> Result<(Figure, Figure), ServeError> {
-    let config = ReplayConfig {
+/// The replay config of the benchmark's gRPC server: one table of [`TABLE_CAPACITY`]
+/// transitions of the settings' side, no checkpoints, messages up to 256 MiB.
+fn bench_config(settings: &BenchSettings) -> ReplayConfig {
+    ReplayConfig {
         tables: vec![table_config("bench-grpc", settings)],
         checkpoint_interval_s: 0,
         max_message_bytes: 256 << 20,
         ..ReplayConfig::default()
-    };
+    }
+}
+
+/// Serves the benchmark's table on `listener` until `shutdown` resolves: the server that
+/// [`grpc_figures`] measures, here or in another process (`fa-ddqn replay bench` starts
+/// itself as that process).
+pub async fn serve_bench_table(
+    settings: &BenchSettings,
+    listener: tokio::net::TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let config = bench_config(settings);
     let store = Arc::new(ReplayStore::new(&config).map_err(|e| ServeError::Bench(e.to_string()))?);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(|e| ServeError::Bench(e.to_string()))?;
-    let addr = listener
-        .local_addr()
-        .map_err(|e| ServeError::Bench(e.to_string()))?;
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let handle = ReplayServer {
+    ReplayServer {
         store,
         config,
         checkpointer: None,
         tokens: Tokens::default(),
         tls: None,
-    };
-    let server = tokio::spawn(handle.serve(listener, async {
-        let _ = stopped.await;
-    }));
-    let bench = async {
-        let mut client = ReplayClient::connect(format!("http://{addr}"))
-            .await?
-            .max_decoding_message_size(256 << 20)
-            .max_encoding_message_size(256 << 20);
-        let wire = t.to_proto();
-        let requests = |count: usize| -> Vec<pb::InsertRequest> {
-            (0..count)
-                .map(|_| pb::InsertRequest {
-                    table: String::new(),
-                    transition: Some(wire.clone()),
-                    priority: 1.0,
-                })
-                .collect()
-        };
-        insert_stream(&mut client, requests(WARM_UP_INSERTS)).await?;
-        let started = Instant::now();
-        let acked = insert_stream(&mut client, requests(settings.transitions)).await?;
-        let insert = figure(
-            "gRPC insert (stream, loopback)",
-            acked,
-            Some(payload_bytes(t)),
-            started.elapsed(),
-        );
-        let batches = (settings.transitions / settings.batch as usize).max(1);
-        let started = Instant::now();
-        let mut sampled = 0;
-        for _ in 0..batches {
-            let request = pb::SampleRequest {
+    }
+    .serve(listener, shutdown)
+    .await
+}
+
+/// Measures the gRPC paths against the benchmark server at `addr` (placed as `placement`
+/// says, for the figures' names): streamed inserts into the full table, sampled batches,
+/// and priority updates in calls of each of [`UPDATE_BATCHES`] keys, one call in flight at
+/// a time as a learner makes them.
+pub async fn grpc_figures(
+    settings: &BenchSettings,
+    addr: std::net::SocketAddr,
+    placement: Placement,
+) -> Result<Vec<Figure>, ServeError> {
+    let t = transition(settings.side, 0);
+    let mut client = ReplayClient::connect(format!("http://{addr}"))
+        .await?
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20);
+    let wire = t.to_proto();
+    let requests = |count: usize| -> Vec<pb::InsertRequest> {
+        (0..count)
+            .map(|_| pb::InsertRequest {
                 table: String::new(),
-                batch_size: settings.batch,
-                timeout_ms: 1000,
-            };
-            sampled += client
-                .sample(request)
+                transition: Some(wire.clone()),
+                priority: 1.0,
+            })
+            .collect()
+    };
+    insert_stream(&mut client, requests(WARM_UP_INSERTS)).await?;
+    let started = Instant::now();
+    let acked = insert_stream(&mut client, requests(settings.transitions)).await?;
+    let mut figures = vec![figure(
+        format!("gRPC insert (stream, {placement})"),
+        acked,
+        Some(payload_bytes(&t)),
+        started.elapsed(),
+    )];
+    let batches = (settings.transitions / settings.batch as usize).max(1);
+    let started = Instant::now();
+    let mut sampled = 0;
+    for _ in 0..batches {
+        let request = pb::SampleRequest {
+            table: String::new(),
+            batch_size: settings.batch,
+            timeout_ms: 1000,
+        };
+        sampled += client
+            .sample(request)
+            .await
+            .map_err(status)?
+            .into_inner()
+            .items
+            .len();
+    }
+    figures.push(figure(
+        format!("gRPC sample (batches of {}, {placement})", settings.batch),
+        sampled,
+        Some(payload_bytes(&t)),
+        started.elapsed(),
+    ));
+    let keys: Vec<u64> = client
+        .list_items(pb::ListItemsRequest {
+            table: String::new(),
+            order: 0,
+            limit: TABLE_CAPACITY as u32,
+        })
+        .await
+        .map_err(status)?
+        .into_inner()
+        .items
+        .iter()
+        .map(|item| item.key)
+        .collect();
+    if keys.is_empty() {
+        return Err(ServeError::Bench(
+            "the table holds no items to update".into(),
+        ));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for per_call in UPDATE_BATCHES {
+        let calls = (settings.priority_updates / per_call).max(1);
+        // The requests are built before the clock starts: a learner has its priorities
+        // from the loss it just computed.
+        let requests: Vec<pb::UpdatePrioritiesRequest> = (0..calls)
+            .map(|c| pb::UpdatePrioritiesRequest {
+                table: String::new(),
+                updates: (0..per_call)
+                    .map(|i| pb::PriorityUpdate {
+                        key: keys[(c * per_call + i) % keys.len()],
+                        priority: rng.random::<f64>() + 0.01,
+                    })
+                    .collect(),
+            })
+            .collect();
+        let started = Instant::now();
+        let mut updated = 0;
+        for request in requests {
+            let reply = client
+                .update_priorities(request)
                 .await
                 .map_err(status)?
-                .into_inner()
-                .items
-                .len();
+                .into_inner();
+            if !reply.unknown_keys.is_empty() {
+                return Err(ServeError::Bench(format!(
+                    "{} keys were unknown to the server",
+                    reply.unknown_keys.len()
+                )));
+            }
+            updated += reply.updated as usize;
         }
-        let sample = figure(
-            "gRPC sample (batches, loopback)",
-            sampled,
-            Some(payload_bytes(t)),
+        figures.push(figure(
+            format!("gRPC priority updates ({per_call} per call, {placement})"),
+            updated,
+            None,
             started.elapsed(),
-        );
-        Ok::<_, ServeError>((insert, sample))
-    };
-    let result = bench.await;
+        ));
+    }
+    Ok(figures)
+}
+
+/// [`grpc_figures`] against a server started in this process.
+async fn bench_grpc_in_process(settings: &BenchSettings) -> Result<Vec<Figure>, ServeError> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn({
+        let settings = settings.clone();
+        async move {
+            serve_bench_table(&settings, listener, async {
+                let _ = stopped.await;
+            })
+            .await
+        }
+    });
+    let result = grpc_figures(settings, addr, Placement::InProcess).await;
     let _ = stop.send(());
     server
         .await
@@ -392,22 +508,31 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
     ))
 }
 
-/// Runs every measurement once, in this order: sum tree, gRPC insert and sample, iceoryx2
-/// insert, memcpy into a reused buffer, memcpy into a full ring.
-pub async fn run(settings: &BenchSettings) -> Result<BenchReport, ServeError> {
+/// Runs every measurement once, in this order: sum tree, gRPC insert, sample and priority
+/// updates against a server in this process, then (when `separate` names one, started with
+/// [`serve_bench_table`] in another process) against that server, iceoryx2 insert, memcpy
+/// into a reused buffer, memcpy into a full ring.
+pub async fn run(
+    settings: &BenchSettings,
+    separate: Option<std::net::SocketAddr>,
+) -> Result<BenchReport, ServeError> {
     let t = transition(settings.side, 0);
-    let tree = bench_sum_tree(settings.tree_ops);
-    let (grpc_insert, grpc_sample) = bench_grpc(settings, &t).await?;
+    let mut figures = vec![bench_sum_tree(settings.tree_ops)];
+    figures.extend(bench_grpc_in_process(settings).await?);
+    if let Some(addr) = separate {
+        figures.extend(grpc_figures(settings, addr, Placement::SeparateProcess).await?);
+    }
     let shm = {
         let (settings, t) = (settings.clone(), t.clone());
         tokio::task::spawn_blocking(move || bench_shm(&settings, &t))
             .await
             .map_err(|e| ServeError::Bench(e.to_string()))??
     };
-    let ring = bench_memcpy_ring(&t, settings.transitions);
-    let reused = bench_memcpy_reused(&t, settings.transitions);
+    figures.push(shm);
+    figures.push(bench_memcpy_reused(&t, settings.transitions));
+    figures.push(bench_memcpy_ring(&t, settings.transitions));
     Ok(BenchReport {
         transition_bytes: payload_bytes(&t),
-        figures: vec![tree, grpc_insert, grpc_sample, shm, reused, ring],
+        figures,
     })
 }

@@ -12,8 +12,8 @@ use std::cell::Cell;
 use std::fs::{self, File};
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
 
 use fa_ddqn_proto::replay::v1 as pb;
 use prometheus_client::metrics::counter::Counter;
@@ -128,12 +128,16 @@ impl CheckpointStats {
     }
 }
 
-/// Writes and finds checkpoints under one root directory.
+/// Writes and finds checkpoints under one root directory. Its clones share one write lock:
+/// the periodic writer and any number of `Checkpoint` calls write one checkpoint at a time,
+/// each with its own sequence number (overlapping writes would pick the same number and
+/// build it in the same temporary directory).
 #[derive(Debug, Clone)]
 pub struct Checkpointer {
     root: PathBuf,
     keep: usize,
     stats: CheckpointStats,
+    writing: Arc<Mutex<()>>,
 }
 
 impl Checkpointer {
@@ -143,6 +147,7 @@ impl Checkpointer {
             root: root.into(),
             keep: keep.max(1),
             stats: CheckpointStats::default(),
+            writing: Arc::default(),
         }
     }
 
@@ -183,8 +188,13 @@ impl Checkpointer {
     /// Snapshots every table (briefly holding each table's lock) and writes the checkpoint.
     /// A write that fails (a full or read-only disk) removes what it had written of the new
     /// checkpoint and leaves every earlier one as it was; it is counted in
-    /// [`stats`](Self::stats).
+    /// [`stats`](Self::stats). Writes through clones of one `Checkpointer` wait for each other.
     pub fn write(&self, store: &ReplayStore) -> Result<CheckpointSummary, CheckpointError> {
+        // A write that panicked left nothing this lock guards: the next one starts afresh.
+        let _one_at_a_time = self
+            .writing
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let tmp = Cell::new(None);
         let written = self.write_new(store, &tmp);
         match &written {

@@ -434,6 +434,60 @@ async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
     server.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn concurrent_checkpoints_are_written_one_at_a_time() {
+    // The periodic writer and any number of `Checkpoint` calls may overlap; each must get a
+    // checkpoint of its own (no two with one sequence number, no shared temporary
+    // directory), and none may leave partial files behind.
+    let dir = tempfile::tempdir().unwrap();
+    let calls = 8;
+    let server = TestServer::start(
+        ReplayConfig {
+            keep_checkpoints: calls,
+            ..config(vec![table_config(100)])
+        },
+        Some(dir.path()),
+        false,
+    )
+    .await;
+    let mut client = server.client().await;
+    insert_all(
+        &mut client,
+        (0..20).map(|i| insert_request(i, 1.0)).collect(),
+    )
+    .await;
+    let mut writers = tokio::task::JoinSet::new();
+    for _ in 0..calls {
+        let mut client = server.client().await;
+        writers.spawn(async move { client.checkpoint(pb::CheckpointRequest {}).await });
+    }
+    let mut paths = std::collections::BTreeSet::new();
+    while let Some(written) = writers.join_next().await {
+        let written = written.unwrap().unwrap().into_inner();
+        assert_eq!(written.items, 20);
+        paths.insert(written.path);
+    }
+    assert_eq!(paths.len(), calls, "one checkpoint per call: {paths:?}");
+    server.stop().await; // and a final one
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| n.starts_with("ckpt-")),
+        "partial files left: {names:?}"
+    );
+    assert_eq!(names.len(), calls, "{names:?}");
+    for path in &paths {
+        let store = ReplayStore::new(&config(vec![table_config(100)])).unwrap();
+        if std::path::Path::new(path).exists() {
+            let report = Checkpointer::restore(&store, std::path::Path::new(path)).unwrap();
+            assert!(report.refused.is_empty(), "{:?}", report.refused);
+            assert_eq!(report.items, 20);
+        }
+    }
+}
+
 #[tokio::test]
 async fn checkpoints_round_trip_and_a_corrupt_one_is_refused_for_the_last_good_one() {
     let dir = tempfile::tempdir().unwrap();

@@ -311,6 +311,7 @@ impl LearnerRole<'_> {
             &t.run_dir,
             learner.updates(),
             t.keep_checkpoints,
+            &|n| t.selection.is_candidate(n),
             &state,
             |dir| Ok(learner.save(dir)?),
         )

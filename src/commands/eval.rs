@@ -1,11 +1,9 @@
 //! `fa-ddqn eval`: Table I for a list of systems.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Mutex, PoisonError};
 
 use anyhow::{Context, Result, ensure};
-use fa_ddqn::evaluation::{EvalSet, SystemResult, csv, evaluate, markdown};
+use fa_ddqn::evaluation::{EvalSet, TargetReference, csv, evaluate_many, markdown};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
 
@@ -26,6 +24,11 @@ pub struct EvalArgs {
     /// Evaluate on these scene files instead of Table I's sets.
     #[arg(long = "scene")]
     scenes: Vec<PathBuf>,
+    /// The object to grasp: the target of this scene file becomes the Siamese reference of
+    /// every set (default: the trained reference for Table I's sets, each scene file's own
+    /// target for `--scene` sets).
+    #[arg(long)]
+    target_scene: Option<PathBuf>,
     /// Trials per scene file.
     #[arg(long, default_value_t = 1)]
     trials: usize,
@@ -45,57 +48,6 @@ pub struct EvalArgs {
     jobs: Option<usize>,
 }
 
-/// Evaluates `entries` with `jobs` worker threads taking the next entry as they finish;
-/// the results come back in the order of `entries`. Each system's episodes depend only on
-/// `eval.seed`, so the count changes the wall time, not the scenes.
-fn evaluate_all(
-    config: &RunConfig,
-    entries: &[(System, Option<&Path>)],
-    near: Option<&Path>,
-    sets: &[EvalSet],
-    jobs: usize,
-) -> Result<Vec<SystemResult>> {
-    if jobs <= 1 {
-        return entries
-            .iter()
-            .map(|&(system, checkpoint)| evaluate(config, system, checkpoint, near, sets))
-            .collect();
-    }
-    let next = AtomicUsize::new(0);
-    let slots: Vec<Mutex<Option<Result<SystemResult>>>> =
-        entries.iter().map(|_| Mutex::new(None)).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| {
-                // libtorch's intra-op thread count is per calling thread (OpenMP).
-                tch::set_num_threads(1);
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(system, checkpoint)) = entries.get(i) else {
-                        break;
-                    };
-                    let result = evaluate(config, system, checkpoint, near, sets);
-                    let failed = result.is_err();
-                    *slots[i].lock().unwrap_or_else(PoisonError::into_inner) = Some(result);
-                    if failed {
-                        // The others stop at their next entry; the first error is reported.
-                        next.store(entries.len(), Ordering::Relaxed);
-                        break;
-                    }
-                }
-            });
-        }
-    });
-    let mut results = Vec::with_capacity(entries.len());
-    for (slot, &(system, _)) in slots.into_iter().zip(entries) {
-        match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
-            Some(result) => results.push(result?),
-            None => anyhow::bail!("system `{system}` was not evaluated (an earlier system failed)"),
-        }
-    }
-    Ok(results)
-}
-
 /// Runs the command.
 pub fn run(args: &EvalArgs) -> Result<()> {
     let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
@@ -109,7 +61,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         "{learning} learning system(s) need {learning} --checkpoint flag(s) in the same order, got {}",
         args.checkpoints.len()
     );
-    let sets = if args.scenes.is_empty() {
+    let mut sets = if args.scenes.is_empty() {
         EvalSet::table(&config.eval)
     } else {
         args.scenes
@@ -117,6 +69,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             .map(|p| EvalSet::from_scene_file(p, args.trials, args.episodes))
             .collect::<Result<_>>()?
     };
+    if let Some(path) = &args.target_scene {
+        let target = TargetReference::from_scene_file(path)?;
+        for set in &mut sets {
+            set.target = target.clone();
+        }
+    }
     let mut checkpoints = args.checkpoints.iter();
     let entries: Vec<(System, Option<&Path>)> = args
         .systems
@@ -133,7 +91,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let near = args.checkpoints.first().map(PathBuf::as_path);
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let jobs = args.jobs.unwrap_or(cores).clamp(1, entries.len().max(1));
-    let results = evaluate_all(&config, &entries, near, &sets, jobs)?;
+    let results = evaluate_many(&config, &entries, near, &sets, jobs)?;
     let table = markdown(&results);
     print!("{table}");
     if let Some(out) = &args.out {

@@ -12,6 +12,8 @@ pub mod qmap;
 pub mod render;
 pub mod replay;
 pub mod roles;
+pub mod select;
+pub mod serve_policy;
 pub mod siamese;
 pub mod tls;
 pub mod train;

@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use fa_ddqn::evaluation::{TargetReference, config_for_checkpoint};
 use fa_ddqn::qmap::write_qmaps;
 use fa_ddqn::scenes::env_for;
-use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
 
 use crate::ConfigArgs;
@@ -28,6 +28,10 @@ pub struct QmapArgs {
     /// Seed of the scene.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The object to grasp: the target of this scene file becomes the Siamese reference
+    /// (default: the trained reference).
+    #[arg(long)]
+    target_scene: Option<PathBuf>,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -35,20 +39,20 @@ pub struct QmapArgs {
 
 /// Runs the command.
 pub fn run(args: &QmapArgs) -> Result<()> {
-    // The checkpoint's own run config (`<run>/checkpoints/iter-N/` → `<run>/config.toml`)
-    // unless --config names one: the network must be built as it was trained.
-    let resolved = args
-        .checkpoint
-        .ancestors()
-        .map(|dir| dir.join("config.toml"))
-        .find(|path| path.is_file());
-    let config = match (&args.config.config, resolved) {
-        (Some(path), _) => RunConfig::load(Some(path))?,
-        (None, Some(path)) => RunConfig::load(Some(&path))?,
-        (None, None) => RunConfig::load(None)?,
-    };
+    let config = config_for_checkpoint(&args.checkpoint, args.config.config.as_deref())?;
     let env = env_for(&config.sim, &args.scene, args.seed)?;
-    let summary = write_qmaps(&config, args.system, &args.checkpoint, &env, &args.out)?;
+    let target = match &args.target_scene {
+        Some(path) => TargetReference::from_scene_file(path)?,
+        None => TargetReference::Trained,
+    };
+    let summary = write_qmaps(
+        &config,
+        args.system,
+        &args.checkpoint,
+        &target,
+        &env,
+        &args.out,
+    )?;
     println!(
         "greedy action: row {}, col {}, rotation {} ({}°), Q = {:.4}; wrote {} into {}",
         summary.action.0,

@@ -15,7 +15,7 @@ use fa_ddqn_runtime::Credentials;
 use pb::replay_client::ReplayClient;
 use tracing::{info, warn};
 
-use super::tls::TlsArgs;
+use super::tls::{TlsArgs, TokenArgs};
 use crate::ConfigArgs;
 use fa_ddqn_training::config::RunConfig;
 
@@ -26,7 +26,8 @@ pub enum ReplayCommand {
     Serve(ServeArgs),
     /// Print a running server's tables, top items, priority histogram or one item.
     Inspect(InspectArgs),
-    /// Measure sum-tree, gRPC, iceoryx2 and memcpy throughput side by side (use --release).
+    /// Measure sum-tree, gRPC (client in this process and in another), iceoryx2 and memcpy
+    /// throughput side by side (use --release).
     Bench(BenchArgs),
 }
 
@@ -42,6 +43,29 @@ pub struct BenchArgs {
     /// Sum-tree sample+update operations.
     #[arg(long, default_value_t = BenchSettings::default().tree_ops)]
     tree_ops: usize,
+    /// Priority updates per gRPC measurement (one for each keys-per-call size).
+    #[arg(long, default_value_t = BenchSettings::default().priority_updates)]
+    priority_updates: usize,
+    /// Measure gRPC with the client in the server's process only (by default also against
+    /// a server in a child process, as the training roles are placed).
+    #[arg(long)]
+    in_process_only: bool,
+    /// Internal: serve the benchmark's table, print its address, and stop when stdin
+    /// closes (the child process of the separate-process figures).
+    #[arg(long, hide = true)]
+    serve_table: bool,
+}
+
+impl BenchArgs {
+    fn settings(&self) -> BenchSettings {
+        BenchSettings {
+            transitions: self.transitions,
+            tree_ops: self.tree_ops,
+            side: self.side,
+            priority_updates: self.priority_updates,
+            ..Default::default()
+        }
+    }
 }
 
 /// Flags of `fa-ddqn replay serve`.
@@ -74,14 +98,8 @@ pub struct ServeArgs {
     /// Serve Prometheus metrics at `http://ADDR/metrics`.
     #[arg(long, env = "FA_DDQN_REPLAY_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
-    /// File holding the read-write token calls must carry (overrides `auth.token_file`;
-    /// `FA_DDQN_TOKEN` wins over both).
-    #[arg(long, env = "FA_DDQN_TOKEN_FILE")]
-    token_file: Option<PathBuf>,
-    /// File holding the optional read-only token (overrides `auth.read_token_file`;
-    /// `FA_DDQN_READ_TOKEN` wins over both).
-    #[arg(long, env = "FA_DDQN_READ_TOKEN_FILE")]
-    read_token_file: Option<PathBuf>,
+    #[command(flatten)]
+    tokens: TokenArgs,
     #[command(flatten)]
     tls: TlsArgs,
 }
@@ -143,17 +161,112 @@ pub fn run(command: ReplayCommand) -> Result<()> {
     match command {
         ReplayCommand::Serve(args) => runtime.block_on(serve(args)),
         ReplayCommand::Inspect(args) => runtime.block_on(inspect(args)),
+        ReplayCommand::Bench(args) if args.serve_table => {
+            runtime.block_on(serve_bench_table(&args.settings()))
+        }
         ReplayCommand::Bench(args) => {
-            let settings = BenchSettings {
-                transitions: args.transitions,
-                tree_ops: args.tree_ops,
-                side: args.side,
-                ..Default::default()
+            let settings = args.settings();
+            let child = if args.in_process_only {
+                None
+            } else {
+                Some(BenchServerProcess::start(&args)?)
             };
-            let report = runtime.block_on(fa_ddqn_replay::bench::run(&settings))?;
+            let report = runtime.block_on(fa_ddqn_replay::bench::run(
+                &settings,
+                child.as_ref().map(|c| c.addr),
+            ))?;
+            if let Some(child) = child {
+                child.stop()?;
+            }
             print!("{report}");
             Ok(())
         }
+    }
+}
+
+/// The child of `replay bench`'s separate-process figures: serves the benchmark's table on
+/// a free loopback port, prints `bench replay server listening on ADDR`, and stops when its
+/// stdin closes (so it goes with its parent, however that ends).
+async fn serve_bench_table(settings: &BenchSettings) -> Result<()> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .context("cannot listen on 127.0.0.1")?;
+    let addr = listener.local_addr().context("no local address")?;
+    println!("{BENCH_SERVER_LINE}{addr}");
+    let stdin_closed = async {
+        let _ = tokio::task::spawn_blocking(|| {
+            std::io::copy(&mut std::io::stdin(), &mut std::io::sink())
+        })
+        .await;
+    };
+    fa_ddqn_replay::bench::serve_bench_table(settings, listener, stdin_closed)
+        .await
+        .context("the benchmark's replay server failed")
+}
+
+const BENCH_SERVER_LINE: &str = "bench replay server listening on ";
+
+/// `fa-ddqn replay bench --serve-table` as a child process.
+struct BenchServerProcess {
+    child: std::process::Child,
+    addr: SocketAddr,
+}
+
+impl BenchServerProcess {
+    fn start(args: &BenchArgs) -> Result<Self> {
+        use std::io::BufRead as _;
+        use std::process::{Command, Stdio};
+        let exe = std::env::current_exe().context("cannot find this executable")?;
+        let mut child = Command::new(&exe)
+            .args(["replay", "bench", "--serve-table", "--side"])
+            .arg(args.side.to_string())
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()),
+            )
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| {
+                format!(
+                    "cannot start `{} replay bench --serve-table`",
+                    exe.display()
+                )
+            })?;
+        let stdout = child.stdout.take().context("the child's stdout")?;
+        let mut line = String::new();
+        let read = std::io::BufReader::new(stdout).read_line(&mut line);
+        let addr = read.ok().and_then(|_| {
+            line.trim()
+                .strip_prefix(BENCH_SERVER_LINE)
+                .and_then(|a| a.parse::<SocketAddr>().ok())
+        });
+        match addr {
+            Some(addr) => Ok(Self { child, addr }),
+            None => {
+                let _ = child.kill();
+                let status = child.wait();
+                bail!(
+                    "the benchmark's server process did not announce its address (it printed \
+                     {:?}; exit: {status:?})",
+                    line.trim()
+                )
+            }
+        }
+    }
+
+    /// Closes the child's stdin and waits for it to exit.
+    fn stop(mut self) -> Result<()> {
+        drop(self.child.stdin.take());
+        let status = self
+            .child
+            .wait()
+            .context("waiting for the benchmark's server")?;
+        if !status.success() {
+            bail!("the benchmark's server process exited with {status}");
+        }
+        Ok(())
     }
 }
 
@@ -166,12 +279,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
             config.replay.max_message_bytes = b;
         }
         config.replay.shm_ingest |= args.shm;
-        if let Some(file) = &args.token_file {
-            config.auth.token_file = Some(file.clone());
-        }
-        if let Some(file) = &args.read_token_file {
-            config.auth.read_token_file = Some(file.clone());
-        }
+        args.tokens.apply(&mut config.auth);
         args.tls.apply(&mut config.tls);
     })?;
     let Credentials { tokens, tls } = Credentials::of(&config)?;
@@ -260,7 +368,7 @@ fn restore_on_start(store: &ReplayStore, args: &ServeArgs) -> Result<()> {
 
 /// Registers for SIGINT and SIGTERM now (so that a signal arriving while the server starts
 /// is not lost) and returns a future that completes on either.
-fn shutdown_signal() -> Result<impl Future<Output = ()>> {
+pub(crate) fn shutdown_signal() -> Result<impl Future<Output = ()>> {
     use tokio::signal::unix::{SignalKind, signal};
     let mut interrupt = signal(SignalKind::interrupt()).context("cannot listen for SIGINT")?;
     let mut terminate = signal(SignalKind::terminate()).context("cannot listen for SIGTERM")?;

@@ -1,10 +1,10 @@
-//! `fa-ddqn tls generate`, and the `--tls-dir` flag that every gRPC server and client
-//! command takes.
+//! `fa-ddqn tls generate`, the `--tls-dir` flag that every gRPC server and client command
+//! takes, and the token-file flags of the servers.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use fa_ddqn_replay::{DEFAULT_NAMES, Tls, TlsConfig, generate};
+use fa_ddqn_replay::{AuthConfig, DEFAULT_NAMES, Tls, TlsConfig, generate};
 
 /// `--tls-dir`: the directory `fa-ddqn tls generate` wrote (`ca.pem`, `cert.pem`,
 /// `key.pem`); it sets `tls.ca_file`, `tls.cert_file` and `tls.key_file`.
@@ -37,6 +37,31 @@ impl TlsArgs {
             config.key_file = None;
         }
         Tls::from_config(&config).with_context(|| format!("invalid --tls-dir `{}`", dir.display()))
+    }
+}
+
+/// `--token-file`, `--read-token-file`: the bearer tokens a server's callers must carry.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct TokenArgs {
+    /// File holding the read-write token calls must carry (overrides `auth.token_file`;
+    /// `FA_DDQN_TOKEN` wins over both).
+    #[arg(long, env = "FA_DDQN_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// File holding the optional read-only token for the inspection calls (overrides
+    /// `auth.read_token_file`; `FA_DDQN_READ_TOKEN` wins over both).
+    #[arg(long, env = "FA_DDQN_READ_TOKEN_FILE")]
+    pub read_token_file: Option<PathBuf>,
+}
+
+impl TokenArgs {
+    /// Applies the flags to a run config's `[auth]` section.
+    pub fn apply(&self, auth: &mut AuthConfig) {
+        if let Some(file) = &self.token_file {
+            auth.token_file = Some(file.clone());
+        }
+        if let Some(file) = &self.read_token_file {
+            auth.read_token_file = Some(file.clone());
+        }
     }
 }
 

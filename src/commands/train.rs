@@ -1,9 +1,10 @@
 //! `fa-ddqn train`: the main job, embedded single-process training or a local cluster.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use fa_ddqn::selection::select_policy;
 use fa_ddqn_runtime::{ClusterSettings, run_cluster};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::config::Transport;
@@ -131,6 +132,14 @@ impl Progress for Reporter {
     }
 }
 
+/// The finished run's policy (`[train.selection]`), on the run's own thread count.
+fn choose_policy(config: &RunConfig, run_dir: &Path) -> Result<()> {
+    let selection = select_policy(config, run_dir, None, 1)
+        .with_context(|| format!("cannot select the policy of `{}`", run_dir.display()))?;
+    super::select::report(&selection, run_dir);
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let config = args.run.load_with(|config| {
@@ -146,6 +155,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             resume: args.resume,
         };
         let summary = run_cluster(&config, &settings, &stop)?;
+        if !summary.interrupted {
+            choose_policy(&config, &summary.run_dir)?;
+        }
         println!(
             "{} with {} actor(s); run directory {}, logs in {}",
             if summary.interrupted {
@@ -173,6 +185,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         total: config.train.iterations,
     };
     let summary = train(&config, args.resume, &stop, &mut reporter)?;
+    if !summary.interrupted {
+        choose_policy(&config, &summary.run_dir)?;
+    }
     println!(
         "{} after {} iterations: {} episodes this run, {} grasps; run directory {}, checkpoint {}",
         if summary.interrupted {

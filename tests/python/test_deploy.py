@@ -7,7 +7,6 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary). Docker is not need
 compose cluster itself runs in tests/compose.rs.
 """
 
-import os
 import pathlib
 import subprocess
 import sys
@@ -16,6 +15,7 @@ import unittest
 from urllib.parse import urlparse
 
 import yaml
+from ci_run import fa_ddqn_binary
 from kubernetes_validate import validate as k8s_validate
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -119,9 +119,7 @@ def secure_container(role):
 class DeployTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.binary = os.environ.get("FA_DDQN_BIN")
-        if not cls.binary:
-            raise unittest.SkipTest("FA_DDQN_BIN is not set")
+        cls.binary = fa_ddqn_binary()
         # The config as the binary reads it: unknown keys or bad values fail here.
         result = cls.run_binary("config", "--config", str(DEPLOY / "config" / "cluster.toml"))
         cls.config = tomllib.loads(result)

@@ -6,26 +6,23 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 """
 
 import hashlib
-import importlib
 import json
 import math
 import os
 import pathlib
 import shutil
-import signal
 import subprocess
-import sys
 import tempfile
 import time
 import unittest
 import urllib.request
 
 import grpc
+from ci_run import compile_proto, fa_ddqn_binary, start_announced, stop_server
 from google.protobuf import descriptor_pool, message_factory
 from grpc_reflection.v1alpha.proto_reflection_descriptor_database import (
     ProtoReflectionDescriptorDatabase,
 )
-from grpc_tools import protoc
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 H = W = 224
@@ -33,22 +30,8 @@ ROTATIONS = 19
 
 
 def generate_stubs(out_dir):
-    """Compiles proto/ into Python modules with grpcio-tools, as any client would."""
-    proto_dir = ROOT / "proto"
-    args = [
-        "protoc",
-        f"-I{proto_dir}",
-        f"-I{pathlib.Path(protoc.__file__).parent / '_proto'}",
-        f"--python_out={out_dir}",
-        f"--grpc_python_out={out_dir}",
-        str(proto_dir / "fa_ddqn/replay/v1/replay.proto"),
-    ]
-    if protoc.main(args) != 0:
-        raise RuntimeError("grpc_tools.protoc failed")
-    sys.path.insert(0, str(out_dir))
-    pb = importlib.import_module("fa_ddqn.replay.v1.replay_pb2")
-    rpc = importlib.import_module("fa_ddqn.replay.v1.replay_pb2_grpc")
-    return pb, rpc
+    """Compiles replay.proto into Python modules with grpcio-tools, as any client would."""
+    return compile_proto(out_dir, "fa_ddqn/replay/v1/replay")
 
 
 def observation(pb, seed):
@@ -81,51 +64,21 @@ def start_server(binary, args, env, wrapper=()):
     """Starts `fa-ddqn replay serve --listen 127.0.0.1:0 ARGS` (under WRAPPER, a command such
     as prlimit); the process and its address. Lines printed before the "listening" one (the
     metrics address) are kept in `server.announced`."""
-    server = subprocess.Popen(
+    return start_announced(
         [*wrapper, binary, "replay", "serve", "--listen", "127.0.0.1:0", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env=env,
+        "replay server listening on ",
+        env,
+        before=("replay metrics on ",),
     )
-    server.announced = []
-    line = server.stdout.readline()
-    while line.startswith("replay metrics on "):
-        server.announced.append(line.strip())
-        line = server.stdout.readline()
-    if not line.startswith("replay server listening on "):
-        server.kill()
-        server.stdout.close()
-        raise AssertionError(f"unexpected line from the server: {line!r}")
-    return server, line.split()[-1]
-
-
-def stop_server(server):
-    server.send_signal(signal.SIGTERM)
-    server.wait(timeout=30)
-    server.stdout.close()
 
 
 class ReplayClientTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        binary = os.environ.get("FA_DDQN_BIN")
-        if not binary:
-            raise unittest.SkipTest("FA_DDQN_BIN is not set")
+        binary = fa_ddqn_binary()
         cls.tmp = tempfile.TemporaryDirectory()
         cls.pb, cls.rpc = generate_stubs(pathlib.Path(cls.tmp.name))
-        cls.server = subprocess.Popen(
-            [binary, "replay", "serve", "--listen", "127.0.0.1:0"],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        line = cls.server.stdout.readline()
-        prefix = "replay server listening on "
-        if not line.startswith(prefix):
-            cls.server.kill()
-            raise RuntimeError(f"unexpected first line from the server: {line!r}")
-        cls.addr = line[len(prefix):].strip()
+        cls.server, cls.addr = start_server(binary, [], None)
         cls.channel = grpc.insecure_channel(
             cls.addr, options=[("grpc.max_receive_message_length", 64 << 20)]
         )
@@ -135,8 +88,7 @@ class ReplayClientTest(unittest.TestCase):
     @classmethod
     def tearDownClass(cls):
         cls.channel.close()
-        cls.server.send_signal(signal.SIGTERM)
-        code = cls.server.wait(timeout=30)
+        code = stop_server(cls.server)
         cls.tmp.cleanup()
         assert code == 0, f"the server exited with {code} on SIGTERM"
 
@@ -209,9 +161,7 @@ class AuthenticatedReplayTest(unittest.TestCase):
     config): grpcio calls need `authorization: Bearer <token>` metadata."""
 
     def test_calls_need_the_token_and_the_read_only_one_only_inspects(self):
-        binary = os.environ.get("FA_DDQN_BIN")
-        if not binary:
-            self.skipTest("FA_DDQN_BIN is not set")
+        binary = fa_ddqn_binary()
         with tempfile.TemporaryDirectory() as tmp:
             pb, rpc = generate_stubs(pathlib.Path(tmp))
             read_token = pathlib.Path(tmp) / "read-token"
@@ -263,9 +213,7 @@ class MutualTlsReplayTest(unittest.TestCase):
     and its own certificate; the command-line clients speak TLS with the same flag."""
 
     def test_a_python_client_needs_the_ca_and_a_client_certificate(self):
-        binary = os.environ.get("FA_DDQN_BIN")
-        if not binary:
-            self.skipTest("FA_DDQN_BIN is not set")
+        binary = fa_ddqn_binary()
         with tempfile.TemporaryDirectory() as tmp:
             pb, rpc = generate_stubs(pathlib.Path(tmp))
             certs = pathlib.Path(tmp) / "tls"
@@ -411,9 +359,7 @@ class DiskFaultTest(unittest.TestCase):
 
     def refused_checkpoints(self, wrapper, total, code, detail, namespaced=False, keep=3,
                             break_disk=None):
-        binary = os.environ.get("FA_DDQN_BIN")
-        if not binary:
-            self.skipTest("FA_DDQN_BIN is not set")
+        binary = fa_ddqn_binary()
         if namespaced and not self.namespaces_usable():
             self.skipTest("this machine does not allow user and mount namespaces (unshare)")
         with tempfile.TemporaryDirectory() as tmp:
@@ -487,9 +433,20 @@ class DiskFaultTest(unittest.TestCase):
                     self.assertEqual(stub.Info(pb.InfoRequest()).tables[0].size, total + 1)
 
                 # The checkpoints written before are intact, and the failed ones left no
-                # partial files behind.
+                # partial files behind. The writer keeps retrying, so a listing may catch
+                # one attempt's files before it removes them: a leak is a partial directory
+                # that never goes away, an attempt in flight is one gone within its write.
                 self.assertEqual(written(), before)
-                self.assertEqual([p.name for p in view.iterdir() if p.name.startswith(".tmp")], [])
+
+                def partial():
+                    return [p.name for p in view.iterdir() if p.name.startswith(".tmp")]
+
+                deadline = time.monotonic() + 10.0
+                left = partial()
+                while left and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                    left = partial()
+                self.assertEqual(left, [])
                 newest = max(before)
                 # A namespace's tmpfs goes with its server: keep its checkpoints.
                 shutil.copytree(view / newest, saved / newest)

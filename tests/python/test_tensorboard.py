@@ -8,12 +8,11 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 """
 
 import csv
-import os
 import pathlib
 import tempfile
 import unittest
 
-from ci_run import train_ci
+from ci_run import fa_ddqn_binary, train_ci
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 WINDOW = 4  # configs/ci.toml: train.curve_window
@@ -23,9 +22,7 @@ ITERATIONS = 12
 class TensorBoardTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        binary = os.environ.get("FA_DDQN_BIN")
-        if not binary:
-            raise unittest.SkipTest("FA_DDQN_BIN is not set")
+        binary = fa_ddqn_binary()
         cls.tmp = tempfile.TemporaryDirectory()
         try:
             run = train_ci(binary, pathlib.Path(cls.tmp.name) / "run")

@@ -7,13 +7,12 @@ Run by scripts/test.sh; needs FA_DDQN_BIN (the built binary).
 """
 
 import json
-import os
 import pathlib
 import tempfile
 import unittest
 
 import numpy as np
-from ci_run import train_ci
+from ci_run import fa_ddqn_binary, train_ci
 from safetensors import safe_open
 from safetensors.numpy import load_file
 
@@ -25,9 +24,7 @@ HEAD_WIDTH = 64  # models/src/qnet.rs
 class PolicyWeightsTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        binary = os.environ.get("FA_DDQN_BIN")
-        if not binary:
-            raise unittest.SkipTest("FA_DDQN_BIN is not set")
+        binary = fa_ddqn_binary()
         cls.tmp = tempfile.TemporaryDirectory()
         try:
             run = train_ci(binary, pathlib.Path(cls.tmp.name) / "run")

@@ -43,13 +43,19 @@ fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
     found
 }
 
+/// The subdirectory of an embedded run's checkpoint that holds its replay.
+pub const REPLAY_DIR: &str = "replay";
+
 /// Writes checkpoint `iter-<iteration>` of `run_dir` atomically: `fill` writes the files
 /// into a temporary directory, `state` goes to its `state.json` (which marks it complete),
-/// and the directory is renamed into place; only the newest `keep` are kept.
+/// and the directory is renamed into place; only the newest `keep` are kept whole. An older
+/// one whose iteration `retained` names (a candidate of `[train.selection]`) keeps its
+/// networks and loses only its [`REPLAY_DIR`].
 pub fn write_checkpoint(
     run_dir: &Path,
     iteration: u64,
     keep: usize,
+    retained: &dyn Fn(u64) -> bool,
     state: &impl Serialize,
     fill: impl FnOnce(&Path) -> Result<()>,
 ) -> Result<PathBuf> {
@@ -73,7 +79,7 @@ pub fn write_checkpoint(
         fs::remove_dir_all(&done).io("replace", &done)?;
     }
     fs::rename(&tmp, &done).io("rename", &tmp)?;
-    prune(&root, keep)?;
+    prune(&root, keep, retained)?;
     tracing::info!(checkpoint = %done.display(), "checkpoint written");
     Ok(done)
 }
@@ -175,13 +181,36 @@ pub fn prepare_run_dir(config: &RunConfig) -> Result<()> {
     Ok(())
 }
 
-fn prune(root: &Path, keep: usize) -> Result<()> {
-    let found = checkpoint_dirs(root);
-    let excess = found.len().saturating_sub(keep);
-    for (_, path) in found.into_iter().take(excess) {
-        fs::remove_dir_all(&path).io("remove old checkpoint", &path)?;
+fn prune(root: &Path, keep: usize, retained: &dyn Fn(u64) -> bool) -> Result<()> {
+    let whole: Vec<(u64, PathBuf)> = checkpoint_dirs(root)
+        .into_iter()
+        .filter(|(n, path)| !retained(*n) || path.join(REPLAY_DIR).exists())
+        .collect();
+    let excess = whole.len().saturating_sub(keep);
+    for (n, path) in whole.into_iter().take(excess) {
+        if retained(n) {
+            let replay = path.join(REPLAY_DIR);
+            fs::remove_dir_all(&replay).io("remove the replay of old checkpoint", &replay)?;
+        } else {
+            fs::remove_dir_all(&path).io("remove old checkpoint", &path)?;
+        }
     }
     Ok(())
+}
+
+/// The complete `iter-N` checkpoints of `run_dir` from iteration `from` on, oldest first:
+/// the candidates of `[train.selection]`.
+pub fn checkpoints_from(run_dir: &Path, from: u64) -> Vec<(u64, PathBuf)> {
+    checkpoints_in(&run_dir.join("checkpoints"), from)
+}
+
+/// The complete `iter-N` checkpoints directly under `root` from iteration `from` on,
+/// oldest first.
+pub fn checkpoints_in(root: &Path, from: u64) -> Vec<(u64, PathBuf)> {
+    checkpoint_dirs(root)
+        .into_iter()
+        .filter(|(n, path)| *n >= from && path.join("state.json").exists())
+        .collect()
 }
 
 /// The `acted_on` column of a step.
@@ -196,5 +225,74 @@ pub fn acted_on_name(record: &fa_ddqn_actor::StepRecord) -> &'static str {
         Some(Role::Decoy) => "decoy",
         Some(Role::Clutter) => "clutter",
         None => "none",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
+
+    use super::*;
+
+    /// A complete checkpoint `iter-n` under `root` with a replay.
+    fn checkpoint(root: &Path, n: u64) {
+        let dir = root.join(format!("iter-{n:08}"));
+        fs::create_dir_all(dir.join(REPLAY_DIR)).unwrap();
+        fs::write(dir.join(REPLAY_DIR).join("items"), b"replay").unwrap();
+        fs::write(dir.join("policy.safetensors"), b"net").unwrap();
+        fs::write(dir.join("state.json"), b"{}").unwrap();
+    }
+
+    fn listing(root: &Path) -> Vec<(u64, bool, bool)> {
+        checkpoint_dirs(root)
+            .into_iter()
+            .map(|(n, p)| {
+                (
+                    n,
+                    p.join("policy.safetensors").exists(),
+                    p.join(REPLAY_DIR).exists(),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn pruning_keeps_the_newest_whole_and_the_candidates_networks() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("checkpoints");
+        let candidate = |n: u64| n >= 20;
+        for n in [10, 20, 30, 40] {
+            checkpoint(&root, n);
+            prune(&root, 2, &candidate).unwrap();
+        }
+        // iter-10 is gone; iter-20 lost its replay only; the newest two are whole.
+        assert_eq!(
+            listing(&root),
+            [(20, true, false), (30, true, true), (40, true, true)]
+        );
+        checkpoint(&root, 50);
+        prune(&root, 2, &candidate).unwrap();
+        assert_eq!(
+            listing(&root),
+            [
+                (20, true, false),
+                (30, true, false),
+                (40, true, true),
+                (50, true, true)
+            ]
+        );
+        // The newest complete one is what --resume takes; the candidates from 30 on.
+        assert_eq!(
+            latest_checkpoint(dir.path()).unwrap(),
+            Some(root.join("iter-00000050"))
+        );
+        let from_30: Vec<u64> = checkpoints_from(dir.path(), 30)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        assert_eq!(from_30, [30, 40, 50]);
+        // Without candidates, pruning removes whole directories, as before.
+        prune(&root, 1, &|_| false).unwrap();
+        assert_eq!(listing(&root), [(50, true, true)]);
     }
 }

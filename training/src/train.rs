@@ -33,12 +33,12 @@ use fa_ddqn_sim::EpisodeEnd;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
+use crate::config::{RunConfig, SelectionConfig};
 use crate::error::{IoContext as _, Result, TrainingError, corrupt_state, report};
 use crate::parts::{self, build_learner};
 use crate::run_dir::{
-    acted_on_name, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
-    restore_learner, write_checkpoint,
+    REPLAY_DIR, acted_on_name, latest_checkpoint, open_metrics, prepare_run_dir,
+    read_checkpoint_state, restore_learner, write_checkpoint,
 };
 use crate::systems::System;
 
@@ -211,6 +211,7 @@ pub fn train(
             run_dir,
             system,
             keep: t.keep_checkpoints,
+            selection: &t.selection,
         },
         iteration: start,
         began: Instant::now(),
@@ -276,7 +277,7 @@ fn build_parts(
     if let Some(dir) = resume_from {
         let state: RunState = read_checkpoint_state(dir, "an embedded run's checkpoint state")?;
         restore_learner(&mut learner, dir, state.system, t.system)?;
-        Checkpointer::restore(&store, &dir.join("replay")).map_err(|source| {
+        Checkpointer::restore(&store, &dir.join(REPLAY_DIR)).map_err(|source| {
             TrainingError::RestoreReplay {
                 dir: dir.to_owned(),
                 source,
@@ -432,6 +433,7 @@ struct CheckpointPlan<'a> {
     run_dir: &'a Path,
     system: System,
     keep: usize,
+    selection: &'a SelectionConfig,
 }
 
 impl CheckpointPlan<'_> {
@@ -451,11 +453,19 @@ impl CheckpointPlan<'_> {
             rng_stream: rng.get_stream(),
             rng_word_pos: rng.get_word_pos().to_string(),
         };
-        write_checkpoint(self.run_dir, iteration, self.keep, &state, |tmp| {
-            learner.save(tmp)?;
-            Checkpointer::new(tmp.join("replay"), 1).write(replay.store())?;
-            Ok(())
-        })
+        let retained = |n: u64| self.selection.is_candidate(n);
+        write_checkpoint(
+            self.run_dir,
+            iteration,
+            self.keep,
+            &retained,
+            &state,
+            |tmp| {
+                learner.save(tmp)?;
+                Checkpointer::new(tmp.join(REPLAY_DIR), 1).write(replay.store())?;
+                Ok(())
+            },
+        )
     }
 }
 

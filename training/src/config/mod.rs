@@ -25,7 +25,7 @@ mod train;
 pub use distributed::{ApexEpsilon, Backoff, DistributedConfig, Transport, WEIGHT_CHUNK_BYTES};
 pub use eval::EvalConfig;
 pub use siamese::SiameseSection;
-pub use train::{DeviceChoice, TrainConfig};
+pub use train::{DeviceChoice, SelectionConfig, SelectionKind, TrainConfig};
 
 /// The whole run config. Every table and key is optional; defaults are the paper's settings
 /// where the paper gives them.
@@ -205,6 +205,16 @@ impl RunConfig {
                 )?;
             }
         }
+        let selection = &self.train.selection;
+        require(
+            selection.kind == SelectionKind::Final || selection.seed != self.eval.seed,
+            "train.selection.seed",
+            format!(
+                "is eval.seed ({}): checkpoints would be selected on Table I's own scenes; \
+                 pick a validation seed of its own",
+                self.eval.seed
+            ),
+        )?;
         let side = self.sim.workspace.resolution_px;
         require(
             side.is_multiple_of(self.model.qmap_downsample.max(1)),

@@ -45,6 +45,64 @@ impl DeviceChoice {
     }
 }
 
+/// Which checkpoint of a run becomes its policy (`run_dir/policy/`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SelectionKind {
+    /// The final checkpoint (the paper's, which reports the network after 4000 iterations).
+    Final,
+    /// The candidate with the highest greedy success on validation scenes.
+    Validation,
+}
+
+/// `[train.selection]`: which checkpoint becomes the run's policy. With `validation`, every
+/// checkpoint from `from_iteration` on (each `checkpoint_every`, and the final one) is a
+/// candidate: its network outlives `keep_checkpoints` (only its replay is pruned), and once
+/// training is done each candidate plays `known_episodes` known-fixture and `novel_episodes`
+/// novel-fixture episodes greedily on scenes of `seed`, which must differ from `eval.seed`
+/// so that Table I is never tuned on. The best (the later one on a tie) replaces the final
+/// checkpoint if it beats it by more than `min_gain_se` standard errors; the choice is
+/// copied to `run_dir/policy/`, the scores to `run_dir/selection.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SelectionConfig {
+    /// `final` or `validation`.
+    pub kind: SelectionKind,
+    /// The first iteration whose checkpoint is a candidate.
+    pub from_iteration: u64,
+    /// Seed of the validation scenes (not `eval.seed`).
+    pub seed: u64,
+    /// Known-fixture validation episodes per candidate.
+    pub known_episodes: usize,
+    /// Novel-fixture validation episodes per candidate.
+    pub novel_episodes: usize,
+    /// The final checkpoint stays the policy unless the best candidate's validation success
+    /// rate beats the final's by more than this many standard errors of their difference
+    /// (two binomial proportions): a near tie is noise, and the final is the most trained.
+    /// 0: the best candidate, whatever the margin.
+    pub min_gain_se: f64,
+}
+
+impl Default for SelectionConfig {
+    fn default() -> Self {
+        Self {
+            kind: SelectionKind::Final,
+            from_iteration: 3000,
+            seed: 7000,
+            known_episodes: 40,
+            novel_episodes: 20,
+            min_gain_se: 2.0,
+        }
+    }
+}
+
+impl SelectionConfig {
+    /// Whether the checkpoint of `iteration` is a candidate (its network is kept).
+    pub fn is_candidate(&self, iteration: u64) -> bool {
+        self.kind == SelectionKind::Validation && iteration >= self.from_iteration
+    }
+}
+
 /// The `[train]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -67,8 +125,10 @@ pub struct TrainConfig {
     pub weight_sync_every: u64,
     /// Checkpoint every this many iterations (0: only at the end and on Ctrl-C).
     pub checkpoint_every: u64,
-    /// Checkpoints kept.
+    /// Checkpoints kept (with their replay, for `--resume`).
     pub keep_checkpoints: usize,
+    /// Which checkpoint becomes the run's policy.
+    pub selection: SelectionConfig,
     /// Iterations per window of the learning curves (`learning-curves.png` and the
     /// TensorBoard scalars under `tensorboard/`), drawn at every checkpoint.
     pub curve_window: u64,
@@ -110,6 +170,7 @@ impl Default for TrainConfig {
             weight_sync_every: 1,
             checkpoint_every: 500,
             keep_checkpoints: 3,
+            selection: SelectionConfig::default(),
             curve_window: 100,
             device: DeviceChoice::Cpu,
             threads: 0,
@@ -153,6 +214,23 @@ impl TrainConfig {
         at_least("train.weight_sync_every", self.weight_sync_every, 1)?;
         at_least("train.keep_checkpoints", self.keep_checkpoints, 1)?;
         at_least("train.learning_starts", self.learning_starts, 1)?;
+        let v = &self.selection;
+        if v.kind == SelectionKind::Validation {
+            require(
+                v.known_episodes + v.novel_episodes > 0,
+                "train.selection.known_episodes",
+                "with train.selection.novel_episodes, at least one validation episode is needed",
+            )?;
+            in_range("train.selection.min_gain_se", v.min_gain_se, 0.0, 10.0)?;
+            require(
+                v.from_iteration <= self.iterations,
+                "train.selection.from_iteration",
+                format!(
+                    "is after the last iteration (train.iterations = {}), got {}",
+                    self.iterations, v.from_iteration
+                ),
+            )?;
+        }
         Ok(())
     }
 }

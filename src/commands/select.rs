@@ -1,0 +1,83 @@
+//! `fa-ddqn select`: (re)chooses a run's policy as `[train.selection]` says.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use fa_ddqn::selection::{POLICY_DIR, SCORES_FILE, Selection, select_policy};
+use fa_ddqn_training::config::{RunConfig, SelectionKind};
+
+/// Flags of `fa-ddqn select`.
+#[derive(Debug, clap::Args)]
+pub struct SelectArgs {
+    /// The run directory (its `config.toml` is the config unless `--config` says otherwise).
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// A config file instead of the run's own `config.toml`.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Select on validation scenes (overrides `train.selection.kind`).
+    #[arg(long)]
+    validation: bool,
+    /// Candidates from this directory's `iter-N` checkpoints instead of the run's own
+    /// `checkpoints/` (e.g. networks copied out of an older run that pruned them).
+    #[arg(long)]
+    candidates: Option<PathBuf>,
+    /// Candidates validated at a time, each on one libtorch thread (default: the cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+/// Prints a selection: one line per candidate, the chosen one marked, and where the
+/// policy and the scores went.
+pub fn report(selection: &Selection, run_dir: &Path) {
+    for (i, c) in selection.candidates.iter().enumerate() {
+        let mark = if i == selection.chosen { "*" } else { " " };
+        if selection.kind == SelectionKind::Validation {
+            println!(
+                "{mark} iter {:>6}: {}/{} validation episodes ({:.1} %)",
+                c.iteration,
+                c.successes,
+                c.episodes,
+                c.success_percent()
+            );
+        } else {
+            println!("{mark} iter {:>6}: the final checkpoint", c.iteration);
+        }
+    }
+    println!(
+        "policy: iteration {} → {} (scores in {})",
+        selection.best().iteration,
+        run_dir.join(POLICY_DIR).display(),
+        run_dir.join(SCORES_FILE).display()
+    );
+}
+
+/// Runs the command.
+pub fn run(args: &SelectArgs) -> Result<()> {
+    let file = args
+        .config
+        .clone()
+        .unwrap_or_else(|| args.run_dir.join("config.toml"));
+    let config = RunConfig::load_with(Some(&file), |config| {
+        if args.validation {
+            config.train.selection.kind = SelectionKind::Validation;
+        }
+    })?;
+    let candidates = match &args.candidates {
+        Some(dir) => Some(fa_ddqn_training::run_dir::checkpoints_in(
+            dir,
+            config.train.selection.from_iteration,
+        )),
+        None => None,
+    };
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let selection = select_policy(
+        &config,
+        &args.run_dir,
+        candidates,
+        args.jobs.unwrap_or(cores).max(1),
+    )
+    .with_context(|| format!("cannot select the policy of `{}`", args.run_dir.display()))?;
+    report(&selection, &args.run_dir);
+    Ok(())
+}
