@@ -9,7 +9,7 @@
 use std::marker::PhantomData;
 
 use prost::Message;
-use tonic::codec::{BufferSettings, Codec as TonicCodec, DecodeBuf, Decoder};
+use tonic::codec::{BufferSettings, Codec as TonicCodec, DecodeBuf, Decoder, EncodeBuf, Encoder};
 use tonic::{Code, Status};
 use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
 
@@ -34,6 +34,7 @@ macro_rules! decode_failure {
 decode_failure!(Code::InvalidArgument =>
     replay::InsertRequest,
     replay::SampleRequest,
+    replay::SampleStreamRequest,
     replay::UpdatePrioritiesRequest,
     replay::InfoRequest,
     replay::ListItemsRequest,
@@ -83,15 +84,35 @@ where
 {
     type Encode = T;
     type Decode = U;
-    type Encoder = ProstEncoder<T>;
+    type Encoder = SizedEncoder<T>;
     type Decoder = FailureDecoder<U>;
 
     fn encoder(&mut self) -> Self::Encoder {
-        self.0.encoder()
+        SizedEncoder(self.0.encoder())
     }
 
     fn decoder(&mut self) -> Self::Decoder {
         FailureDecoder(self.0.decoder(), PhantomData)
+    }
+}
+
+/// prost's encoder, reserving the message's encoded length first: a message of megabytes (a
+/// sampled batch, a weights chunk) is written with one copy into one allocation instead of
+/// growing tonic's buffer by doubling (a copy of everything written so far at each step).
+#[derive(Debug)]
+pub struct SizedEncoder<T>(ProstEncoder<T>);
+
+impl<T: Message> Encoder for SizedEncoder<T> {
+    type Item = T;
+    type Error = Status;
+
+    fn encode(&mut self, item: T, buf: &mut EncodeBuf<'_>) -> Result<(), Status> {
+        buf.reserve(item.encoded_len());
+        self.0.encode(item, buf)
+    }
+
+    fn buffer_settings(&self) -> BufferSettings {
+        self.0.buffer_settings()
     }
 }
 

@@ -1,5 +1,6 @@
 //! Throughput figures of the replay paths, measured side by side in one run: sum-tree
-//! sample+update, gRPC insert, sample and priority updates on loopback, iceoryx2 insert,
+//! sample+update, gRPC insert, sample (unary and streamed) and priority updates (unary and
+//! streamed) on loopback, iceoryx2 insert,
 //! and memcpy of the same bytes as the limit (`fa-ddqn replay bench`). Inserts are timed
 //! into a full table (each one evicts the oldest item), the state a replay server spends
 //! its life in; the limit they are compared with copies into a full FIFO ring of the same
@@ -61,6 +62,9 @@ impl Default for BenchSettings {
 /// call per batch it learned from).
 pub const UPDATE_BATCHES: [usize; 2] = [64, 256];
 
+/// Batches the SampleStream figure lets the server sample ahead of the client.
+pub const SAMPLE_IN_FLIGHT: u32 = 2;
+
 /// Where a gRPC client ran.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Placement {
@@ -106,10 +110,18 @@ impl fmt::Display for BenchReport {
             .iter()
             .find(|x| x.name == MEMCPY_RING)
             .and_then(|x| x.mb_per_s);
+        // The names' column as wide as the longest name.
+        let width = self
+            .figures
+            .iter()
+            .map(|x| x.name.chars().count())
+            .max()
+            .unwrap_or(0)
+            .max(4);
         writeln!(f, "transition payload: {} bytes", self.transition_bytes)?;
         writeln!(
             f,
-            "{:<52} {:>14} {:>12} {:>10}",
+            "{:<width$} {:>14} {:>12} {:>10}",
             "path", "ops/s", "MB/s", "vs memcpy"
         )?;
         for x in &self.figures {
@@ -122,7 +134,7 @@ impl fmt::Display for BenchReport {
             };
             writeln!(
                 f,
-                "{:<52} {:>14.0} {:>12} {:>10}",
+                "{:<width$} {:>14.0} {:>12} {:>10}",
                 x.name, x.ops_per_s, mb, ratio
             )?;
         }
@@ -306,8 +318,11 @@ pub async fn grpc_figures(
     placement: Placement,
 ) -> Result<Vec<Figure>, ServeError> {
     let t = transition(settings.side, 0);
-    let mut client = ReplayClient::connect(format!("http://{addr}"))
-        .await?
+    // The endpoint every client of this project uses (its HTTP/2 windows and frame size).
+    let channel = crate::tls::endpoint(&format!("http://{addr}"), None)?
+        .connect()
+        .await?;
+    let mut client = ReplayClient::new(channel)
         .max_decoding_message_size(256 << 20)
         .max_encoding_message_size(256 << 20);
     let wire = t.to_proto();
@@ -352,6 +367,34 @@ pub async fn grpc_figures(
         Some(payload_bytes(&t)),
         started.elapsed(),
     ));
+    // The same batches from one SampleStream, the server sampling ahead of the client.
+    let started = Instant::now();
+    let mut stream = client
+        .sample_stream(pb::SampleStreamRequest {
+            batch: Some(pb::SampleRequest {
+                table: String::new(),
+                batch_size: settings.batch,
+                timeout_ms: 1000,
+            }),
+            batches: batches as u64,
+            max_in_flight: SAMPLE_IN_FLIGHT,
+        })
+        .await
+        .map_err(status)?
+        .into_inner();
+    let mut sampled = 0;
+    while let Some(batch) = stream.next().await {
+        sampled += batch.map_err(status)?.items.len();
+    }
+    figures.push(figure(
+        format!(
+            "gRPC sample (stream, batches of {}, {SAMPLE_IN_FLIGHT} ahead, {placement})",
+            settings.batch
+        ),
+        sampled,
+        Some(payload_bytes(&t)),
+        started.elapsed(),
+    ));
     let keys: Vec<u64> = client
         .list_items(pb::ListItemsRequest {
             table: String::new(),
@@ -388,19 +431,13 @@ pub async fn grpc_figures(
             .collect();
         let started = Instant::now();
         let mut updated = 0;
-        for request in requests {
+        for request in requests.clone() {
             let reply = client
                 .update_priorities(request)
                 .await
                 .map_err(status)?
                 .into_inner();
-            if !reply.unknown_keys.is_empty() {
-                return Err(ServeError::Bench(format!(
-                    "{} keys were unknown to the server",
-                    reply.unknown_keys.len()
-                )));
-            }
-            updated += reply.updated as usize;
+            updated += applied(&reply)?;
         }
         figures.push(figure(
             format!("gRPC priority updates ({per_call} per call, {placement})"),
@@ -408,8 +445,40 @@ pub async fn grpc_figures(
             None,
             started.elapsed(),
         ));
+        // The same requests on one UpdatePrioritiesStream: the client sends without waiting
+        // for each answer (HTTP/2 flow control and the server's reply buffer bound what is
+        // in flight), as a learner that does not block its next step on the last update.
+        let started = Instant::now();
+        let mut replies = client
+            .update_priorities_stream(tokio_stream::iter(requests))
+            .await
+            .map_err(status)?
+            .into_inner();
+        let mut updated = 0;
+        while let Some(reply) = replies.next().await {
+            updated += applied(&reply.map_err(status)?)?;
+        }
+        figures.push(figure(
+            format!("gRPC priority updates (stream, {per_call} per message, {placement})"),
+            updated,
+            None,
+            started.elapsed(),
+        ));
     }
     Ok(figures)
+}
+
+/// The keys a priority-update reply applied; an error when the server knew some not (the
+/// benchmark only updates keys it listed).
+fn applied(reply: &pb::UpdatePrioritiesResponse) -> Result<usize, ServeError> {
+    if reply.unknown_keys.is_empty() {
+        Ok(reply.updated as usize)
+    } else {
+        Err(ServeError::Bench(format!(
+            "{} keys were unknown to the server",
+            reply.unknown_keys.len()
+        )))
+    }
 }
 
 /// [`grpc_figures`] against a server started in this process.

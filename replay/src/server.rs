@@ -20,10 +20,6 @@ use crate::shm::{ShmIngest, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 use crate::tls::{Tls, server_builder, tls_mode};
 
-/// HTTP/2 flow-control windows sized for transitions of about 0.7 MB.
-const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
-const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
-
 /// Why the server stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -131,7 +127,7 @@ impl ReplayServer {
             Vec::new()
         };
 
-        let builder = server_builder(tls.as_ref())?;
+        let mut builder = server_builder(tls.as_ref())?;
         let tls_mode = tls_mode(tls.as_ref());
         info!(%addr, tables = store.tables().count(), authenticated, tls = tls_mode, "replay server listening");
         let closing_store = Arc::clone(&store);
@@ -146,8 +142,6 @@ impl ReplayServer {
             })
         });
         builder
-            .initial_stream_window_size(HTTP2_STREAM_WINDOW)
-            .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
             .add_service(health_service)
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)

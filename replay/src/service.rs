@@ -18,12 +18,16 @@ use crate::auth::{Access, Tokens};
 use crate::checkpoint::Checkpointer;
 use crate::error::ReplayError;
 use crate::store::{ReplayStore, RequestLimits};
-use crate::table::ItemOrder;
+use crate::table::{ItemOrder, Table};
 use crate::transition::TransitionWire;
 use fa_ddqn_experience::Transition;
 
 /// Acks buffered per insert stream before the server stops reading from it (backpressure).
 const INSERT_ACK_BUFFER: usize = 64;
+/// Responses buffered per priority-update stream before the server stops reading from it.
+const UPDATE_REPLY_BUFFER: usize = 64;
+/// Batches a `SampleStream` holds ahead of its client when the request does not say.
+const DEFAULT_SAMPLE_IN_FLIGHT: u32 = 2;
 
 /// The service over a store of tables.
 #[derive(Clone)]
@@ -59,6 +63,94 @@ impl ReplayService {
     }
 }
 
+/// A `Sample` request checked against this server's bounds, ready to draw batches.
+struct Sampler {
+    table: Arc<Table>,
+    batch_size: usize,
+    timeout: Duration,
+}
+
+impl Sampler {
+    /// One batch (waiting for the rate limiter up to the request's timeout), on the wire.
+    fn batch(&self) -> Result<pb::SampleResponse, ReplayError> {
+        let batch = self.table.sample(self.batch_size, self.timeout)?;
+        let items = batch
+            .into_iter()
+            .map(|item| pb::SampledItem {
+                info: Some(crate::wire::item_info_to_proto(&item.info)),
+                transition: Some(item.transition.to_proto()),
+                probability: item.probability,
+                weight: item.weight,
+            })
+            .collect();
+        Ok(pb::SampleResponse { items })
+    }
+}
+
+impl ReplayService {
+    /// Checks a `Sample` request (its fields named after `prefix`) against the bounds.
+    fn sampler(&self, prefix: &str, request: &pb::SampleRequest) -> Result<Sampler, Status> {
+        let table = Arc::clone(self.store.table(&request.table)?);
+        let limits = &self.limits;
+        let batch = u64::from(request.batch_size);
+        let batch_size = format!("{prefix}batch_size");
+        if batch == 0 {
+            return Err(Status::invalid_argument(format!(
+                "field `{batch_size}`: must be at least 1"
+            )));
+        }
+        within(
+            &batch_size,
+            batch,
+            u64::from(limits.max_sample_batch),
+            "limits.max_sample_batch",
+        )?;
+        // Both observations of every item, plus room for the bookkeeping fields.
+        let item_bytes = 2 * table.config().shape.observation_bytes() + 256;
+        within(
+            &batch_size,
+            batch,
+            self.max_message_bytes as u64 / item_bytes,
+            "max_message_bytes / the table's item size",
+        )?;
+        within(
+            &format!("{prefix}timeout_ms"),
+            u64::from(request.timeout_ms),
+            u64::from(limits.max_sample_timeout_ms),
+            "limits.max_sample_timeout_ms",
+        )?;
+        Ok(Sampler {
+            table,
+            batch_size: request.batch_size as usize,
+            timeout: Duration::from_millis(u64::from(request.timeout_ms)),
+        })
+    }
+
+    /// One `UpdatePriorities` request, unary or streamed: validated, then applied.
+    fn apply_updates(
+        &self,
+        request: &pb::UpdatePrioritiesRequest,
+    ) -> Result<pb::UpdatePrioritiesResponse, Status> {
+        let table = self.store.table(&request.table)?;
+        within(
+            "updates",
+            request.updates.len() as u64,
+            self.limits.max_priority_updates as u64,
+            "limits.max_priority_updates",
+        )?;
+        let updates: Vec<(u64, f64)> = request
+            .updates
+            .iter()
+            .map(|u| (u.key, u.priority))
+            .collect();
+        let report = table.update_priorities(&updates)?;
+        Ok(pb::UpdatePrioritiesResponse {
+            updated: report.updated as u32,
+            unknown_keys: report.unknown_keys,
+        })
+    }
+}
+
 /// Checks `value` of request field `field` against this server's `bound` (config key
 /// `replay.<key>`): INVALID_ARGUMENT naming both when it is over.
 fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> {
@@ -73,9 +165,9 @@ fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> 
 
 /// tonic reports an inbound message over the decoding limit as OUT_OF_RANGE; gRPC's
 /// convention for a message too large is RESOURCE_EXHAUSTED.
-fn oversize_as_resource_exhausted(status: Status) -> Status {
+fn oversize_as_resource_exhausted(what: &str, status: Status) -> Status {
     if status.code() == tonic::Code::OutOfRange {
-        Status::resource_exhausted(format!("insert request too large: {}", status.message()))
+        Status::resource_exhausted(format!("{what} request too large: {}", status.message()))
     } else {
         status
     }
@@ -113,7 +205,9 @@ impl Replay for ReplayService {
                         // or a peer that went away: what was acked stays stored, and the
                         // client, if still there, learns why the stream ended.
                         debug!(%status, inserted = sequence, "insert stream ended");
-                        let _ = acks.send(Err(oversize_as_resource_exhausted(status))).await;
+                        let _ = acks
+                            .send(Err(oversize_as_resource_exhausted("insert", status)))
+                            .await;
                         break;
                     }
                 };
@@ -147,42 +241,49 @@ impl Replay for ReplayService {
         request: Request<pb::SampleRequest>,
     ) -> Result<Response<pb::SampleResponse>, Status> {
         self.tokens.admit(&request, Access::Write)?;
+        let sampler = self.sampler("", &request.into_inner())?;
+        Ok(Response::new(blocking(move || sampler.batch()).await?))
+    }
+
+    type SampleStreamStream =
+        Pin<Box<dyn Stream<Item = Result<pb::SampleResponse, Status>> + Send>>;
+
+    async fn sample_stream(
+        &self,
+        request: Request<pb::SampleStreamRequest>,
+    ) -> Result<Response<Self::SampleStreamStream>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
         let request = request.into_inner();
-        let table = Arc::clone(self.store.table(&request.table)?);
-        let limits = &self.limits;
-        let batch = u64::from(request.batch_size);
+        let sampler = self.sampler("batch.", &request.batch.unwrap_or_default())?;
+        let in_flight = match request.max_in_flight {
+            0 => DEFAULT_SAMPLE_IN_FLIGHT,
+            n => n,
+        };
         within(
-            "batch_size",
-            batch,
-            u64::from(limits.max_sample_batch),
-            "limits.max_sample_batch",
+            "max_in_flight",
+            u64::from(in_flight),
+            u64::from(self.limits.max_sample_in_flight),
+            "limits.max_sample_in_flight",
         )?;
-        // Both observations of every item, plus room for the bookkeeping fields.
-        let item_bytes = 2 * table.config().shape.observation_bytes() + 256;
-        within(
-            "batch_size",
-            batch,
-            self.max_message_bytes as u64 / item_bytes,
-            "max_message_bytes / the table's item size",
-        )?;
-        within(
-            "timeout_ms",
-            u64::from(request.timeout_ms),
-            u64::from(limits.max_sample_timeout_ms),
-            "limits.max_sample_timeout_ms",
-        )?;
-        let timeout = Duration::from_millis(u64::from(request.timeout_ms));
-        let batch = blocking(move || table.sample(request.batch_size as usize, timeout)).await?;
-        let items = batch
-            .into_iter()
-            .map(|item| pb::SampledItem {
-                info: Some(crate::wire::item_info_to_proto(&item.info)),
-                transition: Some(item.transition.to_proto()),
-                probability: item.probability,
-                weight: item.weight,
-            })
-            .collect();
-        Ok(Response::new(pb::SampleResponse { items }))
+        // The channel holds what is ready ahead of the client; the thread samples the next
+        // batch meanwhile, and stops when the client has gone (the receiver is dropped).
+        let (batches, rx) = mpsc::channel(in_flight as usize);
+        let wanted = request.batches;
+        tokio::task::spawn_blocking(move || {
+            let mut sent = 0u64;
+            while wanted == 0 || sent < wanted {
+                let batch = sampler.batch().map_err(Status::from);
+                let failed = batch.is_err();
+                if let Err(status) = &batch {
+                    debug!(sent, %status, "sample stream ended");
+                }
+                if batches.blocking_send(batch).is_err() || failed {
+                    break;
+                }
+                sent += 1;
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
     async fn update_priorities(
@@ -190,24 +291,43 @@ impl Replay for ReplayService {
         request: Request<pb::UpdatePrioritiesRequest>,
     ) -> Result<Response<pb::UpdatePrioritiesResponse>, Status> {
         self.tokens.admit(&request, Access::Write)?;
-        let request = request.into_inner();
-        let table = self.store.table(&request.table)?;
-        within(
-            "updates",
-            request.updates.len() as u64,
-            self.limits.max_priority_updates as u64,
-            "limits.max_priority_updates",
-        )?;
-        let updates: Vec<(u64, f64)> = request
-            .updates
-            .iter()
-            .map(|u| (u.key, u.priority))
-            .collect();
-        let report = table.update_priorities(&updates)?;
-        Ok(Response::new(pb::UpdatePrioritiesResponse {
-            updated: report.updated as u32,
-            unknown_keys: report.unknown_keys,
-        }))
+        Ok(Response::new(self.apply_updates(&request.into_inner())?))
+    }
+
+    type UpdatePrioritiesStreamStream =
+        Pin<Box<dyn Stream<Item = Result<pb::UpdatePrioritiesResponse, Status>> + Send>>;
+
+    async fn update_priorities_stream(
+        &self,
+        request: Request<Streaming<pb::UpdatePrioritiesRequest>>,
+    ) -> Result<Response<Self::UpdatePrioritiesStreamStream>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
+        let mut inbound = request.into_inner();
+        let (replies, rx) = mpsc::channel(UPDATE_REPLY_BUFFER);
+        let service = self.clone();
+        tokio::spawn(async move {
+            let mut answered = 0u64;
+            while let Some(message) = inbound.next().await {
+                let reply = match message {
+                    // A sum-tree update per key under the table's lock: microseconds, so
+                    // on this task rather than a blocking thread.
+                    Ok(request) => service.apply_updates(&request),
+                    Err(status) => {
+                        debug!(%status, answered, "priority-update stream ended");
+                        Err(oversize_as_resource_exhausted("priority-update", status))
+                    }
+                };
+                let failed = reply.is_err();
+                if let Err(status) = &reply {
+                    warn!(answered, %status, "priority updates refused");
+                }
+                if replies.send(reply).await.is_err() || failed {
+                    break;
+                }
+                answered += 1;
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
     async fn info(

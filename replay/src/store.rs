@@ -43,6 +43,9 @@ pub struct RequestLimits {
     /// Largest `Sample.timeout_ms` (a call held by the rate limiter occupies a worker
     /// thread that long).
     pub max_sample_timeout_ms: u32,
+    /// Largest `SampleStream.max_in_flight`: batches a stream may hold ready ahead of its
+    /// client (each up to `max_message_bytes`).
+    pub max_sample_in_flight: u32,
     /// Largest number of keys in one `UpdatePriorities` call.
     pub max_priority_updates: usize,
     /// Largest `ListItems.limit`.
@@ -56,6 +59,7 @@ impl Default for RequestLimits {
         Self {
             max_sample_batch: 4096,
             max_sample_timeout_ms: 60_000,
+            max_sample_in_flight: 4,
             max_priority_updates: 65_536,
             max_list_items: 10_000,
             max_histogram_bins: 10_000,
@@ -66,6 +70,11 @@ impl Default for RequestLimits {
 impl RequestLimits {
     fn check(&self) -> Result<(), InvalidField> {
         at_least("replay.limits.max_sample_batch", self.max_sample_batch, 1)?;
+        at_least(
+            "replay.limits.max_sample_in_flight",
+            self.max_sample_in_flight,
+            1,
+        )?;
         at_least(
             "replay.limits.max_priority_updates",
             self.max_priority_updates,

@@ -290,10 +290,23 @@ impl Tls {
     }
 }
 
-/// A server builder speaking TLS with `tls` (plaintext without): what the replay server and
-/// the learner's weight service both start from.
+/// HTTP/2 flow-control windows of every server and client here, sized for messages of
+/// several transitions of about 0.7 MB each: with h2's defaults (64 KiB on a server, 2 MiB
+/// per stream on a client) a sampled batch waits for a window update every few frames.
+const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
+const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
+/// The largest HTTP/2 frame a peer may send us (h2's default is 16 KiB: 45 frames, each
+/// with its own header and wake-up, per transition).
+const HTTP2_MAX_FRAME: u32 = 1 << 20;
+
+/// A server builder speaking TLS with `tls` (plaintext without), with the HTTP/2 settings
+/// above: what the replay server, the learner's weight service and the policy service all
+/// start from.
 pub fn server_builder(tls: Option<&Tls>) -> Result<tonic::transport::Server, TlsError> {
-    let builder = tonic::transport::Server::builder();
+    let builder = tonic::transport::Server::builder()
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(HTTP2_MAX_FRAME);
     match tls {
         None => Ok(builder),
         Some(tls) => builder
@@ -315,8 +328,17 @@ pub fn tls_mode(tls: Option<&Tls>) -> &'static str {
 }
 
 /// The endpoint of `url`: with `tls`, TLS with this process's settings (an `http://` URL is
-/// taken as `https://`); without, plain (an `https://` URL is refused).
+/// taken as `https://`); without, plain (an `https://` URL is refused). It has the servers'
+/// HTTP/2 windows and frame size, and sends small control frames at once (TCP_NODELAY).
 pub fn endpoint(url: &str, tls: Option<&Tls>) -> Result<Endpoint, TlsError> {
+    Ok(plain_or_tls_endpoint(url, tls)?
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(HTTP2_MAX_FRAME)
+        .tcp_nodelay(true))
+}
+
+fn plain_or_tls_endpoint(url: &str, tls: Option<&Tls>) -> Result<Endpoint, TlsError> {
     let bad_url = |source| TlsError::Url {
         url: url.to_owned(),
         source,

@@ -5,7 +5,7 @@
 //! it acknowledged is gone.
 //!
 //! Cases per run, from a fixed seed: `BYTE_CASES` (256) byte strings of up to 511 bytes for
-//! each of eight RPCs (all but `Reset`) and 6 × `MESSAGE_CASES` (1200) messages of six
+//! each of ten RPCs (all but `Reset`) and 6 × `MESSAGE_CASES` (1200) messages of six
 //! request kinds (proptest, stable toolchain). `Reset` is left out of the byte cases: an empty or lucky byte string is a
 //! valid `ResetRequest`, and a reset is a deletion the caller asked for.
 
@@ -120,7 +120,11 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
     let f = fixture();
     let tried = std::cell::Cell::new(0u32);
     let answers = Answers::default();
-    for rpc in UNARY.iter().copied().chain(["Insert"]) {
+    for rpc in UNARY
+        .iter()
+        .copied()
+        .chain(["Insert", "UpdatePrioritiesStream", "SampleStream"])
+    {
         runner(BYTE_CASES)
             .run(&proptest::collection::vec(any::<u8>(), 0..512), |bytes| {
                 tried.set(tried.get() + 1);
@@ -128,7 +132,7 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
                 let result: Result<(), tonic::Status> = f.runtime.block_on(async {
                     let mut grpc = tonic::client::Grpc::new(f.channel.clone());
                     grpc.ready().await.unwrap();
-                    if rpc == "Insert" {
+                    if rpc == "Insert" || rpc == "UpdatePrioritiesStream" {
                         let request = tonic::Request::new(tokio_stream::iter(vec![bytes]));
                         let mut replies = grpc
                             .streaming(request, path(rpc), RawCodec)
@@ -136,6 +140,21 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
                             .into_inner();
                         while let Some(reply) = replies.next().await {
                             reply?;
+                        }
+                        Ok(())
+                    } else if rpc == "SampleStream" {
+                        // A lucky byte string asks for batches until cancelled: read a few,
+                        // then cancel by dropping the stream.
+                        let request = tonic::Request::new(bytes);
+                        let mut replies = grpc
+                            .server_streaming(request, path(rpc), RawCodec)
+                            .await?
+                            .into_inner();
+                        for _ in 0..4 {
+                            match replies.next().await {
+                                Some(reply) => reply.map(|_| ())?,
+                                None => break,
+                            }
                         }
                         Ok(())
                     } else {
@@ -151,7 +170,7 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
             })
             .unwrap();
     }
-    assert_eq!(tried.get(), 8 * BYTE_CASES);
+    assert_eq!(tried.get(), 10 * BYTE_CASES);
     eprintln!("{} byte strings: {:?}", tried.get(), answers.borrow());
 }
 

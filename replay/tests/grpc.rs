@@ -5,6 +5,7 @@
 mod common;
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use common::{table_config, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
@@ -237,6 +238,188 @@ async fn insert_sample_update_round_trip() {
         .into_inner();
     let table = &info.tables[0];
     assert_eq!((table.size, table.inserts, table.bytes), (0, 0, 0));
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_sample_stream_sends_its_batches_stops_with_its_client_and_is_bounded() {
+    let server = TestServer::start(config(vec![table_config(100)]), None, false).await;
+    let mut client = server.client().await;
+    let stream_request =
+        |batch_size: u32, batches: u64, max_in_flight: u32| pb::SampleStreamRequest {
+            batch: Some(pb::SampleRequest {
+                table: String::new(),
+                batch_size,
+                timeout_ms: 50,
+            }),
+            batches,
+            max_in_flight,
+        };
+    // An empty table: the first batch waits out its timeout and ends the stream.
+    let mut stream = client
+        .sample_stream(stream_request(2, 3, 0))
+        .await
+        .unwrap()
+        .into_inner();
+    let status = stream.next().await.unwrap().unwrap_err();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert!(stream.next().await.is_none());
+
+    insert_all(
+        &mut client,
+        (0..10).map(|i| insert_request(i, 1.0)).collect(),
+    )
+    .await;
+    let mut stream = client
+        .sample_stream(stream_request(2, 3, 0))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut sizes = Vec::new();
+    while let Some(batch) = stream.next().await {
+        let batch = batch.unwrap();
+        for item in &batch.items {
+            let id = (item.info.as_ref().unwrap().key - 1) as u32;
+            assert_eq!(item.transition.as_ref().unwrap(), &wire_transition(id));
+        }
+        sizes.push(batch.items.len());
+    }
+    assert_eq!(sizes, vec![2, 2, 2]);
+
+    // Until cancelled: the server samples ahead (`max_in_flight` batches, plus what the
+    // client's HTTP/2 window takes) and stops once the client has gone.
+    let samples = |info: pb::InfoResponse| info.tables[0].samples;
+    let before = samples(
+        client
+            .info(pb::InfoRequest::default())
+            .await
+            .unwrap()
+            .into_inner(),
+    );
+    let mut stream = client
+        .sample_stream(stream_request(1, 0, 2))
+        .await
+        .unwrap()
+        .into_inner();
+    for _ in 0..5 {
+        stream.next().await.unwrap().unwrap();
+    }
+    drop(stream);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let after = samples(
+        client
+            .info(pb::InfoRequest::default())
+            .await
+            .unwrap()
+            .into_inner(),
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let later = samples(
+        client
+            .info(pb::InfoRequest::default())
+            .await
+            .unwrap()
+            .into_inner(),
+    );
+    assert_eq!(
+        after, later,
+        "the server went on sampling for a client that left"
+    );
+    assert!(after >= before + 5, "{before} then {after} items sampled");
+
+    // Bounds, checked before anything is sampled.
+    for (request, field) in [
+        (stream_request(2, 1, 99), "max_in_flight"),
+        (stream_request(0, 1, 1), "batch.batch_size"),
+        (stream_request(5000, 1, 1), "batch.batch_size"),
+    ] {
+        let status = client.sample_stream(request).await.err().unwrap();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(status.message().contains(field), "{}", status.message());
+    }
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn streamed_priority_updates_are_answered_in_order_and_a_refused_one_ends_the_stream() {
+    let server = TestServer::start(config(vec![table_config(100)]), None, false).await;
+    let mut client = server.client().await;
+    let acks = insert_all(
+        &mut client,
+        (0..4).map(|i| insert_request(i, 1.0)).collect(),
+    )
+    .await;
+    let keys: Vec<u64> = acks.iter().map(|a| a.as_ref().unwrap().key).collect();
+    let request = |updates: &[(u64, f64)]| pb::UpdatePrioritiesRequest {
+        table: String::new(),
+        updates: updates
+            .iter()
+            .map(|&(key, priority)| pb::PriorityUpdate { key, priority })
+            .collect(),
+    };
+    let requests = vec![
+        request(&[(keys[0], 50.0), (12345, 1.0)]),
+        request(&[(keys[1], 7.0), (keys[2], 3.0)]),
+        request(&[(keys[3], f64::NAN)]),
+        request(&[(keys[3], 90.0)]),
+    ];
+    let mut replies = client
+        .update_priorities_stream(tokio_stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut answers = Vec::new();
+    while let Some(reply) = replies.next().await {
+        answers.push(reply);
+    }
+    assert_eq!(answers.len(), 3, "{answers:?}");
+    let first = answers[0].as_ref().unwrap();
+    assert_eq!(
+        (first.updated, first.unknown_keys.clone()),
+        (1, vec![12345])
+    );
+    assert_eq!(answers[1].as_ref().unwrap().updated, 2);
+    let refused = answers[2].as_ref().unwrap_err();
+    assert_eq!(refused.code(), Code::InvalidArgument);
+    assert!(
+        refused.message().contains("updates[0].priority"),
+        "{}",
+        refused.message()
+    );
+
+    // What was answered stays applied; nothing after the refused request was.
+    let listed = client
+        .list_items(pb::ListItemsRequest {
+            table: String::new(),
+            order: pb::list_items_request::Order::Priority as i32,
+            limit: 4,
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .items;
+    let priorities: Vec<(u64, f64)> = listed.iter().map(|i| (i.key, i.priority)).collect();
+    assert_eq!(
+        priorities,
+        vec![
+            (keys[0], 50.0),
+            (keys[1], 7.0),
+            (keys[2], 3.0),
+            (keys[3], 1.0)
+        ]
+    );
+
+    // A stream naming a table that does not exist is refused the same way.
+    let mut unknown = request(&[(keys[0], 2.0)]);
+    unknown.table = "nope".into();
+    let mut replies = client
+        .update_priorities_stream(tokio_stream::iter(vec![unknown]))
+        .await
+        .unwrap()
+        .into_inner();
+    let status = replies.next().await.unwrap().unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    assert!(replies.next().await.is_none());
     server.stop().await;
 }
 
@@ -699,7 +882,7 @@ async fn a_server_with_shm_ingest_receives_same_host_transitions() {
             &fa_ddqn_replay::shm::service_name(port, &name),
             8,
             6,
-            std::time::Duration::from_secs(10),
+            Duration::from_secs(10),
         )
         .unwrap();
         for i in 0..5 {
@@ -711,7 +894,7 @@ async fn a_server_with_shm_ingest_receives_same_host_transitions() {
         wait_done.recv().unwrap();
     });
     while size(&mut client).await < 5 {
-        tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+        tokio::time::sleep(Duration::from_millis(2)).await;
     }
     let item = client
         .get_item(pb::GetItemRequest {
@@ -737,6 +920,7 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
     replay.limits = fa_ddqn_replay::RequestLimits {
         max_sample_batch: 64,
         max_sample_timeout_ms: 1_000,
+        max_sample_in_flight: 3,
         max_priority_updates: 8,
         max_list_items: 50,
         max_histogram_bins: 20,
@@ -904,6 +1088,12 @@ async fn calls_without_the_right_token_are_refused_and_change_nothing() {
     );
     let refused = reader.insert(insert()).await.err().map(|s| s.code());
     assert_eq!(refused, Some(Code::PermissionDenied));
+    let updates = tokio_stream::iter(vec![pb::UpdatePrioritiesRequest::default()]);
+    let refused = reader.update_priorities_stream(updates).await;
+    assert_eq!(
+        refused.err().map(|s| s.code()),
+        Some(Code::PermissionDenied)
+    );
     assert_eq!(
         reader.reset(reset()).await.unwrap_err().code(),
         Code::PermissionDenied

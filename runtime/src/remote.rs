@@ -232,8 +232,7 @@ impl RemoteReplay {
         }
         let endpoint = endpoint(&self.endpoint, self.tls.as_ref())
             .map_err(|e| Status::invalid_argument(e.to_string()))?
-            .connect_timeout(Duration::from_secs(2))
-            .tcp_nodelay(true);
+            .connect_timeout(Duration::from_secs(2));
         let channel = self
             .runtime
             .block_on(endpoint.connect())
