@@ -439,6 +439,7 @@ fn replay_bench_prints_every_path_side_by_side() {
         "gRPC priority updates (256 per call, separate process)",
         "gRPC priority updates (stream, 64 per message, separate process)",
         "gRPC priority updates (stream, 256 per message, separate process)",
+        "learner sampling path (batches of 8, prefetch, into tensors, separate process)",
         "iceoryx2 insert",
         "memcpy",
     ] {

@@ -156,10 +156,23 @@ impl Observation {
 
     /// Heights in metres.
     pub fn depth_m(&self) -> Vec<f32> {
-        self.depth_f16
+        let mut out = vec![0.0; self.depth_f16.len() / 2];
+        self.depth_m_into(&mut out);
+        out
+    }
+
+    /// The heights in metres written into `out` (one per pixel; it must have
+    /// `depth_f16.len() / 2` values): the slice conversion of `half`, vectorised where the CPU
+    /// converts halves (F16C), exact like the one-value conversion.
+    pub fn depth_m_into(&self, out: &mut [f32]) {
+        use half::slice::{HalfBitsSliceExt as _, HalfFloatSliceExt as _};
+        let bits: Vec<u16> = self
+            .depth_f16
             .chunks_exact(2)
-            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-            .collect()
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        bits.reinterpret_cast::<half::f16>()
+            .convert_to_f32_slice(out);
     }
 
     /// Whether pixel `i` is occupied.

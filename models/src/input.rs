@@ -137,20 +137,40 @@ pub fn valid_actions(
 /// `[6, H, W]` float input of one observation: RGB normalised with ImageNet statistics,
 /// height / [`DEPTH_SCALE_M`], S and F in `[0, 1]` (or zero, per `channels`).
 pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) -> Tensor {
+    // Byte channels through tables of their 256 values, computed with the same operations as
+    // per pixel (so the input is bit for bit what it was), one plane at a time.
+    let rgb: [[f32; 256]; 3] = std::array::from_fn(|c| {
+        std::array::from_fn(|v| (v as f32 / 255.0 - RGB_MEAN[c]) / RGB_STD[c])
+    });
+    let unit: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
     let n = obs.pixels();
     let mut data = vec![0f32; INPUT_CHANNELS as usize * n];
-    for (i, px) in obs.rgb.chunks_exact(3).enumerate() {
-        for c in 0..3 {
-            data[c * n + i] = (f32::from(px[c]) / 255.0 - RGB_MEAN[c]) / RGB_STD[c];
-        }
+    let (colour, rest) = data.split_at_mut(3 * n);
+    let (red, green_blue) = colour.split_at_mut(n);
+    let (green, blue) = green_blue.split_at_mut(n);
+    for (((px, r), g), b) in obs
+        .rgb
+        .chunks_exact(3)
+        .zip(red.iter_mut())
+        .zip(green.iter_mut())
+        .zip(blue.iter_mut())
+    {
+        *r = rgb[0][usize::from(px[0])];
+        *g = rgb[1][usize::from(px[1])];
+        *b = rgb[2][usize::from(px[2])];
     }
-    for (i, d) in obs.depth_m().into_iter().enumerate() {
-        data[3 * n + i] = d / DEPTH_SCALE_M;
+    let (depth, sf) = rest.split_at_mut(n);
+    obs.depth_m_into(depth);
+    for d in depth.iter_mut() {
+        *d /= DEPTH_SCALE_M;
     }
     if channels == InputChannels::Full {
-        for (i, (&s, &f)) in obs.similarity.iter().zip(obs.fixture.iter()).enumerate() {
-            data[4 * n + i] = f32::from(s) / 255.0;
-            data[5 * n + i] = f32::from(f) / 255.0;
+        let (s_plane, f_plane) = sf.split_at_mut(n);
+        for (out, &s) in s_plane.iter_mut().zip(obs.similarity.iter()) {
+            *out = unit[usize::from(s)];
+        }
+        for (out, &f) in f_plane.iter_mut().zip(obs.fixture.iter()) {
+            *out = unit[usize::from(f)];
         }
     }
     Tensor::from_slice(&data)
@@ -231,6 +251,34 @@ mod tests {
                 .double_value(&[]),
             0.0
         );
+    }
+
+    #[test]
+    fn the_input_is_bit_for_bit_the_per_pixel_formula() {
+        // Every byte value in every channel, heights across the f16 range used.
+        let (side, n) = (32u32, 32 * 32);
+        let rgb: Vec<u8> = (0..3 * n).map(|i| (i * 7 % 256) as u8).collect();
+        let depth: Vec<f32> = (0..n).map(|i| i as f32 * 1.3e-4).collect();
+        let s: Vec<f32> = (0..n).map(|i| (i % 256) as f32 / 255.0).collect();
+        let f: Vec<f32> = (0..n).map(|i| ((i * 5) % 256) as f32 / 255.0).collect();
+        let obs = Observation::encode(side, side, &rgb, &depth, &s, &f, &vec![false; n]).unwrap();
+        let mut want = vec![0f32; 6 * n];
+        for (i, px) in obs.rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                want[c * n + i] = (f32::from(px[c]) / 255.0 - RGB_MEAN[c]) / RGB_STD[c];
+            }
+        }
+        for (i, b) in obs.depth_f16.chunks_exact(2).enumerate() {
+            want[3 * n + i] = half::f16::from_le_bytes([b[0], b[1]]).to_f32() / DEPTH_SCALE_M;
+        }
+        for i in 0..n {
+            want[4 * n + i] = f32::from(obs.similarity[i]) / 255.0;
+            want[5 * n + i] = f32::from(obs.fixture[i]) / 255.0;
+        }
+        let got = state_tensor(&obs, InputChannels::Full, Device::Cpu).flatten(0, -1);
+        let got = Vec::<f32>::try_from(&got).unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
     }
 
     #[test]

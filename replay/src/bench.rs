@@ -182,15 +182,36 @@ const TABLE_CAPACITY: usize = 256;
 /// the state a long-running replay server is in.
 const WARM_UP_INSERTS: usize = 2 * TABLE_CAPACITY;
 
+/// The shape of the benchmark table's transitions (a client must expect it to decode them).
+pub fn bench_shape(settings: &BenchSettings) -> TransitionShape {
+    TransitionShape {
+        height: settings.side,
+        width: settings.side,
+        rotations: 19,
+    }
+}
+
+/// Bytes of payload of one benchmark transition at `settings`' side.
+pub fn bench_payload_bytes(settings: &BenchSettings) -> usize {
+    payload_bytes(&transition(settings.side, 0))
+}
+
+/// A figure from `ops` operations of `bytes_per_op` payload bytes each in `elapsed`, for
+/// measurements made outside this crate beside these (the learner's own sampling path).
+pub fn measured(
+    name: impl Into<String>,
+    ops: usize,
+    bytes_per_op: Option<usize>,
+    elapsed: Duration,
+) -> Figure {
+    figure(name, ops, bytes_per_op, elapsed)
+}
+
 fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
     TableConfig {
         name: name.to_owned(),
         capacity: TABLE_CAPACITY,
-        shape: TransitionShape {
-            height: settings.side,
-            width: settings.side,
-            rotations: 19,
-        },
+        shape: bench_shape(settings),
         ..TableConfig::default()
     }
 }

@@ -1,6 +1,7 @@
 //! `fa-ddqn bench-cluster`: env steps/s and learner updates/s of the embedded mode and of
 //! local clusters with 1, 2, … actors, measured one after the other in one run on the same
-//! config (so the ratios compare like with like).
+//! config (so the ratios compare like with like); and the learner's own sampling path, the
+//! row `fa-ddqn replay bench` adds beside the gRPC figures ([`learner_sampling`]).
 
 use std::fmt;
 use std::fs;
@@ -206,4 +207,62 @@ mod tests {
             "{err}"
         );
     }
+}
+
+/// The learner's own sampling path against the benchmark table of `fa-ddqn replay bench` at
+/// `addr`: [`RemoteReplay`](crate::RemoteReplay) driven as the learner's update loop drives it
+/// (sample a batch, ask for the next one to be prefetched, then use this one), each item
+/// decoded and turned into the learner's input tensors (state and next state, every channel,
+/// on the CPU). Bytes are the transitions' payload, as in the gRPC figures. Call it outside
+/// `runtime` (the client blocks on it).
+pub fn learner_sampling(
+    runtime: tokio::runtime::Handle,
+    addr: std::net::SocketAddr,
+    settings: &fa_ddqn_replay::bench::BenchSettings,
+) -> Result<fa_ddqn_replay::bench::Figure> {
+    use fa_ddqn_experience::ExperienceSource as _;
+    use fa_ddqn_models::{InputChannels, state_tensor};
+    use std::time::Duration;
+
+    let mut replay = crate::RemoteReplay::connect(
+        runtime,
+        &format!("http://{addr}"),
+        None,
+        "",
+        fa_ddqn_replay::bench::bench_shape(settings),
+        fa_ddqn_training::config::Backoff {
+            initial: Duration::from_millis(50),
+            max: Duration::from_millis(500),
+            give_up: Some(Duration::from_secs(10)),
+        },
+        Duration::from_secs(1),
+        256 << 20,
+        fa_ddqn_replay::BearerToken::default(),
+    )?;
+    let batch = settings.batch as usize;
+    let batches = (settings.transitions / batch).max(1);
+    let started = Instant::now();
+    let mut sampled = 0;
+    for i in 0..batches {
+        let items = replay.sample(batch)?;
+        if i + 1 < batches {
+            replay.prefetch(batch);
+        }
+        for item in &items {
+            let t = &item.transition;
+            let _ = std::hint::black_box((
+                state_tensor(&t.state, InputChannels::Full, tch::Device::Cpu),
+                state_tensor(&t.next_state, InputChannels::Full, tch::Device::Cpu),
+            ));
+        }
+        sampled += items.len();
+    }
+    Ok(fa_ddqn_replay::bench::measured(
+        format!(
+            "learner sampling path (batches of {batch}, prefetch, into tensors, separate process)"
+        ),
+        sampled,
+        Some(fa_ddqn_replay::bench::bench_payload_bytes(settings)),
+        started.elapsed(),
+    ))
 }

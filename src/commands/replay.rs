@@ -171,11 +171,25 @@ pub fn run(command: ReplayCommand) -> Result<()> {
             } else {
                 Some(BenchServerProcess::start(&args)?)
             };
-            let report = runtime.block_on(fa_ddqn_replay::bench::run(
+            let mut report = runtime.block_on(fa_ddqn_replay::bench::run(
                 &settings,
                 child.as_ref().map(|c| c.addr),
             ))?;
             if let Some(child) = child {
+                // The learner's own path against the same separate-process server, after
+                // the gRPC figures; printed beside them, before the shared-memory rows.
+                let learner = fa_ddqn_runtime::bench::learner_sampling(
+                    runtime.handle().clone(),
+                    child.addr,
+                    &settings,
+                )
+                .context("measuring the learner's sampling path")?;
+                let at = report
+                    .figures
+                    .iter()
+                    .position(|f| f.name.starts_with("iceoryx2"))
+                    .unwrap_or(report.figures.len());
+                report.figures.insert(at, learner);
                 child.stop()?;
             }
             print!("{report}");
