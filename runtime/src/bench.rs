@@ -183,32 +183,6 @@ pub fn cluster_throughput(
     Ok(ThroughputReport { iterations, rows })
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rates_count_intervals_between_the_first_and_last_row() {
-        assert_eq!(rate(&[1.0, 1.5, 2.0, 3.0]), 1.5);
-        assert_eq!(rate(&[2.0]), 0.0);
-        assert_eq!(rate(&[]), 0.0);
-    }
-
-    #[test]
-    fn columns_are_read_by_name_and_bad_files_are_named() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("m.csv");
-        fs::write(&path, "update,loss,elapsed_s\n1,0.5,0.25\n2,,0.75\n").unwrap();
-        assert_eq!(read_column(&path, "loss").unwrap(), ["0.5", ""]);
-        assert_eq!(elapsed_column(&path).unwrap(), [0.25, 0.75]);
-        let err = read_column(&path, "nope").unwrap_err().to_string();
-        assert!(
-            err.contains("no nope column") && err.contains("m.csv"),
-            "{err}"
-        );
-    }
-}
-
 /// The learner's own sampling path against the benchmark table of `fa-ddqn replay bench` at
 /// `addr`: [`RemoteReplay`](crate::RemoteReplay) driven as the learner's update loop drives it
 /// (sample a batch, ask for the next one to be prefetched, then use this one), each item
@@ -265,4 +239,30 @@ pub fn learner_sampling(
         Some(fa_ddqn_replay::bench::bench_payload_bytes(settings)),
         started.elapsed(),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rates_count_intervals_between_the_first_and_last_row() {
+        assert_eq!(rate(&[1.0, 1.5, 2.0, 3.0]), 1.5);
+        assert_eq!(rate(&[2.0]), 0.0);
+        assert_eq!(rate(&[]), 0.0);
+    }
+
+    #[test]
+    fn columns_are_read_by_name_and_bad_files_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.csv");
+        fs::write(&path, "update,loss,elapsed_s\n1,0.5,0.25\n2,,0.75\n").unwrap();
+        assert_eq!(read_column(&path, "loss").unwrap(), ["0.5", ""]);
+        assert_eq!(elapsed_column(&path).unwrap(), [0.25, 0.75]);
+        let err = read_column(&path, "nope").unwrap_err().to_string();
+        assert!(
+            err.contains("no nope column") && err.contains("m.csv"),
+            "{err}"
+        );
+    }
 }
