@@ -120,6 +120,30 @@ class ReplayClientTest(unittest.TestCase):
         )
         self.assertEqual((report.updated, list(report.unknown_keys)), (1, [424242]))
 
+    def test_1b_streams_sample_ahead_and_answer_every_update_in_order(self):
+        pb = self.pb
+        ask = pb.SampleStreamRequest(
+            batch=pb.SampleRequest(batch_size=2, timeout_ms=5000), batches=3, max_in_flight=2
+        )
+        batches = list(self.stub.SampleStream(ask))
+        self.assertEqual([len(b.items) for b in batches], [2, 2, 2])
+        keys = sorted({item.info.key for b in batches for item in b.items})
+        updates = [
+            pb.UpdatePrioritiesRequest(updates=[pb.PriorityUpdate(key=k, priority=2.0 + n)])
+            for n, k in enumerate(keys)
+        ] + [pb.UpdatePrioritiesRequest(updates=[pb.PriorityUpdate(key=424242, priority=1.0)])]
+        replies = list(self.stub.UpdatePrioritiesStream(iter(updates)))
+        self.assertEqual([r.updated for r in replies], [1] * len(keys) + [0])
+        self.assertEqual(list(replies[-1].unknown_keys), [424242])
+
+        # More batches ahead than the server allows: refused before anything is sampled.
+        too_many = pb.SampleStreamRequest(batch=pb.SampleRequest(batch_size=1), max_in_flight=1000)
+        with self.assertRaises(grpc.RpcError) as caught:
+            list(self.stub.SampleStream(too_many))
+        self.assertEqual(caught.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertIn("replay.limits.max_sample_in_flight", caught.exception.details())
+        self.assertEqual(self.stub.Info(pb.InfoRequest()).tables[0].size, 3)
+
     def test_2_bad_input_is_refused_naming_the_field(self):
         pb = self.pb
         bad = pb.InsertRequest(transition=transition(pb, 5, reward=math.nan), priority=1.0)
