@@ -38,6 +38,8 @@ pub struct ReplayService {
     limits: RequestLimits,
     max_message_bytes: usize,
     tokens: Tokens,
+    /// One permit per `SampleStream` that may be open (`limits.max_sample_streams`).
+    sample_streams: Arc<tokio::sync::Semaphore>,
 }
 
 impl ReplayService {
@@ -56,6 +58,9 @@ impl ReplayService {
             store,
             checkpointer,
             insert_timeout,
+            sample_streams: Arc::new(tokio::sync::Semaphore::new(
+                limits.max_sample_streams as usize,
+            )),
             limits,
             max_message_bytes,
             tokens,
@@ -265,11 +270,21 @@ impl Replay for ReplayService {
             u64::from(self.limits.max_sample_in_flight),
             "limits.max_sample_in_flight",
         )?;
+        let permit = Arc::clone(&self.sample_streams)
+            .try_acquire_owned()
+            .map_err(|_| {
+                Status::resource_exhausted(format!(
+                    "{} sample streams are open, this server's limit \
+                     (replay.limits.max_sample_streams)",
+                    self.limits.max_sample_streams
+                ))
+            })?;
         // The channel holds what is ready ahead of the client; the thread samples the next
         // batch meanwhile, and stops when the client has gone (the receiver is dropped).
         let (batches, rx) = mpsc::channel(in_flight as usize);
         let wanted = request.batches;
         tokio::task::spawn_blocking(move || {
+            let _permit = permit;
             let mut sent = 0u64;
             while wanted == 0 || sent < wanted {
                 let batch = sampler.batch().map_err(Status::from);

@@ -46,6 +46,9 @@ pub struct RequestLimits {
     /// Largest `SampleStream.max_in_flight`: batches a stream may hold ready ahead of its
     /// client (each up to `max_message_bytes`).
     pub max_sample_in_flight: u32,
+    /// `SampleStream`s open at once (each holds a sampling thread while it is open); one
+    /// more is RESOURCE_EXHAUSTED.
+    pub max_sample_streams: u32,
     /// Largest number of keys in one `UpdatePriorities` call.
     pub max_priority_updates: usize,
     /// Largest `ListItems.limit`.
@@ -60,6 +63,7 @@ impl Default for RequestLimits {
             max_sample_batch: 4096,
             max_sample_timeout_ms: 60_000,
             max_sample_in_flight: 4,
+            max_sample_streams: 16,
             max_priority_updates: 65_536,
             max_list_items: 10_000,
             max_histogram_bins: 10_000,
@@ -73,6 +77,11 @@ impl RequestLimits {
         at_least(
             "replay.limits.max_sample_in_flight",
             self.max_sample_in_flight,
+            1,
+        )?;
+        at_least(
+            "replay.limits.max_sample_streams",
+            self.max_sample_streams,
             1,
         )?;
         at_least(

@@ -921,6 +921,7 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
         max_sample_batch: 64,
         max_sample_timeout_ms: 1_000,
         max_sample_in_flight: 3,
+        max_sample_streams: 1,
         max_priority_updates: 8,
         max_list_items: 50,
         max_histogram_bins: 20,
@@ -1013,6 +1014,38 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
         .await
         .unwrap();
     assert_eq!(size(&mut client).await, 5);
+
+    // One SampleStream may be open: a second is RESOURCE_EXHAUSTED until the first ends.
+    let endless = || pb::SampleStreamRequest {
+        batch: Some(sample(1, 1_000)),
+        batches: 0,
+        max_in_flight: 1,
+    };
+    let mut open = client.sample_stream(endless()).await.unwrap().into_inner();
+    open.next().await.unwrap().unwrap();
+    let status = client.sample_stream(endless()).await.err().unwrap();
+    assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    assert!(
+        status.message().contains("limits.max_sample_streams"),
+        "{}",
+        status.message()
+    );
+    drop(open);
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    let mut again = loop {
+        match client.sample_stream(endless()).await {
+            Ok(stream) => break stream.into_inner(),
+            Err(status) if std::time::Instant::now() < deadline => {
+                assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            Err(status) => panic!("the first stream's permit never came back: {status:?}"),
+        }
+    };
+    again.next().await.unwrap().unwrap();
+    // An endless stream whose client stops reading holds the server's graceful shutdown
+    // (as any open stream does): end it first.
+    drop(again);
     server.stop().await;
 }
 
