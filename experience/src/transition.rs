@@ -166,13 +166,20 @@ impl Observation {
     /// converts halves (F16C), exact like the one-value conversion.
     pub fn depth_m_into(&self, out: &mut [f32]) {
         use half::slice::{HalfBitsSliceExt as _, HalfFloatSliceExt as _};
-        let bits: Vec<u16> = self
+        // In chunks through a stack buffer: no allocation per observation.
+        let mut bits = [0u16; 1024];
+        for (bytes, out) in self
             .depth_f16
-            .chunks_exact(2)
-            .map(|b| u16::from_le_bytes([b[0], b[1]]))
-            .collect();
-        bits.reinterpret_cast::<half::f16>()
-            .convert_to_f32_slice(out);
+            .chunks(2 * bits.len())
+            .zip(out.chunks_mut(bits.len()))
+        {
+            let bits = &mut bits[..out.len()];
+            for (b, pair) in bits.iter_mut().zip(bytes.chunks_exact(2)) {
+                *b = u16::from_le_bytes([pair[0], pair[1]]);
+            }
+            bits.reinterpret_cast::<half::f16>()
+                .convert_to_f32_slice(out);
+        }
     }
 
     /// Whether pixel `i` is occupied.

@@ -1,6 +1,8 @@
 //! Network inputs from stored observations: the one conversion used when acting and when
 //! learning, so both see exactly the same (quantised) channels.
 
+use std::sync::LazyLock;
+
 use fa_ddqn_experience::Observation;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
@@ -137,12 +139,15 @@ pub fn valid_actions(
 /// `[6, H, W]` float input of one observation: RGB normalised with ImageNet statistics,
 /// height / [`DEPTH_SCALE_M`], S and F in `[0, 1]` (or zero, per `channels`).
 pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) -> Tensor {
-    // Byte channels through tables of their 256 values, computed with the same operations as
-    // per pixel (so the input is bit for bit what it was), one plane at a time.
-    let rgb: [[f32; 256]; 3] = std::array::from_fn(|c| {
-        std::array::from_fn(|v| (v as f32 / 255.0 - RGB_MEAN[c]) / RGB_STD[c])
+    // Byte channels through tables of their 256 values, computed once with the same
+    // operations as per pixel (so the input is bit for bit what it was), one plane at a time.
+    static RGB: LazyLock<[[f32; 256]; 3]> = LazyLock::new(|| {
+        std::array::from_fn(|c| {
+            std::array::from_fn(|v| (v as f32 / 255.0 - RGB_MEAN[c]) / RGB_STD[c])
+        })
     });
-    let unit: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
+    static UNIT: LazyLock<[f32; 256]> = LazyLock::new(|| std::array::from_fn(|v| v as f32 / 255.0));
+    let (rgb, unit) = (&*RGB, &*UNIT);
     let n = obs.pixels();
     let mut data = vec![0f32; INPUT_CHANNELS as usize * n];
     let (colour, rest) = data.split_at_mut(3 * n);

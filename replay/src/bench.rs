@@ -196,17 +196,6 @@ pub fn bench_payload_bytes(settings: &BenchSettings) -> usize {
     payload_bytes(&transition(settings.side, 0))
 }
 
-/// A figure from `ops` operations of `bytes_per_op` payload bytes each in `elapsed`, for
-/// measurements made outside this crate beside these (the learner's own sampling path).
-pub fn measured(
-    name: impl Into<String>,
-    ops: usize,
-    bytes_per_op: Option<usize>,
-    elapsed: Duration,
-) -> Figure {
-    figure(name, ops, bytes_per_op, elapsed)
-}
-
 fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
     TableConfig {
         name: name.to_owned(),
@@ -216,7 +205,9 @@ fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
     }
 }
 
-fn figure(
+/// A figure from `ops` operations of `bytes_per_op` payload bytes each in `elapsed` (also for
+/// measurements made outside this crate beside these: the learner's own sampling path).
+pub fn figure(
     name: impl Into<String>,
     ops: usize,
     bytes_per_op: Option<usize>,

@@ -231,7 +231,7 @@ pub fn learner_sampling(
         }
         sampled += items.len();
     }
-    Ok(fa_ddqn_replay::bench::measured(
+    Ok(fa_ddqn_replay::bench::figure(
         format!(
             "learner sampling path (batches of {batch}, prefetch, into tensors, separate process)"
         ),

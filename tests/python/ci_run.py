@@ -87,3 +87,12 @@ def stop_server(server):
     code = server.wait(timeout=30)
     server.stdout.close()
     return code
+
+
+def tear_down_server_class(cls):
+    """The `tearDownClass` of a test class with `cls.channel`, `cls.server` and `cls.tmp`:
+    closes the channel, stops the server (it must exit 0 on SIGTERM), removes the files."""
+    cls.channel.close()
+    code = stop_server(cls.server)
+    cls.tmp.cleanup()
+    assert code == 0, f"the server exited with {code} on SIGTERM"

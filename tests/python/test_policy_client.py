@@ -13,7 +13,7 @@ import tempfile
 import unittest
 
 import grpc
-from ci_run import compile_proto, fa_ddqn_binary, start_announced, stop_server, train_ci
+from ci_run import compile_proto, fa_ddqn_binary, start_announced, tear_down_server_class, train_ci
 
 
 class PolicyClientTest(unittest.TestCase):
@@ -35,10 +35,7 @@ class PolicyClientTest(unittest.TestCase):
 
     @classmethod
     def tearDownClass(cls):
-        cls.channel.close()
-        code = stop_server(cls.server)
-        cls.tmp.cleanup()
-        assert code == 0, f"the server exited with {code} on SIGTERM"
+        tear_down_server_class(cls)
 
     def heightmap(self, side):
         """A grey table with a 3 cm high red box of 40 x 24 pixels left of centre."""

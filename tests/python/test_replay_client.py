@@ -18,7 +18,7 @@ import unittest
 import urllib.request
 
 import grpc
-from ci_run import compile_proto, fa_ddqn_binary, start_announced, stop_server
+from ci_run import compile_proto, fa_ddqn_binary, start_announced, stop_server, tear_down_server_class
 from google.protobuf import descriptor_pool, message_factory
 from grpc_reflection.v1alpha.proto_reflection_descriptor_database import (
     ProtoReflectionDescriptorDatabase,
@@ -87,10 +87,7 @@ class ReplayClientTest(unittest.TestCase):
 
     @classmethod
     def tearDownClass(cls):
-        cls.channel.close()
-        code = stop_server(cls.server)
-        cls.tmp.cleanup()
-        assert code == 0, f"the server exited with {code} on SIGTERM"
+        tear_down_server_class(cls)
 
     def test_1_insert_sample_and_info(self):
         pb = self.pb
