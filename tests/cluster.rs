@@ -44,11 +44,22 @@ fn assert_cluster_succeeded(output: &std::process::Output, run: &Path) {
     );
 }
 
-fn one_actor_cluster_learns_and_broadcasts(transport: &str) {
+/// A free-running 1-actor cluster: the learner does every update, the actor starts on its
+/// first weights and acts on newer ones later. The replay's rate limiter at the learner's
+/// own ratio keeps the actor from finishing all its steps before the learner's first
+/// publish (it did once on a loaded CI machine): over gRPC an insert waits for the learner
+/// within 2 inserts; over shared memory the publisher waits only once the subscriber's
+/// 16-sample buffer is full as well, hence the longer run.
+fn one_actor_cluster_learns_and_broadcasts(transport: &str, iterations: u64) {
     let dir = tempfile::tempdir().unwrap();
     let config = cluster_config(dir.path());
+    let mut text = fs::read_to_string(&config).unwrap();
+    text.push_str(
+        "\n[[replay.tables]]\nname = \"transitions\"\n\
+         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n",
+    );
+    fs::write(&config, text).unwrap();
     let run = dir.path().join("run");
-    let iterations = 16u64;
     let output = fa_ddqn(&[
         "train",
         "--config",
@@ -295,12 +306,12 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
 
 #[test]
 fn one_actor_cluster_over_grpc_learns_and_broadcasts_weights() {
-    one_actor_cluster_learns_and_broadcasts("grpc");
+    one_actor_cluster_learns_and_broadcasts("grpc", 16);
 }
 
 #[test]
 fn one_actor_cluster_over_shared_memory_learns_and_broadcasts_weights() {
-    one_actor_cluster_learns_and_broadcasts("shm");
+    one_actor_cluster_learns_and_broadcasts("shm", 26);
 }
 
 /// Roles started one by one on fixed loopback ports, for the fault tests.
