@@ -183,3 +183,146 @@ pub fn iteration_times(
     }
     Ok(out)
 }
+
+/// Latencies of the policy service's `Step`, milliseconds, one entry per step.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PolicyServiceSteps {
+    /// `Step` called on the service object in this process: no transport, no encoding
+    /// (perception, the network's decision and the reply).
+    pub in_process_ms: Vec<f64>,
+    /// `Step` over gRPC on loopback with the orthographic heightmap.
+    pub heightmap_ms: Vec<f64>,
+    /// `Step` over gRPC on loopback with the perspective camera's RGB-D frame (the
+    /// service reprojects it).
+    pub frame_ms: Vec<f64>,
+    /// Encoded size of one heightmap request, bytes.
+    pub heightmap_bytes: usize,
+    /// Encoded size of one frame request, bytes.
+    pub frame_bytes: usize,
+}
+
+/// How a [`policy_service_steps`] episode reaches the service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StepPath {
+    InProcess,
+    Heightmap,
+    Frame,
+}
+
+/// Drives `episodes` episodes of Table I's known set (`eval.seed`'s scenes, after one
+/// untimed warm-up episode) through the policy service three ways — the service object called in this process, and a server on
+/// 127.0.0.1 (its own runtime threads, as `fa-ddqn serve-policy` runs) with heightmaps and
+/// with camera frames — timing every `Step` from request to reply. Rendering and encoding
+/// the observation are the client's and not timed.
+pub fn policy_service_steps(
+    config: &RunConfig,
+    system: System,
+    checkpoint: &std::path::Path,
+    episodes: usize,
+) -> Result<PolicyServiceSteps> {
+    use crate::policy_service::{PolicyEngine, PolicyService, ServeSettings, serve, wire};
+    use anyhow::Context;
+    use fa_ddqn_proto::policy::v1 as pb;
+    use fa_ddqn_proto::policy::v1::policy_client::PolicyClient;
+    use fa_ddqn_proto::policy::v1::policy_server::Policy as _;
+    use prost::Message;
+
+    let service = || -> Result<PolicyService> {
+        let engine = PolicyEngine::load(config.clone(), system, checkpoint)?;
+        Ok(PolicyService::new(
+            engine,
+            ServeSettings::default(),
+            fa_ddqn_replay::Tokens::new(None, None)?,
+        ))
+    };
+    let direct = service()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(serve(service()?, listener, None, async {
+            let _ = stopped.await;
+        }));
+        let channel = fa_ddqn_replay::endpoint(&format!("http://{addr}"), None)?
+            .connect()
+            .await
+            .context("connecting to the benchmark's policy service")?;
+        let mut client = PolicyClient::new(channel).max_encoding_message_size(64 << 20);
+        let mut out = PolicyServiceSteps::default();
+        for path in [StepPath::InProcess, StepPath::Heightmap, StepPath::Frame] {
+            // Episode 0 warms up (first allocations, connections) and is not timed.
+            for episode in 0..=episodes {
+                let timed = episode > 0;
+                let seed = fa_ddqn_actor::eval::episode_seed(config.eval.seed, 0, episode);
+                let mut env = Env::generate(&config.sim, SceneGenerator::Known, seed)?;
+                let start = pb::StartSessionRequest { target: None };
+                let session = match path {
+                    StepPath::InProcess => direct.start_session(tonic::Request::new(start)).await,
+                    _ => client.start_session(start).await,
+                }?
+                .into_inner()
+                .session_id;
+                let mut previous = pb::PreviousAction::Unspecified;
+                loop {
+                    let obs = match path {
+                        StepPath::Frame => wire::frame(&env.observe_camera()),
+                        _ => wire::heightmap(&env.observe()),
+                    };
+                    let request = wire::step_request(&session, obs, previous);
+                    let bytes = request.encoded_len();
+                    let began = Instant::now();
+                    let reply = match path {
+                        StepPath::InProcess => direct.step(tonic::Request::new(request)).await,
+                        _ => client.step(request).await,
+                    }?
+                    .into_inner();
+                    let ms = began.elapsed().as_secs_f64() * 1e3;
+                    match path {
+                        _ if !timed => {}
+                        StepPath::InProcess => out.in_process_ms.push(ms),
+                        StepPath::Heightmap => {
+                            out.heightmap_ms.push(ms);
+                            out.heightmap_bytes = bytes;
+                        }
+                        StepPath::Frame => {
+                            out.frame_ms.push(ms);
+                            out.frame_bytes = bytes;
+                        }
+                    }
+                    let action = reply
+                        .action
+                        .as_ref()
+                        .and_then(wire::action)
+                        .context("a Step reply without a push")?;
+                    let outcome = env.step(action)?;
+                    if outcome.end.is_some() {
+                        break;
+                    }
+                    previous = if outcome.refused.is_some() {
+                        pb::PreviousAction::NotExecuted
+                    } else {
+                        pb::PreviousAction::Executed
+                    };
+                }
+                let end = pb::EndSessionRequest {
+                    session_id: session,
+                };
+                match path {
+                    StepPath::InProcess => {
+                        direct.end_session(tonic::Request::new(end)).await?;
+                    }
+                    _ => {
+                        client.end_session(end).await?;
+                    }
+                }
+            }
+        }
+        let _ = stop.send(());
+        server.await??;
+        Ok(out)
+    })
+}

@@ -846,3 +846,89 @@ pub async fn serve(
         .await?;
     Ok(())
 }
+
+/// A client's side of the wire: the simulator's images and actions as `Policy` messages, for
+/// clients in Rust that drive the simulator through the service (the closed-loop test,
+/// [`crate::bench::policy_service_steps`]).
+pub mod wire {
+    use fa_ddqn_proto::policy::v1 as pb;
+    use fa_ddqn_sim::{Action, Heightmap, RgbdFrame};
+
+    /// An orthographic heightmap as an observation (heights as little-endian f32 metres).
+    pub fn heightmap(obs: &Heightmap) -> pb::Observation {
+        pb::Observation {
+            view: Some(pb::observation::View::Heightmap(pb::Heightmap {
+                side: obs.resolution as u32,
+                rgb: obs.rgb.clone().into(),
+                height_m: obs
+                    .height
+                    .iter()
+                    .flat_map(|h| h.to_le_bytes())
+                    .collect::<Vec<u8>>()
+                    .into(),
+            })),
+        }
+    }
+
+    /// A camera frame with its intrinsics and pose as an observation (depth as f32 metres).
+    pub fn frame(frame: &RgbdFrame) -> pb::Observation {
+        let k = &frame.intrinsics;
+        let r = &frame.pose.rotation;
+        pb::Observation {
+            view: Some(pb::observation::View::Frame(pb::RgbdFrame {
+                intrinsics: Some(pb::CameraIntrinsics {
+                    width: k.width as u32,
+                    height: k.height as u32,
+                    fx: f64::from(k.fx),
+                    fy: f64::from(k.fy),
+                    cx: f64::from(k.cx),
+                    cy: f64::from(k.cy),
+                }),
+                pose: Some(pb::CameraPose {
+                    rotation: r.iter().flatten().map(|&v| f64::from(v)).collect(),
+                    translation_m: frame
+                        .pose
+                        .translation_m
+                        .iter()
+                        .map(|&v| f64::from(v))
+                        .collect(),
+                }),
+                rgb: frame.rgb.clone().into(),
+                depth: frame
+                    .depth
+                    .iter()
+                    .flat_map(|d| d.to_le_bytes())
+                    .collect::<Vec<u8>>()
+                    .into(),
+                depth_encoding: pb::DepthEncoding::F32M.into(),
+                depth_unit_m: 0.0,
+            })),
+        }
+    }
+
+    /// The simulator action of a returned push (its end point is the action's pixel
+    /// centre); `None` when the reply carries no end point.
+    pub fn action(push: &pb::Push) -> Option<Action> {
+        let end = push.end?;
+        Some(Action {
+            x: end.x as f32,
+            y: end.y as f32,
+            phi: push.phi as f32,
+        })
+    }
+
+    /// A `Step` request without alternatives or maps.
+    pub fn step_request(
+        session: &str,
+        obs: pb::Observation,
+        previous: pb::PreviousAction,
+    ) -> pb::StepRequest {
+        pb::StepRequest {
+            session_id: session.into(),
+            observation: Some(obs),
+            previous: previous.into(),
+            alternatives: 0,
+            include_maps: false,
+        }
+    }
+}

@@ -14,11 +14,12 @@ use std::process::{Child, Stdio};
 
 use common::{command, fa_ddqn, stderr};
 use fa_ddqn::evaluation::{EvalSet, TargetReference, evaluate};
+use fa_ddqn::policy_service::wire::{self, frame, heightmap, step_request};
 use fa_ddqn_actor::SceneSource;
 use fa_ddqn_actor::eval::episode_seed;
 use fa_ddqn_proto::policy::v1 as pb;
 use fa_ddqn_proto::policy::v1::policy_client::PolicyClient;
-use fa_ddqn_sim::{Action, Env, Heightmap, RgbdFrame, SceneGenerator};
+use fa_ddqn_sim::{Env, SceneGenerator};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
 use tonic::Code;
@@ -76,80 +77,6 @@ impl Drop for Server {
     }
 }
 
-fn heightmap(obs: &Heightmap) -> pb::Observation {
-    pb::Observation {
-        view: Some(pb::observation::View::Heightmap(pb::Heightmap {
-            side: obs.resolution as u32,
-            rgb: obs.rgb.clone().into(),
-            height_m: obs
-                .height
-                .iter()
-                .flat_map(|h| h.to_le_bytes())
-                .collect::<Vec<u8>>()
-                .into(),
-        })),
-    }
-}
-
-fn frame(frame: &RgbdFrame) -> pb::Observation {
-    let k = &frame.intrinsics;
-    let r = &frame.pose.rotation;
-    pb::Observation {
-        view: Some(pb::observation::View::Frame(pb::RgbdFrame {
-            intrinsics: Some(pb::CameraIntrinsics {
-                width: k.width as u32,
-                height: k.height as u32,
-                fx: f64::from(k.fx),
-                fy: f64::from(k.fy),
-                cx: f64::from(k.cx),
-                cy: f64::from(k.cy),
-            }),
-            pose: Some(pb::CameraPose {
-                rotation: r.iter().flatten().map(|&v| f64::from(v)).collect(),
-                translation_m: frame
-                    .pose
-                    .translation_m
-                    .iter()
-                    .map(|&v| f64::from(v))
-                    .collect(),
-            }),
-            rgb: frame.rgb.clone().into(),
-            depth: frame
-                .depth
-                .iter()
-                .flat_map(|d| d.to_le_bytes())
-                .collect::<Vec<u8>>()
-                .into(),
-            depth_encoding: pb::DepthEncoding::F32M.into(),
-            depth_unit_m: 0.0,
-        })),
-    }
-}
-
-/// The simulator action of a returned push.
-fn action(push: &pb::Push) -> Action {
-    let end = push.end.unwrap();
-    Action {
-        x: end.x as f32,
-        y: end.y as f32,
-        phi: push.phi as f32,
-    }
-}
-
-fn step_request(
-    session: &str,
-    obs: pb::Observation,
-    previous: pb::PreviousAction,
-) -> pb::StepRequest {
-    pb::StepRequest {
-        session_id: session.into(),
-        observation: Some(obs),
-        previous: previous.into(),
-        alternatives: 0,
-        include_maps: false,
-    }
-}
-
 /// One episode through the service: (grasped, steps).
 async fn episode(client: &mut PolicyClient<Channel>, mut env: Env) -> (bool, usize) {
     let session = client
@@ -166,7 +93,9 @@ async fn episode(client: &mut PolicyClient<Channel>, mut env: Env) -> (bool, usi
             .await
             .unwrap()
             .into_inner();
-        let outcome = env.step(action(&reply.action.unwrap())).unwrap();
+        let outcome = env
+            .step(wire::action(&reply.action.unwrap()).unwrap())
+            .unwrap();
         steps += 1;
         if outcome.end.is_some() {
             client
@@ -316,7 +245,7 @@ async fn camera_frames_bad_requests_bounds_and_a_swapped_target() {
     );
     assert_eq!(reply.maps.len(), info.rotations_rad.len() + 2);
     assert!(reply.maps.iter().all(|m| m.png.starts_with(b"\x89PNG")));
-    let outcome = env.step(action(&push)).unwrap();
+    let outcome = env.step(wire::action(&push).unwrap()).unwrap();
     let previous = if outcome.refused.is_some() {
         pb::PreviousAction::NotExecuted
     } else {
@@ -422,4 +351,43 @@ async fn camera_frames_bad_requests_bounds_and_a_swapped_target() {
         reply.objects,
         plain.objects
     );
+}
+
+/// `fa-ddqn bench --policy-service`'s measurement: every path steps whole episodes, a camera
+/// frame is the larger request, and the command prints one row per path.
+#[test]
+fn the_policy_service_bench_times_every_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = trained(dir.path());
+    let config = RunConfig::load(Some(&dir.path().join("run/config.toml"))).unwrap();
+    let steps = fa_ddqn::bench::policy_service_steps(&config, System::FaDdqn, &policy, 2).unwrap();
+    for (path, ms) in [
+        ("in process", &steps.in_process_ms),
+        ("heightmap", &steps.heightmap_ms),
+        ("frame", &steps.frame_ms),
+    ] {
+        assert!(ms.len() >= 2, "{path}: {ms:?}");
+        assert!(
+            ms.iter().all(|&t| t > 0.0 && t.is_finite()),
+            "{path}: {ms:?}"
+        );
+    }
+    assert!(
+        steps.frame_bytes > steps.heightmap_bytes && steps.heightmap_bytes > 0,
+        "{steps:?}"
+    );
+    let out = fa_ddqn(&[
+        "bench",
+        "--config",
+        CI,
+        "--policy-service",
+        policy.to_str().unwrap(),
+        "--policy-episodes",
+        "1",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for row in ["| in process", "| gRPC, heightmap", "| gRPC, camera frame"] {
+        assert!(text.contains(row), "{text}");
+    }
 }

@@ -299,14 +299,53 @@ const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
 /// with its own header and wake-up, per transition).
 const HTTP2_MAX_FRAME: u32 = 1 << 20;
 
+/// The HTTP response of every service.
+type HttpResponse = tonic::codegen::http::Response<tonic::body::Body>;
+
+/// What [`server_builder`] returns: tonic's server with [`rewrite_oversize_status`]
+/// as its one layer.
+pub type ServerBuilder = tonic::transport::Server<
+    tower::layer::util::Stack<
+        tower::util::MapResponseLayer<fn(HttpResponse) -> HttpResponse>,
+        tower::layer::util::Identity,
+    >,
+>;
+
+/// tonic answers a unary request over a service's decoding limit, before any handler sees
+/// it, with OUT_OF_RANGE ("Error, decoded message length too large: …"); gRPC's code for a
+/// message too large is RESOURCE_EXHAUSTED, which every other bound of these services also
+/// answers. That answer is a trailers-only response (the status in its headers): this
+/// rewrites its code and keeps tonic's message. Streamed requests fail inside the handler,
+/// which maps them itself (`service.rs`, `oversize_as_resource_exhausted`); a handler's own OUT_OF_RANGE (none today) would
+/// not match the message and stays.
+pub fn rewrite_oversize_status(mut response: HttpResponse) -> HttpResponse {
+    let headers = response.headers_mut();
+    if let Some(status) = tonic::Status::from_header_map(headers)
+        && status.code() == tonic::Code::OutOfRange
+        && status.message().contains("message length too large")
+    {
+        let rewritten =
+            tonic::Status::resource_exhausted(format!("request too large: {}", status.message()));
+        if rewritten.add_header(headers).is_err() {
+            tracing::warn!(
+                message = status.message(),
+                "could not rewrite an oversize status"
+            );
+        }
+    }
+    response
+}
+
 /// A server builder speaking TLS with `tls` (plaintext without), with the HTTP/2 settings
-/// above: what the replay server, the learner's weight service and the policy service all
-/// start from.
-pub fn server_builder(tls: Option<&Tls>) -> Result<tonic::transport::Server, TlsError> {
+/// above and [`rewrite_oversize_status`]: what the replay server, the learner's
+/// weight service and the policy service all start from.
+pub fn server_builder(tls: Option<&Tls>) -> Result<ServerBuilder, TlsError> {
+    let rewrite: fn(HttpResponse) -> HttpResponse = rewrite_oversize_status;
     let builder = tonic::transport::Server::builder()
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
         .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
-        .max_frame_size(HTTP2_MAX_FRAME);
+        .max_frame_size(HTTP2_MAX_FRAME)
+        .layer(tower::util::MapResponseLayer::new(rewrite));
     match tls {
         None => Ok(builder),
         Some(tls) => builder

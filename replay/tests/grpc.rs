@@ -494,6 +494,25 @@ async fn bad_input_gets_precise_codes_and_loses_nothing() {
         Ok(response) => response.into_inner().next().await.unwrap().unwrap_err(),
     };
     assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    // A unary request over the limit is refused by tonic before the handler, as
+    // OUT_OF_RANGE; the servers' layer answers RESOURCE_EXHAUSTED, tonic's message kept.
+    let updates = (0..10_000)
+        .map(|key| pb::PriorityUpdate { key, priority: 1.0 })
+        .collect();
+    let status = client
+        .update_priorities(pb::UpdatePrioritiesRequest {
+            table: String::new(),
+            updates,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    assert!(
+        status.message().contains("request too large")
+            && status.message().contains("message length too large"),
+        "{}",
+        status.message()
+    );
 
     let err = client
         .update_priorities(pb::UpdatePrioritiesRequest {

@@ -2,10 +2,11 @@
 //! `fa-ddqn bench-cluster`: embedded vs. cluster throughput.
 
 use anyhow::{Context, Result};
-use fa_ddqn::bench::{iteration_times, perception_step_ms};
+use fa_ddqn::bench::{iteration_times, perception_step_ms, policy_service_steps};
 use fa_ddqn_models::{QNetConfig, TrunkKind};
 use fa_ddqn_runtime::bench::cluster_throughput;
 use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::systems::System;
 
 use crate::ConfigArgs;
 
@@ -20,11 +21,72 @@ pub struct BenchArgs {
     /// Also time the paper's ResNet-34 trunks at full resolution (seconds per step on a CPU).
     #[arg(long)]
     resnet34: bool,
+    /// Instead of the trunks: time the policy service's `Step` with this checkpoint (a
+    /// run's `policy/` or a checkpoint directory), in process and over gRPC on loopback with
+    /// heightmaps and with camera frames.
+    #[arg(long, value_name = "CHECKPOINT")]
+    policy_service: Option<std::path::PathBuf>,
+    /// The system whose checkpoint `--policy-service` serves.
+    #[arg(long, default_value = "fa-ddqn")]
+    policy_system: System,
+    /// Episodes of Table I's known set per path for `--policy-service`.
+    #[arg(long, default_value_t = 20)]
+    policy_episodes: usize,
+}
+
+/// Prints the `--policy-service` table.
+fn policy_service(
+    config: &RunConfig,
+    args: &BenchArgs,
+    checkpoint: &std::path::Path,
+) -> Result<()> {
+    let steps = policy_service_steps(config, args.policy_system, checkpoint, args.policy_episodes)
+        .with_context(|| format!("timing the policy service with {}", checkpoint.display()))?;
+    println!(
+        "policy service `Step`, {} episodes of the known set (eval.seed {}) per path, {} libtorch threads",
+        args.policy_episodes,
+        config.eval.seed,
+        tch::get_num_threads()
+    );
+    println!("| path | request (bytes) | steps | median (ms) | p90 (ms) | mean (ms) |");
+    println!("|---|---|---|---|---|---|");
+    for (name, bytes, ms) in [
+        (
+            "in process (no transport)",
+            steps.heightmap_bytes,
+            &steps.in_process_ms,
+        ),
+        (
+            "gRPC, heightmap",
+            steps.heightmap_bytes,
+            &steps.heightmap_ms,
+        ),
+        (
+            "gRPC, camera frame (reprojected by the service)",
+            steps.frame_bytes,
+            &steps.frame_ms,
+        ),
+    ] {
+        let mut sorted = ms.clone();
+        sorted.sort_by(f64::total_cmp);
+        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+        let mean = sorted.iter().sum::<f64>() / sorted.len() as f64;
+        println!(
+            "| {name} | {bytes} | {} | {:.1} | {:.1} | {mean:.1} |",
+            sorted.len(),
+            at(0.5),
+            at(0.9)
+        );
+    }
+    Ok(())
 }
 
 /// Runs the command.
 pub fn run(args: &BenchArgs) -> Result<()> {
     let config = RunConfig::load(args.config.config.as_deref())?;
+    if let Some(checkpoint) = &args.policy_service {
+        return policy_service(&config, args, checkpoint);
+    }
     let device = config.train.device.device()?;
     let mut models = vec![
         QNetConfig {
