@@ -29,6 +29,8 @@ pub struct SimConfig {
     pub render: RenderConfig,
     /// The perspective RGB-D camera ([`Env::observe_camera`](crate::Env::observe_camera)).
     pub camera: CameraConfig,
+    /// What the built-in scene generators vary.
+    pub generators: GeneratorConfig,
 }
 
 impl SimConfig {
@@ -336,6 +338,41 @@ impl RotationSet {
             }
         }
         best.0
+    }
+}
+
+/// What the built-in scene generators ([`SceneGenerator`](crate::SceneGenerator)) vary.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeneratorConfig {
+    /// How widely sizes, slants, masses and frictions are drawn.
+    pub variety: GeneratorVariety,
+}
+
+/// How widely the generators draw what the shapes of their objects leave free.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum GeneratorVariety {
+    /// The generators' table (module [`generators`](crate::generators)): parcels 0.15 kg with
+    /// friction 0.5, walls 3–5 cm thick and 5–8 cm tall within ±14° of square to the push,
+    /// boxes of 7–10 cm.
+    #[default]
+    Standard,
+    /// Domain randomisation of the same layouts: parcels 2 cm below to 3 cm above the
+    /// gripper opening per side, 0.08–0.35 kg, friction 0.25–0.7; walls 14–34 cm long,
+    /// 1.5–5 cm thick, 3.5–9 cm tall within ±26° of square; boxes 5–10 cm, 4–9 cm tall;
+    /// fixture and decoy friction 0.3–0.7, decoys 0.1–0.3 kg. Shapes stay boxes (the
+    /// cylinder remains the novel fixture of Table I).
+    Randomised,
+}
+
+impl GeneratorVariety {
+    /// The name as written in a config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Standard => "standard",
+            Self::Randomised => "randomised",
+        }
     }
 }
 

@@ -9,7 +9,11 @@
 //! | `novel-fixture` | parcel | one anchored cylinder (a round wall)       | 0–2     |
 //! | `novel-target`  | plate  | a phase 1, 2 or 3 layout, uniformly        | 0–2     |
 //!
-//! Targets are flat and wider than the gripper opening in every direction. Fixtures are placed
+//! Sizes, slants, masses and frictions are drawn as [`GeneratorVariety`] says (`sim.generators`):
+//! `standard` (the default) is the table above with parcels of 0.15 kg and friction 0.5;
+//! `randomised` widens the same layouts (domain randomisation, NOTES round 18).
+//!
+//! Targets are flat and (with `standard`) wider than the gripper opening in every direction. Fixtures are placed
 //! beside the target in directions the configured rotations can push towards (for the paper's
 //! 0°–90° rotations: towards −x and +y), a small gap away, so that every scene has a
 //! successful trajectory.
@@ -20,9 +24,9 @@ use std::str::FromStr;
 
 use rand::Rng;
 
-use crate::config::SimConfig;
+use crate::config::{GeneratorVariety, SimConfig};
 use crate::error::SceneError;
-use crate::scene::{Footprint, ObjectSpec, Placement, Role, SceneSpec, Shape};
+use crate::scene::{Footprint, ObjectSpec, Placement, Role, SceneSpec, Shape, sample};
 
 /// A built-in family of scenes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -152,6 +156,7 @@ const MAX_FIXTURE_GAP_M: f32 = 0.06;
 /// Scene under construction: objects with fixed placements and their outlines.
 struct Layout<'a> {
     config: &'a SimConfig,
+    ranges: Ranges,
     objects: Vec<ObjectSpec>,
     footprints: Vec<Footprint>,
 }
@@ -160,6 +165,7 @@ impl<'a> Layout<'a> {
     fn new(config: &'a SimConfig) -> Self {
         Self {
             config,
+            ranges: Ranges::of(config.generators.variety),
             objects: Vec::new(),
             footprints: Vec::new(),
         }
@@ -183,18 +189,18 @@ impl<'a> Layout<'a> {
         let target = self.place_target(plate, rng)?;
         match layout {
             Some(FixtureLayout::One) => {
-                let fixture = random_fixture_shape(rng);
+                let fixture = self.ranges.fixture_shape(rng);
                 self.place_beside(&target, fixture, "fixture", Role::Fixture, true, rng)?;
             }
             Some(FixtureLayout::Two) => {
                 for name in ["fixture-1", "fixture-2"] {
-                    let fixture = random_fixture_shape(rng);
+                    let fixture = self.ranges.fixture_shape(rng);
                     self.place_beside(&target, fixture, name, Role::Fixture, true, rng)?;
                 }
             }
             Some(FixtureLayout::BoxAndDecoy) => {
                 // Identical boxes; which is placed first (nearer in the search) is random.
-                let fixture = heavy_box(rng);
+                let fixture = self.ranges.heavy_box(rng);
                 let decoy_first = rng.random_bool(0.5);
                 for decoy in [decoy_first, !decoy_first] {
                     let (name, role) = if decoy {
@@ -250,9 +256,10 @@ impl<'a> Layout<'a> {
                 PLATE_COLOR,
             )
         } else {
+            let [lo, hi] = self.ranges.target_side_beyond_opening_m;
             let size = [
-                rng.random_range(min_width..min_width + 0.02),
-                rng.random_range(min_width..min_width + 0.02),
+                rng.random_range(min_width + lo..min_width + hi),
+                rng.random_range(min_width + lo..min_width + hi),
                 rng.random_range(0.012..0.018),
             ];
             (Shape::Box { size }, TARGET_COLOR)
@@ -268,7 +275,11 @@ impl<'a> Layout<'a> {
         if !self.fits(&footprint) {
             return None;
         }
-        let spec = object("target", Role::Target, shape, x, y, yaw, 0.15, color, false);
+        let mut spec = object("target", Role::Target, shape, x, y, yaw, 0.15, color, false);
+        if let Some(physics) = self.ranges.target_physics {
+            spec.mass_kg = sample(rng, physics.mass_kg);
+            spec.friction = sample(rng, physics.friction);
+        }
         self.push(spec, footprint);
         Some(footprint)
     }
@@ -290,7 +301,8 @@ impl<'a> Layout<'a> {
             let theta = cone.sample(rng);
             let dir = [theta.cos(), theta.sin()];
             let yaw = if fixture.is_wall {
-                theta + FRAC_PI_2 + rng.random_range(-0.25..0.25)
+                let slant = self.ranges.wall_slant_rad;
+                theta + FRAC_PI_2 + rng.random_range(-slant..slant)
             } else {
                 rng.random_range(0.0..TAU)
             };
@@ -301,7 +313,7 @@ impl<'a> Layout<'a> {
             let footprint = Footprint::of(&fixture.shape, x, y, yaw);
             if self.fits(&footprint) {
                 let mass = if anchored { 5.0 } else { 0.2 };
-                let spec = object(
+                let mut spec = object(
                     name,
                     role,
                     fixture.shape,
@@ -312,6 +324,12 @@ impl<'a> Layout<'a> {
                     fixture.color,
                     anchored,
                 );
+                if let Some(physics) = self.ranges.fixture_physics {
+                    spec.friction = sample(rng, physics.friction);
+                    if !anchored {
+                        spec.mass_kg = sample(rng, physics.mass_kg);
+                    }
+                }
                 self.push(spec, footprint);
                 return Some(());
             }
@@ -357,36 +375,99 @@ struct FixtureShape {
     is_wall: bool,
 }
 
-fn random_fixture_shape(rng: &mut impl Rng) -> FixtureShape {
-    if rng.random_bool(0.5) {
+/// Mass and friction drawn per object (ranges, kilograms and Coulomb coefficients).
+#[derive(Debug, Clone, Copy)]
+struct Physics {
+    mass_kg: [f32; 2],
+    friction: [f32; 2],
+}
+
+/// The ranges a [`GeneratorVariety`] draws from. Where a range is the same for every
+/// variety the draw is the same, so `standard` scenes stay what they were before
+/// `randomised` existed.
+#[derive(Debug, Clone, Copy)]
+struct Ranges {
+    /// Each side of a box target, beyond the gripper opening + 5 mm.
+    target_side_beyond_opening_m: [f32; 2],
+    /// `None`: 0.15 kg and friction 0.5.
+    target_physics: Option<Physics>,
+    wall_length_m: [f32; 2],
+    wall_thickness_m: [f32; 2],
+    wall_height_m: [f32; 2],
+    /// Largest deviation of a wall from square to the push that meets it.
+    wall_slant_rad: f32,
+    box_side_m: [f32; 2],
+    box_height_m: [f32; 2],
+    /// `None`: friction 0.5, decoys 0.2 kg (anchored fixtures are always 5 kg).
+    fixture_physics: Option<Physics>,
+}
+
+impl Ranges {
+    fn of(variety: GeneratorVariety) -> Self {
+        match variety {
+            GeneratorVariety::Standard => Self {
+                target_side_beyond_opening_m: [0.0, 0.02],
+                target_physics: None,
+                wall_length_m: [0.18, 0.28],
+                wall_thickness_m: [0.03, 0.05],
+                wall_height_m: [0.05, 0.08],
+                wall_slant_rad: 0.25,
+                box_side_m: [0.07, 0.10],
+                box_height_m: [0.05, 0.08],
+                fixture_physics: None,
+            },
+            GeneratorVariety::Randomised => Self {
+                target_side_beyond_opening_m: [-0.02, 0.03],
+                target_physics: Some(Physics {
+                    mass_kg: [0.08, 0.35],
+                    friction: [0.25, 0.7],
+                }),
+                wall_length_m: [0.14, 0.34],
+                wall_thickness_m: [0.015, 0.05],
+                wall_height_m: [0.035, 0.09],
+                wall_slant_rad: 0.45,
+                box_side_m: [0.05, 0.10],
+                box_height_m: [0.04, 0.09],
+                fixture_physics: Some(Physics {
+                    mass_kg: [0.1, 0.3],
+                    friction: [0.3, 0.7],
+                }),
+            },
+        }
+    }
+
+    /// A wall or a heavy box, evenly.
+    fn fixture_shape(&self, rng: &mut impl Rng) -> FixtureShape {
+        if rng.random_bool(0.5) {
+            FixtureShape {
+                shape: Shape::Box {
+                    size: [
+                        sample(rng, self.wall_length_m),
+                        sample(rng, self.wall_thickness_m),
+                        sample(rng, self.wall_height_m),
+                    ],
+                },
+                color: WALL_COLORS[rng.random_range(0..WALL_COLORS.len())],
+                is_wall: true,
+            }
+        } else {
+            self.heavy_box(rng)
+        }
+    }
+
+    fn heavy_box(&self, rng: &mut impl Rng) -> FixtureShape {
+        let side = sample(rng, self.box_side_m);
         FixtureShape {
             shape: Shape::Box {
                 size: [
-                    rng.random_range(0.18..0.28),
-                    rng.random_range(0.03..0.05),
-                    rng.random_range(0.05..0.08),
+                    side,
+                    side * rng.random_range(0.8..1.0),
+                    sample(rng, self.box_height_m),
                 ],
             },
-            color: WALL_COLORS[rng.random_range(0..WALL_COLORS.len())],
-            is_wall: true,
+            color: BOX_COLOR,
+            is_wall: false,
         }
-    } else {
-        heavy_box(rng)
-    }
-}
-
-fn heavy_box(rng: &mut impl Rng) -> FixtureShape {
-    let side = rng.random_range(0.07..0.10);
-    FixtureShape {
-        shape: Shape::Box {
-            size: [
-                side,
-                side * rng.random_range(0.8..1.0),
-                rng.random_range(0.05..0.08),
-            ],
-        },
-        color: BOX_COLOR,
-        is_wall: false,
     }
 }
 
@@ -500,6 +581,115 @@ mod tests {
             assert_eq!(fixture.color, decoy.color);
             assert!(fixture.anchored && !decoy.anchored);
         }
+    }
+
+    /// Every number of `count` scenes of each training generator, rounded to 0.1 µm, summed.
+    fn fingerprint(config: &SimConfig, count: u64) -> Vec<(&'static str, f64)> {
+        [
+            SceneGenerator::Phase1,
+            SceneGenerator::Phase2,
+            SceneGenerator::Phase3,
+        ]
+        .into_iter()
+        .map(|generator| {
+            let mut rng = ChaCha8Rng::seed_from_u64(11);
+            let mut sum = 0.0f64;
+            for _ in 0..count {
+                let scene = generator.generate(config, &mut rng).unwrap();
+                for o in &scene.objects {
+                    let size = match o.shape {
+                        Shape::Box { size } => size.to_vec(),
+                        Shape::Cylinder { radius, height } => vec![radius, height],
+                        Shape::Disk { radius, thickness } => vec![radius, thickness],
+                    };
+                    let Placement::Fixed { x, y, yaw_deg } = o.placement else {
+                        unreachable!("generators place exactly")
+                    };
+                    for v in size
+                        .into_iter()
+                        .chain([x, y, yaw_deg / 1000.0, o.mass_kg, o.friction])
+                    {
+                        sum += (f64::from(v) * 1e7).round() / 1e7;
+                    }
+                }
+            }
+            (generator.name(), (sum * 1e4).round() / 1e4)
+        })
+        .collect()
+    }
+
+    #[test]
+    fn standard_scenes_are_the_ones_every_earlier_run_trained_on() {
+        // Recorded when `randomised` was added, and the same from the code before it (commit
+        // 8f94474): the standard draws were left as they were.
+        // A change here changes every training's scenes: Table I must then be measured again.
+        let config = SimConfig::default();
+        assert_eq!(fingerprint(&config, 40), PINNED);
+    }
+    const PINNED: [(&str, f64); 3] = [
+        ("phase1", 314.0107),
+        ("phase2", 552.0278),
+        ("phase3", 354.2232),
+    ];
+
+    #[test]
+    fn randomised_scenes_vary_what_standard_fixes_within_their_ranges() {
+        let mut config = SimConfig::default();
+        config.generators.variety = GeneratorVariety::Randomised;
+        assert_ne!(fingerprint(&config, 40), PINNED);
+        let opening = config.grasp.gripper_opening_m;
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (mut thin_walls, mut light_targets, mut narrow_targets) = (0, 0, 0);
+        for i in 0..300 {
+            let generator = [
+                SceneGenerator::Phase1,
+                SceneGenerator::Phase2,
+                SceneGenerator::Phase3,
+            ][i % 3];
+            let scene = generator.generate(&config, &mut rng).unwrap();
+            scene.validate().unwrap();
+            let target = scene
+                .objects
+                .iter()
+                .find(|o| o.role == Role::Target)
+                .unwrap();
+            assert!((0.08..0.35).contains(&target.mass_kg), "{}", target.mass_kg);
+            assert!(
+                (0.25..0.7).contains(&target.friction),
+                "{}",
+                target.friction
+            );
+            light_targets += usize::from(target.mass_kg < 0.12);
+            if let Shape::Box { size } = target.shape {
+                assert!(size[0].min(size[1]) >= opening + 0.005 - 0.02 - 1e-6);
+                narrow_targets += usize::from(size[0].min(size[1]) < opening);
+            }
+            for o in scene
+                .objects
+                .iter()
+                .filter(|o| matches!(o.role, Role::Fixture | Role::Decoy))
+            {
+                let Shape::Box { size } = o.shape else {
+                    panic!("training fixtures stay boxes (the cylinder is Table I's novel fixture)")
+                };
+                assert!((0.3..0.7).contains(&o.friction), "{}", o.friction);
+                if o.anchored {
+                    assert_eq!(o.mass_kg, 5.0);
+                } else {
+                    assert!((0.1..0.3).contains(&o.mass_kg), "{}", o.mass_kg);
+                }
+                thin_walls += usize::from(size[1] < 0.03 && size[0] > 0.12);
+            }
+            if generator == SceneGenerator::Phase3 {
+                let of = |role| scene.objects.iter().find(|o| o.role == role).unwrap();
+                let (fixture, decoy) = (of(Role::Fixture), of(Role::Decoy));
+                assert_eq!((fixture.shape, fixture.color), (decoy.shape, decoy.color));
+            }
+        }
+        assert!(
+            thin_walls > 10 && light_targets > 10 && narrow_targets > 10,
+            "thin walls {thin_walls}, light targets {light_targets}, narrow targets {narrow_targets}"
+        );
     }
 
     #[test]

@@ -41,7 +41,9 @@ pub mod scene;
 mod world;
 
 pub use camera::{CameraConfig, CameraIntrinsics, CameraPose, RgbdFrame};
-pub use config::{RotationSet, SimConfig, WorkspaceConfig, push_direction};
+pub use config::{
+    GeneratorConfig, GeneratorVariety, RotationSet, SimConfig, WorkspaceConfig, push_direction,
+};
 pub use env::{Env, EpisodeEnd, ObjectId, ObjectState, Refusal, StepOutcome};
 pub use error::{ActionError, SceneError, SimError};
 pub use generators::SceneGenerator;

@@ -407,7 +407,8 @@ impl SceneSpec {
 /// Clearance kept between randomly placed objects.
 const MIN_GAP_M: f32 = 0.005;
 
-fn sample(rng: &mut impl Rng, range: [f32; 2]) -> f32 {
+/// A uniform draw from `range` (its lower end when it is empty).
+pub(crate) fn sample(rng: &mut impl Rng, range: [f32; 2]) -> f32 {
     if range[1] > range[0] {
         rng.random_range(range[0]..range[1])
     } else {

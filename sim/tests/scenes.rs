@@ -6,7 +6,9 @@ mod common;
 
 use std::io::Write;
 
-use fa_ddqn_sim::{Action, Env, Role, SceneGenerator, SceneSpec, SimConfig, SimError};
+use fa_ddqn_sim::{
+    Action, Env, GeneratorVariety, Role, SceneGenerator, SceneSpec, SimConfig, SimError,
+};
 
 /// Every generated scene settles without interpenetration, inside the workspace, with the
 /// roles the generator promises.
@@ -44,9 +46,15 @@ fn check_generator(generator: SceneGenerator, config: &SimConfig, seeds: u64) {
                 "{generator} seed {seed}: no clutter"
             );
         }
+        // Standard targets are wider than the opening every way; randomised ones may be up
+        // to 1.5 cm narrower along one side.
+        let narrowest = match config.generators.variety {
+            GeneratorVariety::Standard => config.grasp.gripper_opening_m,
+            GeneratorVariety::Randomised => config.grasp.gripper_opening_m - 0.015 - 1e-6,
+        };
         let target = &env.scene().objects[env.target().index()];
         assert!(
-            target.shape.min_width() > config.grasp.gripper_opening_m,
+            target.shape.min_width() > narrowest,
             "{generator} seed {seed}"
         );
     }
@@ -91,6 +99,50 @@ fn full_rotation_profile_scenes_are_valid() {
     };
     for generator in SceneGenerator::ALL {
         check_generator(generator, &config, 100);
+    }
+}
+
+#[test]
+fn randomised_scenes_are_valid_for_every_generator() {
+    let mut config = SimConfig {
+        rotations: fa_ddqn_sim::RotationSet::Full,
+        ..SimConfig::default()
+    };
+    config.generators.variety = GeneratorVariety::Randomised;
+    for generator in SceneGenerator::ALL {
+        check_generator(generator, &config, 150);
+    }
+}
+
+#[test]
+fn every_scene_file_of_the_repository_loads_and_settles() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes");
+    let mut files = Vec::new();
+    for dir in [root.to_owned(), format!("{root}/validation")] {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                files.push(path);
+            }
+        }
+    }
+    assert!(files.len() >= 9, "{files:?}");
+    let config = SimConfig {
+        rotations: fa_ddqn_sim::RotationSet::Full,
+        ..SimConfig::default()
+    };
+    for path in files {
+        let spec = SceneSpec::from_file(&path).unwrap();
+        for seed in 0..300 {
+            let env = Env::new(&config, &spec, seed)
+                .unwrap_or_else(|e| panic!("{} seed {seed}: {e}", path.display()));
+            let penetration = env.max_penetration();
+            assert!(
+                penetration < 1e-3,
+                "{} seed {seed}: overlap {penetration} m",
+                path.display()
+            );
+        }
     }
 }
 
