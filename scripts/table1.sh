@@ -11,6 +11,9 @@
 #                           (default "fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum")
 #   FA_DDQN_TABLE1_JOBS     trainings at a time (default 2: one per core)
 #   FA_DDQN_TABLE1_CONFIG   the config file (default configs/cpu.toml)
+#   FA_DDQN_TABLE1_EVAL_CONFIG  the config the evaluations use (default: the training one;
+#                           e.g. configs/cpu.toml for runs trained on randomised scenes, so
+#                           that Table I's sets stay the standard generators')
 #   FA_DDQN_TABLE1_SCENES   scene files evaluated after Table I by Random and the systems
 #                           of FA_DDQN_TABLE1_SYSTEMS (default: scenes/ood-*.toml; "" skips)
 #   FA_DDQN_TABLE1_SCENE_EPISODES  episodes per scene file (default 50)
@@ -25,6 +28,7 @@ source .deps/env.sh
 bin=${FA_DDQN_BIN:-target/release/fa-ddqn}
 out=${1:-runs/table1}
 config=${FA_DDQN_TABLE1_CONFIG:-configs/cpu.toml}
+eval_config=${FA_DDQN_TABLE1_EVAL_CONFIG:-$config}
 jobs=${FA_DDQN_TABLE1_JOBS:-2}
 read -r -a systems <<< "${FA_DDQN_TABLE1_SYSTEMS:-fa-ddqn to-dqn}"
 read -r -a seeds <<< "${FA_DDQN_TABLE1_SEEDS:-0 1 2}"
@@ -69,7 +73,7 @@ for run in "${runs[@]}"; do
   system=${run%%:*} seed=${run##*:}
   args+=(--system "$system" --checkpoint "$(policy "$out/$system-s$seed")")
 done
-"$bin" eval --config "$config" "${args[@]}" --out "$out/eval"
+"$bin" eval --config "$eval_config" "${args[@]}" --out "$out/eval"
 
 # Generalisation: the same policies on scene files unlike the generators (other fixture
 # shapes and layouts, sizes, masses, frictions), one trial per file.
@@ -82,6 +86,6 @@ if [ "${#scene_files[@]}" -gt 0 ]; then
     done
   done
   for f in "${scene_files[@]}"; do args+=(--scene "$f"); done
-  "$bin" eval --config "$config" "${args[@]}" --trials 1 \
+  "$bin" eval --config "$eval_config" "${args[@]}" --trials 1 \
     --episodes "${FA_DDQN_TABLE1_SCENE_EPISODES:-50}" --out "$out/eval-scenes"
 fi
