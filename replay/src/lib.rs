@@ -65,8 +65,8 @@ pub use store::{ReplayConfig, ReplayStore, RequestLimits};
 pub use sum_tree::SumTree;
 pub use table::{ItemOrder, Table, TableConfig, TableInfo, TableSnapshot, UpdateReport, WaitStats};
 pub use tls::{
-    CA_FILE, CERT_FILE, DEFAULT_NAMES, Generated, KEY_FILE, TLS_DIR_ENV, Tls, TlsConfig, TlsError,
-    endpoint, generate, server_builder, tls_mode,
+    CA_FILE, CERT_FILE, DEFAULT_NAMES, Generated, KEY_FILE, ServerBuilder, TLS_DIR_ENV, Tls,
+    TlsConfig, TlsError, endpoint, generate, rewrite_oversize_status, server_builder, tls_mode,
 };
 pub use transition::TransitionWire;
 pub use wire::SampledItemWire;
