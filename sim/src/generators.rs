@@ -9,14 +9,15 @@
 //! | `novel-fixture` | parcel | one anchored cylinder (a round wall)       | 0–2     |
 //! | `novel-target`  | plate  | a phase 1, 2 or 3 layout, uniformly        | 0–2     |
 //!
-//! Sizes, slants, masses and frictions are drawn as [`GeneratorVariety`] says (`sim.generators`):
-//! `standard` (the default) is the table above with parcels of 0.15 kg and friction 0.5;
-//! `randomised` widens the same layouts (domain randomisation, NOTES round 18).
+//! Sizes, slants, masses and frictions are drawn as [`GeneratorVariety`] says
+//! (`sim.generators`): `standard` (the default) is the table above with parcels of 0.15 kg
+//! and friction 0.5; `randomised` widens the same layouts (domain randomisation, NOTES
+//! round 18).
 //!
-//! Targets are flat and (with `standard`) wider than the gripper opening in every direction. Fixtures are placed
-//! beside the target in directions the configured rotations can push towards (for the paper's
-//! 0°–90° rotations: towards −x and +y), a small gap away, so that every scene has a
-//! successful trajectory.
+//! Targets are flat and (with `standard`) wider than the gripper opening in every direction.
+//! Fixtures are placed beside the target in directions the configured rotations can push
+//! towards (for the paper's 0°–90° rotations: towards −x and +y), a small gap away, so that
+//! every scene has a successful trajectory.
 
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 use std::fmt;
