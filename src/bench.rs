@@ -210,9 +210,10 @@ enum StepPath {
 }
 
 /// Drives `episodes` episodes of Table I's known set (`eval.seed`'s scenes, after one
-/// untimed warm-up episode) through the policy service three ways — the service object called in this process, and a server on
-/// 127.0.0.1 (its own runtime threads, as `fa-ddqn serve-policy` runs) with heightmaps and
-/// with camera frames — timing every `Step` from request to reply. Rendering and encoding
+/// untimed warm-up episode) through the policy service three ways — the service object
+/// called in this process, and a server on 127.0.0.1 (its own runtime threads, as
+/// `fa-ddqn serve-policy` runs) with heightmaps and with camera frames — timing every
+/// `Step` from request to reply. Rendering and encoding
 /// the observation are the client's and not timed.
 pub fn policy_service_steps(
     config: &RunConfig,

@@ -860,12 +860,7 @@ pub mod wire {
             view: Some(pb::observation::View::Heightmap(pb::Heightmap {
                 side: obs.resolution as u32,
                 rgb: obs.rgb.clone().into(),
-                height_m: obs
-                    .height
-                    .iter()
-                    .flat_map(|h| h.to_le_bytes())
-                    .collect::<Vec<u8>>()
-                    .into(),
+                height_m: f32_le(&obs.height).into(),
             })),
         }
     }
@@ -894,16 +889,16 @@ pub mod wire {
                         .collect(),
                 }),
                 rgb: frame.rgb.clone().into(),
-                depth: frame
-                    .depth
-                    .iter()
-                    .flat_map(|d| d.to_le_bytes())
-                    .collect::<Vec<u8>>()
-                    .into(),
+                depth: f32_le(&frame.depth).into(),
                 depth_encoding: pb::DepthEncoding::F32M.into(),
                 depth_unit_m: 0.0,
             })),
         }
+    }
+
+    /// Little-endian f32 bytes, the wire's layout of heights and depths.
+    fn f32_le(values: &[f32]) -> Vec<u8> {
+        values.iter().flat_map(|v| v.to_le_bytes()).collect()
     }
 
     /// The simulator action of a returned push (its end point is the action's pixel

@@ -22,6 +22,11 @@ fn cluster_config(dir: &Path) -> String {
     path.display().to_string()
 }
 
+/// The replay's table with its rate limiter at the learner's own ratio (ci.toml: batch 2 × 1
+/// update per insert), an error buffer of 4 samples.
+const LEARNER_PACED_TABLE: &str = "\n[[replay.tables]]\nname = \"transitions\"\n\
+     [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n";
+
 /// Asserts that a `train --actors N` run exited successfully, showing its stderr and the
 /// learner's, the first actor's and the replay's logs from `run/logs` when not.
 fn assert_cluster_succeeded(output: &std::process::Output, run: &Path) {
@@ -54,10 +59,7 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str, iterations: u64) {
     let dir = tempfile::tempdir().unwrap();
     let config = cluster_config(dir.path());
     let mut text = fs::read_to_string(&config).unwrap();
-    text.push_str(
-        "\n[[replay.tables]]\nname = \"transitions\"\n\
-         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n",
-    );
+    text.push_str(LEARNER_PACED_TABLE);
     fs::write(&config, text).unwrap();
     let run = dir.path().join("run");
     let output = fa_ddqn(&[
@@ -250,9 +252,8 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
     let made = fa_ddqn(&["tls", "generate", "--out", certs.to_str().unwrap()]);
     assert!(made.status.success(), "{}", stderr(&made));
     text.push_str(&format!(
-        "\n[tls]\nrequire_client_cert = true\n\n[auth]\ntoken_file = \"{}\"\n\n[replay]\ninsert_timeout_ms = 1\n\n\
-         [[replay.tables]]\nname = \"transitions\"\n\
-         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n",
+        "\n[tls]\nrequire_client_cert = true\n\n[auth]\ntoken_file = \"{}\"\n\n[replay]\ninsert_timeout_ms = 1\n\
+         {LEARNER_PACED_TABLE}",
         token.display()
     ));
     let config = dir.path().join("paced.toml");

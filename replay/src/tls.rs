@@ -316,8 +316,9 @@ pub type ServerBuilder = tonic::transport::Server<
 /// message too large is RESOURCE_EXHAUSTED, which every other bound of these services also
 /// answers. That answer is a trailers-only response (the status in its headers): this
 /// rewrites its code and keeps tonic's message. Streamed requests fail inside the handler,
-/// which maps them itself (`service.rs`, `oversize_as_resource_exhausted`); a handler's own OUT_OF_RANGE (none today) would
-/// not match the message and stays.
+/// whose status travels in the trailers, so the handler maps them itself (`service.rs`,
+/// `oversize_as_resource_exhausted`); a handler's own OUT_OF_RANGE (none today) would not
+/// match the message and stays.
 pub fn rewrite_oversize_status(mut response: HttpResponse) -> HttpResponse {
     let headers = response.headers_mut();
     if let Some(status) = tonic::Status::from_header_map(headers)
