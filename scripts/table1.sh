@@ -12,8 +12,8 @@
 #   FA_DDQN_TABLE1_JOBS     trainings at a time (default 2: one per core)
 #   FA_DDQN_TABLE1_CONFIG   the config file (default configs/cpu.toml)
 #   FA_DDQN_TABLE1_EVAL_CONFIG  the config the evaluations use (default: the training one;
-#                           e.g. configs/cpu.toml for runs trained on randomised scenes, so
-#                           that Table I's sets stay the standard generators')
+#                           whatever [sim.generators] trained on, Table I's sets are drawn
+#                           with `eval.generators`, the standard generators by default)
 #   FA_DDQN_TABLE1_SCENES   scene files evaluated after Table I by Random and the systems
 #                           of FA_DDQN_TABLE1_SYSTEMS (default: scenes/ood-*.toml; "" skips)
 #   FA_DDQN_TABLE1_SCENE_EPISODES  episodes per scene file (default 50)

@@ -66,6 +66,9 @@ impl TargetReference {
 
 impl EvalSet {
     /// The two sets of Table I under `eval`.
+    ///
+    /// Their scenes come from the generators of the config they are evaluated with;
+    /// `fa-ddqn eval` uses [`protocol_config`]'s, whose variety is `eval.generators`'.
     pub fn table(eval: &EvalConfig) -> Vec<EvalSet> {
         vec![
             EvalSet {
@@ -100,6 +103,15 @@ impl EvalSet {
             episodes,
         })
     }
+}
+
+/// `config` as Table I's protocol draws its scenes: the generators' variety is
+/// `eval.generators` (the standard one unless set), whatever `[sim.generators]` trained on,
+/// so that policies trained on randomised scenes are scored on the same sets as the others.
+pub fn protocol_config(config: &RunConfig) -> RunConfig {
+    let mut protocol = config.clone();
+    protocol.sim.generators.variety = config.eval.generators;
+    protocol
 }
 
 /// The results of one system.
@@ -425,6 +437,25 @@ pub fn csv(results: &[SystemResult]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_protocol_draws_table_i_with_the_eval_generators_whatever_training_drew() {
+        use fa_ddqn_sim::GeneratorVariety;
+        let mut config = RunConfig::default();
+        config.sim.generators.variety = GeneratorVariety::Randomised;
+        let protocol = protocol_config(&config);
+        assert_eq!(protocol.sim.generators.variety, GeneratorVariety::Standard);
+        // Nothing else changes.
+        let mut back = protocol.clone();
+        back.sim.generators.variety = GeneratorVariety::Randomised;
+        assert_eq!(back, config);
+        config.eval.generators = GeneratorVariety::Randomised;
+        let protocol = protocol_config(&config);
+        assert_eq!(
+            protocol.sim.generators.variety,
+            GeneratorVariety::Randomised
+        );
+    }
 
     fn result(system: System, checkpoint: Option<PathBuf>, known: &[usize]) -> SystemResult {
         let trials = known

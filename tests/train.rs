@@ -607,6 +607,41 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
         "a second eval gave another table"
     );
     assert_eq!(fs::read_to_string(again.join("trials.csv")).unwrap(), csv);
+
+    // A config that trains on randomised scenes is scored on the same sets: Table I's scenes
+    // are drawn with `eval.generators` (standard), and the resolved config says so.
+    let randomised = dir.path().join("randomised.toml");
+    let ci = fs::read_to_string(CI).unwrap();
+    fs::write(
+        &randomised,
+        format!("{ci}\n[sim.generators]\nvariety = \"randomised\"\n"),
+    )
+    .unwrap();
+    let out = dir.path().join("randomised");
+    let cwd = dir.path().join("randomised-cwd");
+    fs::create_dir_all(&cwd).unwrap();
+    let output = eval_in(
+        &cwd,
+        path(&randomised),
+        &[
+            "--system",
+            "random",
+            "--system",
+            "fa-ddqn",
+            "--checkpoint",
+            path(&checkpoint),
+            "--out",
+            path(&out),
+        ],
+    );
+    assert!(output.status.success(), "eval failed:\n{}", stderr(&output));
+    let resolved = read_toml(&out.join("config.toml"));
+    assert_eq!(
+        resolved["sim"]["generators"]["variety"].as_str(),
+        Some("standard"),
+        "{resolved}"
+    );
+    assert_eq!(fs::read_to_string(out.join("trials.csv")).unwrap(), csv);
 }
 
 #[test]

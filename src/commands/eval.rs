@@ -3,7 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
-use fa_ddqn::evaluation::{EvalSet, TargetReference, csv, evaluate_many, markdown};
+use fa_ddqn::evaluation::{
+    EvalSet, TargetReference, csv, evaluate_many, markdown, protocol_config,
+};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
 
@@ -50,11 +52,14 @@ pub struct EvalArgs {
 
 /// Runs the command.
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
-        if let Some(seed) = args.seed {
-            config.eval.seed = seed;
-        }
-    })?;
+    let config = protocol_config(&RunConfig::load_with(
+        args.config.config.as_deref(),
+        |config| {
+            if let Some(seed) = args.seed {
+                config.eval.seed = seed;
+            }
+        },
+    )?);
     let learning = args.systems.iter().filter(|s| s.learns()).count();
     ensure!(
         args.checkpoints.len() == learning,

@@ -1,6 +1,8 @@
-//! The `[eval]` section: Table I's protocol (trials, episodes, the seed of its scenes).
+//! The `[eval]` section: Table I's protocol (trials, episodes, the seed of its scenes, the
+//! generators' variety they are drawn with).
 
 use fa_ddqn_check::{InvalidField, in_range};
+use fa_ddqn_sim::GeneratorVariety;
 use serde::{Deserialize, Serialize};
 
 /// The `[eval]` section.
@@ -19,6 +21,10 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Exploration during evaluation (0: greedy).
     pub epsilon: f64,
+    /// The variety Table I's scenes are drawn with, whatever `[sim.generators]` trains on
+    /// (default `standard`: a policy trained on randomised scenes is scored on the same sets
+    /// as every other). Checkpoint selection validates on the training's own variety.
+    pub generators: GeneratorVariety,
 }
 
 impl Default for EvalConfig {
@@ -30,6 +36,7 @@ impl Default for EvalConfig {
             novel_episodes: 50,
             seed: 1000,
             epsilon: 0.0,
+            generators: GeneratorVariety::Standard,
         }
     }
 }
