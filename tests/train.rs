@@ -58,10 +58,14 @@ fn eval_in(cwd: &Path, config: &str, args: &[&str]) -> Output {
         .unwrap()
 }
 
-/// [`eval_in`] with configs/ci.toml, which must succeed and find the run's Siamese model;
-/// its stdout.
+/// [`eval_ok_with`] configs/ci.toml.
 fn eval_ok(cwd: &Path, args: &[&str]) -> String {
-    let output = eval_in(cwd, CI, args);
+    eval_ok_with(cwd, CI, args)
+}
+
+/// [`eval_in`], which must succeed and find the run's Siamese model; its stdout.
+fn eval_ok_with(cwd: &Path, config: &str, args: &[&str]) -> String {
+    let output = eval_in(cwd, config, args);
     assert!(output.status.success(), "eval failed:\n{}", stderr(&output));
     assert!(
         !cwd.join("runs").exists(),
@@ -288,12 +292,21 @@ fn train_writes_the_run_directory_with_pruned_checkpoints() {
     assert!(stdout.contains("policy: iteration 12"), "{stdout}");
 }
 
+/// configs/ci.toml followed by `extra` (TOML sections), written to `dir/name`.
+fn ci_config_with(dir: &Path, name: &str, extra: &str) -> PathBuf {
+    let file = dir.join(name);
+    let text = fs::read_to_string(CI).unwrap();
+    fs::write(&file, format!("{text}\n{extra}\n")).unwrap();
+    file
+}
+
 /// configs/ci.toml with `[train.selection]` set to `selection` (TOML keys), in `dir`.
 fn ci_config_with_selection(dir: &Path, selection: &str) -> PathBuf {
-    let file = dir.join("selection.toml");
-    let text = fs::read_to_string(CI).unwrap();
-    fs::write(&file, format!("{text}\n[train.selection]\n{selection}\n")).unwrap();
-    file
+    ci_config_with(
+        dir,
+        "selection.toml",
+        &format!("[train.selection]\n{selection}"),
+    )
 }
 
 #[test]
@@ -539,12 +552,13 @@ fn sigint_stops_a_long_run_with_a_final_checkpoint() {
 fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
     let dir = tempfile::tempdir().unwrap();
     let checkpoint = ci_run().run.join("checkpoints/iter-00000012");
-    let run_eval = |name: &str| {
+    let run_eval = |name: &str, config: &str| {
         let out = dir.path().join(name);
         let cwd = dir.path().join(format!("{name}-cwd"));
         fs::create_dir_all(&cwd).unwrap();
-        let stdout = eval_ok(
+        let stdout = eval_ok_with(
             &cwd,
+            config,
             &[
                 "--system",
                 "random",
@@ -558,7 +572,7 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
         );
         (out, stdout)
     };
-    let (out, stdout) = run_eval("first");
+    let (out, stdout) = run_eval("first", CI);
 
     let table = fs::read_to_string(out.join("table.md")).unwrap();
     assert!(
@@ -600,7 +614,7 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
     }
 
     // Deterministic: the same scenes and greedy choices again.
-    let (again, _) = run_eval("again");
+    let (again, _) = run_eval("again", CI);
     assert_eq!(
         fs::read_to_string(again.join("table.md")).unwrap(),
         table,
@@ -610,31 +624,12 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
 
     // A config that trains on randomised scenes is scored on the same sets: Table I's scenes
     // are drawn with `eval.generators` (standard), and the resolved config says so.
-    let randomised = dir.path().join("randomised.toml");
-    let ci = fs::read_to_string(CI).unwrap();
-    fs::write(
-        &randomised,
-        format!("{ci}\n[sim.generators]\nvariety = \"randomised\"\n"),
-    )
-    .unwrap();
-    let out = dir.path().join("randomised");
-    let cwd = dir.path().join("randomised-cwd");
-    fs::create_dir_all(&cwd).unwrap();
-    let output = eval_in(
-        &cwd,
-        path(&randomised),
-        &[
-            "--system",
-            "random",
-            "--system",
-            "fa-ddqn",
-            "--checkpoint",
-            path(&checkpoint),
-            "--out",
-            path(&out),
-        ],
+    let randomised = ci_config_with(
+        dir.path(),
+        "randomised.toml",
+        "[sim.generators]\nvariety = \"randomised\"",
     );
-    assert!(output.status.success(), "eval failed:\n{}", stderr(&output));
+    let (out, _) = run_eval("randomised", path(&randomised));
     let resolved = read_toml(&out.join("config.toml"));
     assert_eq!(
         resolved["sim"]["generators"]["variety"].as_str(),
@@ -976,13 +971,11 @@ fn curves_redraws_a_runs_learning_curves_and_names_a_missing_metrics_file() {
 #[test]
 fn training_and_evaluation_run_from_the_camera_path() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("camera.toml");
-    let text = fs::read_to_string(CI).unwrap();
-    fs::write(
-        &config,
-        format!("{text}\n[perception]\nobservation = \"camera\"\n"),
-    )
-    .unwrap();
+    let config = ci_config_with(
+        dir.path(),
+        "camera.toml",
+        "[perception]\nobservation = \"camera\"",
+    );
     let run = dir.path().join("run");
     let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
     assert!(out.status.success(), "train failed:\n{}", stderr(&out));
@@ -1000,11 +993,11 @@ fn training_and_evaluation_run_from_the_camera_path() {
     assert!(out.status.success(), "eval failed:\n{}", stderr(&out));
     assert!(stdout(&out).contains("| FA-DDQN |"), "{}", stdout(&out));
     // The oracle segmenter needs the simulator's instance ids, which a camera lacks.
-    fs::write(
-        &config,
-        format!("{text}\n[perception]\nobservation = \"camera\"\nsegmenter = \"oracle\"\n"),
-    )
-    .unwrap();
+    let config = ci_config_with(
+        dir.path(),
+        "camera.toml",
+        "[perception]\nobservation = \"camera\"\nsegmenter = \"oracle\"",
+    );
     let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
     assert!(!out.status.success());
     assert!(
