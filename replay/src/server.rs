@@ -1,7 +1,8 @@
 //! Running the replay server: the `Replay` service with gRPC health and reflection (`v1`
 //! and `v1alpha`), explicit message-size limits, periodic checkpoints, and a graceful
-//! shutdown that flips health to not-serving, releases blocked calls and writes a final
-//! checkpoint.
+//! shutdown that flips health to not-serving, releases blocked calls, gives the calls still
+//! open `shutdown_grace_ms` to finish, drops their connections after that, and writes a
+//! final checkpoint.
 
 use std::future::Future;
 use std::sync::Arc;
@@ -11,7 +12,7 @@ use fa_ddqn_proto::replay::v1::replay_server::ReplayServer as ReplayGrpc;
 use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
-use tracing::{error, info};
+use tracing::{error, info, warn};
 
 use crate::auth::Tokens;
 use crate::checkpoint::Checkpointer;
@@ -132,6 +133,9 @@ impl ReplayServer {
         info!(%addr, tables = store.tables().count(), authenticated, tls = tls_mode, "replay server listening");
         let closing_store = Arc::clone(&store);
         let closing_health = health.clone();
+        // Set when shutdown has begun: from then on the open calls have `grace` to end.
+        let (draining, drained) = tokio::sync::oneshot::channel::<()>();
+        let grace = Duration::from_millis(config.shutdown_grace_ms);
         // Large messages need small HTTP/2 control frames answered at once: Nagle's
         // algorithm with delayed ACKs stalls them for tens of milliseconds.
         let incoming = TcpListenerStream::new(listener).map(|stream| {
@@ -141,7 +145,7 @@ impl ReplayServer {
                 }
             })
         });
-        builder
+        let serving = builder
             .add_service(health_service)
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)
@@ -153,8 +157,22 @@ impl ReplayServer {
                     .set_not_serving::<ReplayGrpc<ReplayService>>()
                     .await;
                 closing_store.close();
-            })
-            .await?;
+                let _ = draining.send(());
+            });
+        let grace_over = async move {
+            match drained.await {
+                Ok(()) => tokio::time::sleep(grace).await,
+                // The server ended before shutdown began: `serving` is ready with it.
+                Err(_) => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            served = serving => served?,
+            () = grace_over => warn!(
+                grace_ms = config.shutdown_grace_ms,
+                "calls still open after the shutdown grace; dropping their connections"
+            ),
+        }
 
         if let Some(task) = periodic {
             task.abort();

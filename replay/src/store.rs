@@ -19,6 +19,10 @@ pub struct ReplayConfig {
     pub max_message_bytes: usize,
     /// How long one insert waits for the rate limiter before failing, milliseconds.
     pub insert_timeout_ms: u64,
+    /// How long the calls still open when shutdown begins get to finish, milliseconds;
+    /// then their connections are dropped and the final checkpoint is written (an open
+    /// `SampleStream` whose client stopped reading would otherwise hold shutdown forever).
+    pub shutdown_grace_ms: u64,
     /// Seconds between periodic checkpoints (0: only on request and at shutdown).
     pub checkpoint_interval_s: u64,
     /// Complete checkpoints kept; older ones are deleted after a new one is written.
@@ -105,6 +109,7 @@ impl Default for ReplayConfig {
             tables: vec![TableConfig::default()],
             max_message_bytes: 64 << 20,
             insert_timeout_ms: 10_000,
+            shutdown_grace_ms: 5_000,
             checkpoint_interval_s: 300,
             keep_checkpoints: 3,
             shm_ingest: false,

@@ -1068,6 +1068,62 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
     server.stop().await;
 }
 
+/// An endless `SampleStream` whose client stopped reading does not hold shutdown: after
+/// `shutdown_grace_ms` its connection is dropped and the final checkpoint still holds every
+/// accepted item.
+#[tokio::test]
+async fn a_stalled_stream_holds_shutdown_only_for_the_grace() {
+    let dir = tempfile::tempdir().unwrap();
+    let grace_ms = 300;
+    let server = TestServer::start(
+        ReplayConfig {
+            shutdown_grace_ms: grace_ms,
+            ..config(vec![table_config(100)])
+        },
+        Some(dir.path()),
+        false,
+    )
+    .await;
+    let mut client = server.client().await;
+    let acks = insert_all(
+        &mut client,
+        (0..5).map(|i| insert_request(i, 1.0)).collect(),
+    )
+    .await;
+    assert!(acks.iter().all(Result::is_ok), "{acks:?}");
+    let mut stalled = client
+        .sample_stream(pb::SampleStreamRequest {
+            batch: Some(pb::SampleRequest {
+                table: String::new(),
+                batch_size: 1,
+                timeout_ms: 1_000,
+            }),
+            batches: 0,
+            max_in_flight: 1,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    stalled.next().await.unwrap().unwrap();
+    // The client keeps the stream open and reads no more.
+    let began = std::time::Instant::now();
+    tokio::time::timeout(Duration::from_secs(30), server.stop())
+        .await
+        .expect("shutdown waited on the stalled stream past its grace");
+    assert!(
+        began.elapsed() >= Duration::from_millis(grace_ms),
+        "shutdown did not wait for the grace: {:?}",
+        began.elapsed()
+    );
+    let store = ReplayStore::new(&config(vec![table_config(100)])).unwrap();
+    let report = Checkpointer::restore(&store, dir.path()).unwrap();
+    assert_eq!(
+        report.items, 5,
+        "the final checkpoint holds every accepted item"
+    );
+    drop(stalled);
+}
+
 /// With tokens set, every call of the `Replay` service needs one: none or a wrong one is
 /// UNAUTHENTICATED and changes nothing, the read-only token inspects but may not write
 /// (PERMISSION_DENIED), the read-write token does everything; health stays open.
