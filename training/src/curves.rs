@@ -58,7 +58,10 @@ pub fn register_font() -> Result<()> {
     let mut result = Ok(());
     ONCE.call_once(|| {
         result = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular())
-            .map_err(|_| TrainingError::Refused("the embedded DejaVu font does not load".into()));
+            .map_err(|_| TrainingError::Internal {
+                what: "load the embedded DejaVu font",
+                reason: "ab_glyph cannot parse it".into(),
+            });
     });
     result
 }

@@ -57,6 +57,15 @@ pub enum TrainingError {
     /// What was asked cannot be done (a resume of another system, no checkpoint, no GPU, …).
     #[error("{0}")]
     Refused(String),
+    /// Something that cannot fail on valid input did (a bug, not the user's input): the
+    /// embedded font does not load, a config does not serialise.
+    #[error("internal error: cannot {what}: {reason} (a bug; please report it)")]
+    Internal {
+        /// What was being done.
+        what: &'static str,
+        /// What the library reported.
+        reason: String,
+    },
     /// A figure (the learning curves) could not be drawn.
     #[error("cannot draw `{}`: {reason}", path.display())]
     Draw {

@@ -255,8 +255,10 @@ impl RunConfig {
 
     /// Writes the resolved config (every value, defaults included) to `path`.
     pub fn write_resolved(&self, path: &Path) -> Result<()> {
-        let text = toml::to_string(self)
-            .map_err(|e| TrainingError::Refused(format!("cannot serialise the config: {e}")))?;
+        let text = toml::to_string(self).map_err(|e| TrainingError::Internal {
+            what: "serialise the config",
+            reason: e.to_string(),
+        })?;
         // Atomically: the roles of a local cluster read the run's config.toml while the
         // learner writes its own resolved copy there (a reader once saw it truncated, and
         // ran on the defaults).
