@@ -17,6 +17,8 @@
 #   FA_DDQN_TABLE1_SCENES   scene files evaluated after Table I by Random and the systems
 #                           of FA_DDQN_TABLE1_SYSTEMS (default: scenes/ood-*.toml; "" skips)
 #   FA_DDQN_TABLE1_SCENE_EPISODES  episodes per scene file (default 50)
+# Disk: a training holds up to three replay checkpoints (about 6 GB) while it runs and one
+# (about 2 GB) once it has finished, so nine runs need about 30 GB.
 # Each run is evaluated with its policy (`RUN/policy/`, the checkpoint that `[train.selection]`
 # chose when its training ended). A training whose run directory already holds its policy is
 # not run again, and an interrupted one continues (--resume), so the script can be stopped and
@@ -58,6 +60,13 @@ train_one() {
   "$bin" train --config "$config" --system "$system" --seed "$seed" \
     --threads "$threads" --run-dir "$dir" "${resume[@]}" >"$dir.log" 2>&1
   echo "[table1] $system seed $seed: $((SECONDS - began)) s"
+  # A finished run keeps its networks; of its replay checkpoints (1–2 GB each, one per
+  # kept checkpoint) only the newest, to go on training from (`--resume --iterations N`):
+  # nine runs with all of them filled a 63 GB disk (round 20).
+  local ckpt
+  for ckpt in $(compgen -G "$dir/checkpoints/iter-*/replay" | sort | head -n -1); do
+    rm -rf "$ckpt"
+  done
 }
 
 # One libtorch thread per run (a run is reproducible for a given thread count, and the
