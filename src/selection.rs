@@ -1,6 +1,6 @@
 //! Which checkpoint of a run becomes its policy (`[train.selection]`): the final one (the
-//! paper's), or the candidate that grasps best on validation scenes of their own seed, never
-//! Table I's. The chosen network is copied to `run_dir/policy/` (what `eval --checkpoint`
+//! paper's), the candidate that grasps best on validation scenes of their own seed, never
+//! Table I's, or the average of the candidates' networks. The chosen network is copied to `run_dir/policy/` (what `eval --checkpoint`
 //! and `scripts/table1.sh` take) with `selected.json`; the candidates' scores go to
 //! `run_dir/selection.csv`.
 
@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
+use fa_ddqn_models::weights;
 use fa_ddqn_training::config::{EvalConfig, RunConfig, SelectionKind};
 use fa_ddqn_training::run_dir::checkpoints_from;
 use serde::{Deserialize, Serialize};
@@ -109,15 +110,25 @@ pub fn select_policy(
                 chosen: 0,
             }
         }
+        SelectionKind::Average => {
+            let candidates = candidates_of(run_dir, candidates, v.from_iteration)?;
+            Selection {
+                kind: v.kind,
+                seed: None,
+                chosen: candidates.len() - 1,
+                candidates: candidates
+                    .into_iter()
+                    .map(|(iteration, checkpoint)| Candidate {
+                        iteration,
+                        checkpoint,
+                        episodes: 0,
+                        successes: 0,
+                    })
+                    .collect(),
+            }
+        }
         SelectionKind::Validation => {
-            let candidates =
-                candidates.unwrap_or_else(|| checkpoints_from(run_dir, v.from_iteration));
-            ensure!(
-                !candidates.is_empty(),
-                "no checkpoint of `{}` from iteration {} on (train.selection.from_iteration) to select from",
-                run_dir.display(),
-                v.from_iteration
-            );
+            let candidates = candidates_of(run_dir, candidates, v.from_iteration)?;
             let mut validation = config.clone();
             validation.eval.seed = v.seed;
             let sets = validation_sets(config);
@@ -156,6 +167,22 @@ pub fn select_policy(
     Ok(selection)
 }
 
+/// `candidates`, or the checkpoints of `run_dir` from `from_iteration` on; at least one.
+fn candidates_of(
+    run_dir: &Path,
+    candidates: Option<Vec<(u64, PathBuf)>>,
+    from_iteration: u64,
+) -> Result<Vec<(u64, PathBuf)>> {
+    let candidates = candidates.unwrap_or_else(|| checkpoints_from(run_dir, from_iteration));
+    ensure!(
+        !candidates.is_empty(),
+        "no checkpoint of `{}` from iteration {} on (train.selection.from_iteration) to select from",
+        run_dir.display(),
+        from_iteration
+    );
+    Ok(candidates)
+}
+
 /// The index of the policy among `scored` (oldest first, the final one last): the most
 /// successful candidate (the later one on a tie) if its success rate beats the final's by
 /// more than `min_gain_se` standard errors of the difference of two binomial proportions,
@@ -178,11 +205,10 @@ pub fn choose(scored: &[Candidate], min_gain_se: f64) -> usize {
     }
 }
 
-/// Copies the chosen network to `run_dir/policy/` (atomically: a temporary directory
-/// renamed into place) beside `selected.json`, and the scores to `selection.csv`.
+/// Writes the chosen network (with `average`, the mean of the candidates') to
+/// `run_dir/policy/` (atomically: a temporary directory renamed into place) beside
+/// `selected.json`, and the scores to `selection.csv`.
 fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
-    let best = selection.best();
-    let from = policy_file(&best.checkpoint);
     let dir = run_dir.join(POLICY_DIR);
     let tmp = run_dir.join(format!("{POLICY_DIR}.tmp"));
     if tmp.exists() {
@@ -191,8 +217,21 @@ fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create `{}`", tmp.display()))?;
     let to = policy_file(&tmp);
-    std::fs::copy(&from, &to)
-        .with_context(|| format!("cannot copy `{}` to `{}`", from.display(), to.display()))?;
+    if selection.kind == SelectionKind::Average {
+        let files: Vec<PathBuf> = selection
+            .candidates
+            .iter()
+            .map(|c| policy_file(&c.checkpoint))
+            .collect();
+        let paths: Vec<&Path> = files.iter().map(PathBuf::as_path).collect();
+        weights::average(&paths)
+            .and_then(|mean| mean.write(&to))
+            .with_context(|| format!("cannot average the networks of `{}`", run_dir.display()))?;
+    } else {
+        let from = policy_file(&selection.best().checkpoint);
+        std::fs::copy(&from, &to)
+            .with_context(|| format!("cannot copy `{}` to `{}`", from.display(), to.display()))?;
+    }
     let json = serde_json::to_string_pretty(selection)?;
     std::fs::write(tmp.join(SELECTED_FILE), json)?;
     if dir.exists() {
@@ -210,7 +249,7 @@ fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
             c.episodes,
             c.successes,
             c.success_percent(),
-            i == selection.chosen
+            i == selection.chosen || selection.kind == SelectionKind::Average
         );
     }
     let scores = run_dir.join(SCORES_FILE);

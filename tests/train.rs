@@ -16,6 +16,7 @@ use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use common::{command, fa_ddqn, png_size, stderr};
+use fa_ddqn_models::weights::WeightsFile;
 
 const CI: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ci.toml");
 const DECOY_SCENE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/decoy-beside-wall.toml");
@@ -357,6 +358,60 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         scores
     );
     // The policy is what `eval --checkpoint` takes.
+    let table = eval_ok(
+        dir.path(),
+        &[
+            "--system",
+            "fa-ddqn",
+            "--checkpoint",
+            path(&run.join("policy")),
+        ],
+    );
+    assert!(table.contains("FA-DDQN"), "{table}");
+
+    // `--average`: the policy is the mean of the same candidates' networks.
+    let averaged = fa_ddqn(&["select", "--run-dir", path(&run), "--average"]);
+    assert!(
+        averaged.status.success(),
+        "select --average failed:\n{}",
+        stderr(&averaged)
+    );
+    assert!(
+        stdout(&averaged).contains("the mean of 3 networks"),
+        "{}",
+        stdout(&averaged)
+    );
+    let selected = fs::read_to_string(run.join("policy/selected.json")).unwrap();
+    assert!(selected.contains("\"kind\": \"average\""), "{selected}");
+    let read = |p: &Path| WeightsFile::read(p).unwrap();
+    let policy = read(&run.join("policy/policy.safetensors"));
+    let candidates: Vec<WeightsFile> = rows
+        .iter()
+        .map(|r| read(&PathBuf::from(r[1]).join("policy.safetensors")))
+        .collect();
+    let mut differs = vec![false; candidates.len()];
+    for (name, mean) in &policy.tensors {
+        let sum = candidates
+            .iter()
+            .map(|c| c.tensors[name].shallow_clone())
+            .reduce(|a, b| a + b)
+            .unwrap();
+        let gap = (mean - sum / candidates.len() as f64)
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(
+            gap < 1e-6,
+            "`{name}` is not the candidates' mean (off by {gap})"
+        );
+        for (d, c) in differs.iter_mut().zip(&candidates) {
+            *d |= (mean - &c.tensors[name]).abs().max().double_value(&[]) > 1e-7;
+        }
+    }
+    assert!(
+        differs.iter().all(|&d| d),
+        "the mean equals a candidate: {differs:?}"
+    );
     let table = eval_ok(
         dir.path(),
         &[

@@ -177,6 +177,17 @@ impl WeightsFile {
         Ok(())
     }
 
+    /// Writes the file to `path` atomically, tensors in name order.
+    pub fn write(&self, path: &Path) -> Result<(), ModelError> {
+        let mut tensors: Vec<(String, Tensor)> = self
+            .tensors
+            .iter()
+            .map(|(k, v)| (k.clone(), v.shallow_clone()))
+            .collect();
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        write_atomic(path, &to_bytes(&tensors, &self.metadata)?)
+    }
+
     /// An extra (non-variable) tensor stored under `name`.
     pub fn tensor(&self, name: &str, origin: &Path) -> Result<&Tensor, ModelError> {
         self.tensors
@@ -196,6 +207,64 @@ pub fn copy_variables(from: &nn::VarStore, to: &mut nn::VarStore) -> Result<(), 
             var.f_copy_(src)?;
         }
         Ok(())
+    })
+}
+
+/// The uniform average of the weights files at `paths` (stochastic weight averaging,
+/// Izmailov et al. 2018): every tensor is the mean of its namesakes. The files must hold one
+/// architecture (metadata equal to the first file's under [`ARCHITECTURE_KEY`]) and the same
+/// tensor names and shapes; the first mismatch is refused naming both files. The metadata of
+/// the first file is kept. Only meaningful for networks without running statistics (the
+/// trunks use group normalisation).
+pub fn average(paths: &[&Path]) -> Result<WeightsFile, ModelError> {
+    let (first_path, rest) = paths
+        .split_first()
+        .ok_or_else(|| ModelError::weights("<average>", "no weights file to average"))?;
+    let first = WeightsFile::read(first_path)?;
+    let architecture = first.require(ARCHITECTURE_KEY, first_path)?.to_string();
+    let mut sums: HashMap<String, Tensor> = first
+        .tensors
+        .iter()
+        .map(|(name, t)| (name.clone(), t.to_kind(Kind::Double)))
+        .collect();
+    for path in rest {
+        let file = WeightsFile::read(path)?;
+        file.check_architecture(&architecture, path)?;
+        if file.tensors.len() != sums.len() {
+            return Err(ModelError::weights(
+                path,
+                format!(
+                    "holds {} tensors, {} holds {}",
+                    file.tensors.len(),
+                    first_path.display(),
+                    sums.len()
+                ),
+            ));
+        }
+        for (name, sum) in &mut sums {
+            let t = file.tensor(name, path)?;
+            if t.size() != sum.size() {
+                return Err(ModelError::weights(
+                    path,
+                    format!(
+                        "tensor `{name}` has shape {:?}, {} has {:?}",
+                        t.size(),
+                        first_path.display(),
+                        sum.size()
+                    ),
+                ));
+            }
+            *sum += t.to_kind(Kind::Double);
+        }
+    }
+    let n = paths.len() as f64;
+    let tensors = sums
+        .into_iter()
+        .map(|(name, sum)| (name, (sum / n).to_kind(Kind::Float)))
+        .collect();
+    Ok(WeightsFile {
+        metadata: first.metadata,
+        tensors,
     })
 }
 
@@ -230,5 +299,36 @@ mod tests {
             err.contains("w.safetensors") && err.contains("not a readable"),
             "{err}"
         );
+    }
+
+    fn write_file(dir: &Path, name: &str, arch: &str, values: &[f32]) -> std::path::PathBuf {
+        let meta = BTreeMap::from([(ARCHITECTURE_KEY.to_string(), arch.to_string())]);
+        let t = Tensor::from_slice(values);
+        let path = dir.join(name);
+        write_atomic(&path, &to_bytes(&[("w".to_string(), t)], &meta).unwrap()).unwrap();
+        path
+    }
+
+    #[test]
+    fn average_is_the_mean_of_each_tensor_and_refuses_another_architecture() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = write_file(dir.path(), "a", "x", &[1.0, 2.0, -3.0]);
+        let b = write_file(dir.path(), "b", "x", &[3.0, 2.0, 0.0]);
+        let c = write_file(dir.path(), "c", "x", &[2.0, 5.0, 0.0]);
+        let mean = average(&[&a, &b, &c]).unwrap();
+        assert_eq!(
+            Vec::<f32>::try_from(&mean.tensors["w"]).unwrap(),
+            vec![2.0, 3.0, -1.0]
+        );
+        let out = dir.path().join("mean");
+        mean.write(&out).unwrap();
+        assert_eq!(WeightsFile::read(&out).unwrap().metadata, mean.metadata);
+        let other = write_file(dir.path(), "d", "y", &[0.0, 0.0, 0.0]);
+        let err = average(&[&a, &other]).unwrap_err().to_string();
+        assert!(err.contains("architecture y"), "{err}");
+        let short = write_file(dir.path(), "e", "x", &[0.0, 0.0]);
+        let err = average(&[&a, &short]).unwrap_err().to_string();
+        assert!(err.contains("shape [2]"), "{err}");
+        assert!(average(&[]).is_err());
     }
 }

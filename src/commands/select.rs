@@ -16,8 +16,11 @@ pub struct SelectArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Select on validation scenes (overrides `train.selection.kind`).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "average")]
     validation: bool,
+    /// Average the candidates' networks (overrides `train.selection.kind`).
+    #[arg(long)]
+    average: bool,
     /// Candidates from this directory's `iter-N` checkpoints instead of the run's own
     /// `checkpoints/` (e.g. networks copied out of an older run that pruned them).
     #[arg(long)]
@@ -32,7 +35,9 @@ pub struct SelectArgs {
 pub fn report(selection: &Selection, run_dir: &Path) {
     for (i, c) in selection.candidates.iter().enumerate() {
         let mark = if i == selection.chosen { "*" } else { " " };
-        if selection.kind == SelectionKind::Validation {
+        if selection.kind == SelectionKind::Average {
+            println!("+ iter {:>6}: averaged", c.iteration);
+        } else if selection.kind == SelectionKind::Validation {
             println!(
                 "{mark} iter {:>6}: {}/{} validation episodes ({:.1} %)",
                 c.iteration,
@@ -44,12 +49,23 @@ pub fn report(selection: &Selection, run_dir: &Path) {
             println!("{mark} iter {:>6}: the final checkpoint", c.iteration);
         }
     }
-    println!(
-        "policy: iteration {} → {} (scores in {})",
-        selection.best().iteration,
-        run_dir.join(POLICY_DIR).display(),
-        run_dir.join(SCORES_FILE).display()
-    );
+    let policy = run_dir.join(POLICY_DIR);
+    let scores = run_dir.join(SCORES_FILE);
+    if selection.kind == SelectionKind::Average {
+        println!(
+            "policy: the mean of {} networks → {} (candidates in {})",
+            selection.candidates.len(),
+            policy.display(),
+            scores.display()
+        );
+    } else {
+        println!(
+            "policy: iteration {} → {} (scores in {})",
+            selection.best().iteration,
+            policy.display(),
+            scores.display()
+        );
+    }
 }
 
 /// Runs the command.
@@ -61,6 +77,9 @@ pub fn run(args: &SelectArgs) -> Result<()> {
     let config = RunConfig::load_with(Some(&file), |config| {
         if args.validation {
             config.train.selection.kind = SelectionKind::Validation;
+        }
+        if args.average {
+            config.train.selection.kind = SelectionKind::Average;
         }
     })?;
     let candidates = match &args.candidates {

@@ -207,7 +207,7 @@ impl RunConfig {
         }
         let selection = &self.train.selection;
         require(
-            selection.kind == SelectionKind::Final || selection.seed != self.eval.seed,
+            selection.kind != SelectionKind::Validation || selection.seed != self.eval.seed,
             "train.selection.seed",
             format!(
                 "is eval.seed ({}): checkpoints would be selected on Table I's own scenes; \

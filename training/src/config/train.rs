@@ -53,6 +53,9 @@ pub enum SelectionKind {
     Final,
     /// The candidate with the highest greedy success on validation scenes.
     Validation,
+    /// The uniform average of the candidates' networks (stochastic weight averaging,
+    /// Izmailov et al. 2018; for deep RL, Nikishin et al. 2018): no validation episodes.
+    Average,
 }
 
 /// `[train.selection]`: which checkpoint becomes the run's policy. With `validation`, every
@@ -62,11 +65,13 @@ pub enum SelectionKind {
 /// novel-fixture episodes greedily on scenes of `seed`, which must differ from `eval.seed`
 /// so that Table I is never tuned on. The best (the later one on a tie) replaces the final
 /// checkpoint if it beats it by more than `min_gain_se` standard errors; the choice is
-/// copied to `run_dir/policy/`, the scores to `run_dir/selection.csv`.
+/// copied to `run_dir/policy/`, the scores to `run_dir/selection.csv`. With `average`, the
+/// same candidates are kept and the policy is the mean of their networks (no episodes; the
+/// `seed`, `*_episodes` and `min_gain_se` keys are not used).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SelectionConfig {
-    /// `final` or `validation`.
+    /// `final`, `validation` or `average`.
     pub kind: SelectionKind,
     /// The first iteration whose checkpoint is a candidate.
     pub from_iteration: u64,
@@ -99,7 +104,7 @@ impl Default for SelectionConfig {
 impl SelectionConfig {
     /// Whether the checkpoint of `iteration` is a candidate (its network is kept).
     pub fn is_candidate(&self, iteration: u64) -> bool {
-        self.kind == SelectionKind::Validation && iteration >= self.from_iteration
+        self.kind != SelectionKind::Final && iteration >= self.from_iteration
     }
 }
 
@@ -222,6 +227,8 @@ impl TrainConfig {
                 "with train.selection.novel_episodes, at least one validation episode is needed",
             )?;
             in_range("train.selection.min_gain_se", v.min_gain_se, 0.0, 10.0)?;
+        }
+        if v.kind != SelectionKind::Final {
             require(
                 v.from_iteration <= self.iterations,
                 "train.selection.from_iteration",
