@@ -332,7 +332,9 @@ pub fn training_seed(checkpoint: &Path) -> Option<u64> {
 /// Table I as markdown: mean ± std over trials of the grasp success per set, one row per
 /// evaluated policy. A system evaluated with several checkpoints (training seeds) gets one
 /// row per seed and then a row with the mean ± standard deviation over its seeds (each
-/// seed's mean over its trials; the sample standard deviation, n − 1).
+/// seed's mean over its trials; the sample standard deviation, n − 1). Where two of a
+/// system's policies share a training seed (or one has none), its rows are numbered and
+/// the last says "over N policies", not seeds.
 pub fn markdown(results: &[SystemResult]) -> String {
     let Some(first) = results.first() else {
         return String::new();
@@ -344,13 +346,31 @@ pub fn markdown(results: &[SystemResult]) -> String {
     out.push_str(" mean steps |\n|---|");
     out.push_str(&"---|".repeat(first.sets.len() + 1));
     let count = |system: System| results.iter().filter(|r| r.system == system).count();
+    let seed_of = |r: &SystemResult| r.checkpoint.as_deref().and_then(training_seed);
+    // A system's rows are seeds only if every one has a seed of its own; two policies of
+    // one training (two of its checkpoints, or a checkpoint and an average) are not.
+    let distinct_seeds = |system: System| {
+        let seeds: Vec<Option<u64>> = results
+            .iter()
+            .filter(|o| o.system == system)
+            .map(seed_of)
+            .collect();
+        seeds
+            .iter()
+            .enumerate()
+            .all(|(i, s)| s.is_some() && !seeds[..i].contains(s))
+    };
     let mut done: Vec<System> = Vec::new();
     for (i, r) in results.iter().enumerate() {
         let several = count(r.system) > 1;
-        let label = match (several, r.checkpoint.as_deref().and_then(training_seed)) {
-            (true, Some(seed)) => format!("{} (seed {seed})", r.system.title()),
-            (true, None) => format!("{} (#{})", r.system.title(), i + 1),
-            (false, _) => r.system.title().to_string(),
+        let by_seed = several && distinct_seeds(r.system);
+        let label = match (several, by_seed, seed_of(r)) {
+            (false, _, _) => r.system.title().to_string(),
+            (true, true, Some(seed)) => format!("{} (seed {seed})", r.system.title()),
+            (true, false, Some(seed)) => {
+                format!("{} (seed {seed}, #{})", r.system.title(), i + 1)
+            }
+            (true, _, None) => format!("{} (#{})", r.system.title(), i + 1),
         };
         let _ = write!(out, "\n| {label} |");
         for (_, trials) in &r.sets {
@@ -365,9 +385,10 @@ pub fn markdown(results: &[SystemResult]) -> String {
                 results.iter().filter(|o| o.system == r.system).collect();
             let _ = write!(
                 out,
-                "\n| **{}, mean ± SD over {} seeds** |",
+                "\n| **{}, mean ± SD over {} {}** |",
                 r.system.title(),
-                runs.len()
+                runs.len(),
+                if by_seed { "seeds" } else { "policies" }
             );
             for set in 0..r.sets.len() {
                 let means: Vec<f64> = runs
@@ -505,6 +526,27 @@ mod tests {
         // Seed means 50 and 80: mean 65, sample SD √450 = 21.2.
         assert!(
             lines[5].starts_with("| **FA-DDQN, mean ± SD over 2 seeds** | **65.0 ± 21.2** |"),
+            "{table}"
+        );
+    }
+
+    #[test]
+    fn two_policies_of_one_training_are_not_counted_as_two_seeds() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        std::fs::create_dir_all(run.join("policy")).unwrap();
+        std::fs::create_dir_all(run.join("policy-average")).unwrap();
+        std::fs::write(run.join("config.toml"), "[train]\nseed = 0\n").unwrap();
+        let table = markdown(&[
+            result(System::FaDdqn, Some(run.join("policy")), &[20, 30]),
+            result(System::FaDdqn, Some(run.join("policy-average")), &[40, 40]),
+        ]);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 5, "{table}");
+        assert!(lines[2].starts_with("| FA-DDQN (seed 0, #1) |"), "{table}");
+        assert!(lines[3].starts_with("| FA-DDQN (seed 0, #2) |"), "{table}");
+        assert!(
+            lines[4].starts_with("| **FA-DDQN, mean ± SD over 2 policies** |"),
             "{table}"
         );
     }
