@@ -358,16 +358,19 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         scores
     );
     // The policy is what `eval --checkpoint` takes.
-    let table = eval_ok(
-        dir.path(),
-        &[
-            "--system",
-            "fa-ddqn",
-            "--checkpoint",
-            path(&run.join("policy")),
-        ],
-    );
-    assert!(table.contains("FA-DDQN"), "{table}");
+    let policy_evaluates = || {
+        let table = eval_ok(
+            dir.path(),
+            &[
+                "--system",
+                "fa-ddqn",
+                "--checkpoint",
+                path(&run.join("policy")),
+            ],
+        );
+        assert!(table.contains("FA-DDQN"), "{table}");
+    };
+    policy_evaluates();
 
     // `--average`: the policy is the mean of the same candidates' networks.
     let averaged = fa_ddqn(&["select", "--run-dir", path(&run), "--average"]);
@@ -412,16 +415,7 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         differs.iter().all(|&d| d),
         "the mean equals a candidate: {differs:?}"
     );
-    let table = eval_ok(
-        dir.path(),
-        &[
-            "--system",
-            "fa-ddqn",
-            "--checkpoint",
-            path(&run.join("policy")),
-        ],
-    );
-    assert!(table.contains("FA-DDQN"), "{table}");
+    policy_evaluates();
 }
 
 #[test]
