@@ -1,8 +1,8 @@
 //! Which checkpoint of a run becomes its policy (`[train.selection]`): the final one (the
 //! paper's), the candidate that grasps best on validation scenes of their own seed, never
-//! Table I's, or the average of the candidates' networks. The chosen network is copied to `run_dir/policy/` (what `eval --checkpoint`
-//! and `scripts/table1.sh` take) with `selected.json`; the candidates' scores go to
-//! `run_dir/selection.csv`.
+//! Table I's, or the average of the candidates' networks. The policy is written to
+//! `run_dir/policy/` (what `eval --checkpoint` and `scripts/table1.sh` take) with
+//! `selected.json`; the candidates' scores go to `run_dir/selection.csv`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
