@@ -346,25 +346,28 @@ pub fn markdown(results: &[SystemResult]) -> String {
     out.push_str(" mean steps |\n|---|");
     out.push_str(&"---|".repeat(first.sets.len() + 1));
     let count = |system: System| results.iter().filter(|r| r.system == system).count();
-    let seed_of = |r: &SystemResult| r.checkpoint.as_deref().and_then(training_seed);
+    // Each policy's training seed, read once (from its run's config.toml).
+    let seeds: Vec<Option<u64>> = results
+        .iter()
+        .map(|r| r.checkpoint.as_deref().and_then(training_seed))
+        .collect();
     // A system's rows are seeds only if every one has a seed of its own; two policies of
     // one training (two of its checkpoints, or a checkpoint and an average) are not.
     let distinct_seeds = |system: System| {
-        let seeds: Vec<Option<u64>> = results
-            .iter()
-            .filter(|o| o.system == system)
-            .map(seed_of)
+        let of_system: Vec<Option<u64>> = (0..results.len())
+            .filter(|&j| results[j].system == system)
+            .map(|j| seeds[j])
             .collect();
-        seeds
+        of_system
             .iter()
             .enumerate()
-            .all(|(i, s)| s.is_some() && !seeds[..i].contains(s))
+            .all(|(k, s)| s.is_some() && !of_system[..k].contains(s))
     };
     let mut done: Vec<System> = Vec::new();
     for (i, r) in results.iter().enumerate() {
         let several = count(r.system) > 1;
         let by_seed = several && distinct_seeds(r.system);
-        let label = match (several, by_seed, seed_of(r)) {
+        let label = match (several, by_seed, seeds[i]) {
             (false, _, _) => r.system.title().to_string(),
             (true, true, Some(seed)) => format!("{} (seed {seed})", r.system.title()),
             (true, false, Some(seed)) => {
