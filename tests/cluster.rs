@@ -420,18 +420,19 @@ fn a_learner_restarted_with_resume_continues_from_its_checkpoint_version() {
     let log = fs::read_to_string(roles.log("learner")).unwrap();
     assert!(log.contains("learner resumed"), "{log}");
     let learner = roles.rows("metrics.csv");
-    let resumed: Vec<_> = learner
-        .iter()
-        .skip_while(|r| column(r, "update") != 11 || column(r, "weight_version") <= version)
-        .collect();
+    // One row per update: what the killed learner wrote after its checkpoint was dropped.
+    let updates: Vec<_> = learner.iter().map(|r| column(r, "update")).collect();
     assert!(
-        !resumed.is_empty(),
-        "update 11 after the resume, on a newer version than {version}"
+        updates.windows(2).all(|w| w[1] == w[0] + 1),
+        "updates repeated or missing: {updates:?}"
     );
+    let resumed = learner
+        .iter()
+        .find(|r| column(r, "update") == 11)
+        .expect("update 11 after the resume");
     assert!(
-        column(resumed[0], "weight_version") == version + 1,
-        "{:?}",
-        resumed[0]
+        column(resumed, "weight_version") == version + 1,
+        "{resumed:?} after version {version}"
     );
     assert_eq!(column(learner.last().unwrap(), "update"), 60 + 1 - 2);
     // The actor picked up the resumed learner's versions.

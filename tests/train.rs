@@ -488,6 +488,13 @@ fn resume_continues_from_the_newest_checkpoint() {
     let run = dir.path().join("run");
     let original = &ci_run().run;
     copy_dir(original, &run);
+    // A process stopped after its checkpoint at 12 has written rows 12 and 13 (and half of
+    // 14): the resumed run writes them again, so they go.
+    let csv = run.join("metrics.csv");
+    let text = fs::read_to_string(&csv).unwrap();
+    let last = text.lines().last().unwrap();
+    let after = last.split_once(',').unwrap().1;
+    fs::write(&csv, format!("{text}12,{after}\n13,{after}\n14,0.")).unwrap();
 
     let stdout = train_ok(&run, &["--resume", "--iterations", "20"]);
     assert!(stdout.contains("finished after 20 iterations"), "{stdout}");

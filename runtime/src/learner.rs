@@ -122,7 +122,11 @@ pub fn run_learner(
         board: Arc::clone(&service.board),
         stats,
         version,
-        metrics: open_metrics(&t.run_dir, resume, METRICS_HEADER)?,
+        metrics: open_metrics(
+            &t.run_dir,
+            resume.then(|| learner.updates() + 1),
+            METRICS_HEADER,
+        )?,
         began: Instant::now(),
     };
     role.publish(&learner)?;

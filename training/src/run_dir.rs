@@ -84,10 +84,51 @@ pub fn write_checkpoint(
     Ok(done)
 }
 
-/// Opens the run's `metrics.csv`: appended to when resuming, else started anew; `header`
-/// is written first into an empty file.
-pub fn open_metrics(run_dir: &Path, resume: bool, header: &str) -> Result<fs::File> {
-    open_csv(&run_dir.join("metrics.csv"), header, resume)
+/// Opens the run's `metrics.csv` under `header`: started anew for a fresh run (`resume_at`
+/// `None`), appended to by a resumed one. `resume_at` is the key (first column: iteration or
+/// update) of the first row the resumed process writes; the rows from it on were written
+/// after the checkpoint by the process that stopped, and would be written twice, so they
+/// are dropped first (with a row that a killed process left without its line break).
+pub fn open_metrics(run_dir: &Path, resume_at: Option<u64>, header: &str) -> Result<fs::File> {
+    let path = run_dir.join("metrics.csv");
+    if let Some(next) = resume_at {
+        drop_rows_from(&path, next)?;
+    }
+    open_csv(&path, header, resume_at.is_some())
+}
+
+/// Rewrites the CSV file at `path` (atomically; untouched when nothing goes) without its
+/// rows keyed `next` or later and without an unterminated last line. The first line (the
+/// header) and rows whose key is not a number stay: only rows known to be repeated go.
+fn drop_rows_from(path: &Path, next: u64) -> Result<()> {
+    let text = match fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e).io("read", path),
+    };
+    let mut kept = String::with_capacity(text.len());
+    let mut dropped = 0usize;
+    for (i, line) in text.split_inclusive('\n').enumerate() {
+        let key = line.split(',').next().and_then(|k| k.parse::<u64>().ok());
+        if line.ends_with('\n') && (i == 0 || key.is_none_or(|k| k < next)) {
+            kept.push_str(line);
+        } else {
+            dropped += 1;
+        }
+    }
+    if dropped == 0 {
+        return Ok(());
+    }
+    let tmp = path.with_extension("csv.tmp");
+    fs::write(&tmp, kept).io("write", &tmp)?;
+    fs::rename(&tmp, path).io("rename", &tmp)?;
+    tracing::info!(
+        path = %path.display(),
+        dropped,
+        from = next,
+        "rows written after the checkpoint dropped"
+    );
+    Ok(())
 }
 
 /// Opens the CSV file `path` for rows under `header`: appended to when `append` (a row that
@@ -254,6 +295,32 @@ mod tests {
                 )
             })
             .collect()
+    }
+
+    #[test]
+    fn a_resumed_run_drops_the_rows_written_after_its_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
+        // The stopped process got to iteration 13 (and half of 14) after checkpoint 12.
+        let before = "iteration,x\n10,a\n11,b\nnote,kept\n12,c\n13,d\n14,";
+        fs::write(&path, before).unwrap();
+        let mut file = open_metrics(dir.path(), Some(12), "iteration,x").unwrap();
+        file.write_all(b"12,C\n").unwrap();
+        drop(file);
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "iteration,x\n10,a\n11,b\nnote,kept\n12,C\n"
+        );
+        // Nothing to drop: the file is appended to as it was; a fresh run starts anew.
+        drop(open_metrics(dir.path(), Some(13), "iteration,x").unwrap());
+        assert!(fs::read_to_string(&path).unwrap().ends_with("12,C\n"));
+        drop(open_metrics(dir.path(), None, "iteration,x").unwrap());
+        assert_eq!(fs::read_to_string(&path).unwrap(), "iteration,x\n");
+        // A resume into a directory without metrics starts them.
+        let empty = tempfile::tempdir().unwrap();
+        drop(open_metrics(empty.path(), Some(5), "iteration,x").unwrap());
+        let fresh = empty.path().join("metrics.csv");
+        assert_eq!(fs::read_to_string(fresh).unwrap(), "iteration,x\n");
     }
 
     #[test]

@@ -205,7 +205,7 @@ pub fn train(
         config,
         learner,
         replay,
-        metrics: open_metrics(run_dir, resume, CSV_HEADER)?,
+        metrics: open_metrics(run_dir, resume.then_some(start), CSV_HEADER)?,
         progress,
         checkpoints: CheckpointPlan {
             run_dir,
