@@ -8,11 +8,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
 
 use anyhow::{Context, Result};
-use fa_ddqn_actor::eval::{TrialResult, run_trial, success_summary};
+use fa_ddqn_actor::eval::{EpisodeResult, TrialResult, run_trial, success_summary};
 use fa_ddqn_actor::siamese_data::scene_target_reference;
 use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::{QNetwork, TargetSimilarity};
-use fa_ddqn_sim::{SceneGenerator, SceneSpec};
+use fa_ddqn_sim::{EpisodeEnd, SceneGenerator, SceneSpec};
 
 use fa_ddqn_training::config::{EvalConfig, RunConfig};
 use fa_ddqn_training::siamese::{WEIGHTS_FILE, load_or_train, load_siamese};
@@ -345,54 +345,16 @@ pub fn markdown(results: &[SystemResult]) -> String {
     }
     out.push_str(" mean steps |\n|---|");
     out.push_str(&"---|".repeat(first.sets.len() + 1));
-    let count = |system: System| results.iter().filter(|r| r.system == system).count();
-    // Each policy's training seed, read once (from its run's config.toml).
-    let seeds: Vec<Option<u64>> = results
-        .iter()
-        .map(|r| r.checkpoint.as_deref().and_then(training_seed))
-        .collect();
-    // A system's rows are seeds only if every one has a seed of its own; two policies of
-    // one training (two of its checkpoints, or a checkpoint and an average) are not.
-    let distinct_seeds = |system: System| {
-        let of_system: Vec<Option<u64>> = (0..results.len())
-            .filter(|&j| results[j].system == system)
-            .map(|j| seeds[j])
-            .collect();
-        of_system
-            .iter()
-            .enumerate()
-            .all(|(k, s)| s.is_some() && !of_system[..k].contains(s))
-    };
-    let mut done: Vec<System> = Vec::new();
+    let rows = Rows::of(results);
     for (i, r) in results.iter().enumerate() {
-        let several = count(r.system) > 1;
-        let by_seed = several && distinct_seeds(r.system);
-        let label = match (several, by_seed, seeds[i]) {
-            (false, _, _) => r.system.title().to_string(),
-            (true, true, Some(seed)) => format!("{} (seed {seed})", r.system.title()),
-            (true, false, Some(seed)) => {
-                format!("{} (seed {seed}, #{})", r.system.title(), i + 1)
-            }
-            (true, _, None) => format!("{} (#{})", r.system.title(), i + 1),
-        };
-        let _ = write!(out, "\n| {label} |");
+        let _ = write!(out, "\n| {} |", rows.labels[i]);
         for (_, trials) in &r.sets {
             let (mean, std) = success_summary(trials);
             let _ = write!(out, " {mean:.1} ± {std:.1} |");
         }
         let _ = write!(out, " {:.1} |", first_set_steps(r));
-        let last_of_system = !results[i + 1..].iter().any(|o| o.system == r.system);
-        if several && last_of_system && !done.contains(&r.system) {
-            done.push(r.system);
-            let runs: Vec<&SystemResult> =
-                results.iter().filter(|o| o.system == r.system).collect();
-            let _ = write!(
-                out,
-                "\n| **{}, mean ± SD over {} {}** |",
-                r.system.title(),
-                runs.len(),
-                if by_seed { "seeds" } else { "policies" }
-            );
+        if let Some((title, runs)) = rows.summary_after(results, i) {
+            let _ = write!(out, "\n| **{title}** |");
             for set in 0..r.sets.len() {
                 let means: Vec<f64> = runs
                     .iter()
@@ -408,6 +370,199 @@ pub fn markdown(results: &[SystemResult]) -> String {
     }
     out.push('\n');
     out
+}
+
+/// The row labels of a table of `results`: the system's title, with its training seed
+/// where it has several policies of distinct seeds, else a number.
+struct Rows {
+    labels: Vec<String>,
+    /// Per result: whether its system's rows are seeds (else "policies").
+    by_seed: Vec<bool>,
+}
+
+impl Rows {
+    fn of(results: &[SystemResult]) -> Self {
+        let count = |system: System| results.iter().filter(|r| r.system == system).count();
+        // Each policy's training seed, read once (from its run's config.toml).
+        let seeds: Vec<Option<u64>> = results
+            .iter()
+            .map(|r| r.checkpoint.as_deref().and_then(training_seed))
+            .collect();
+        // A system's rows are seeds only if every one has a seed of its own; two policies
+        // of one training (two of its checkpoints, or a checkpoint and an average) are not.
+        let distinct_seeds = |system: System| {
+            let of_system: Vec<Option<u64>> = (0..results.len())
+                .filter(|&j| results[j].system == system)
+                .map(|j| seeds[j])
+                .collect();
+            of_system
+                .iter()
+                .enumerate()
+                .all(|(k, s)| s.is_some() && !of_system[..k].contains(s))
+        };
+        let mut labels = Vec::with_capacity(results.len());
+        let mut by_seed = Vec::with_capacity(results.len());
+        for (i, r) in results.iter().enumerate() {
+            let several = count(r.system) > 1;
+            let seeded = several && distinct_seeds(r.system);
+            labels.push(match (several, seeded, seeds[i]) {
+                (false, _, _) => r.system.title().to_string(),
+                (true, true, Some(seed)) => format!("{} (seed {seed})", r.system.title()),
+                (true, false, Some(seed)) => {
+                    format!("{} (seed {seed}, #{})", r.system.title(), i + 1)
+                }
+                (true, _, None) => format!("{} (#{})", r.system.title(), i + 1),
+            });
+            by_seed.push(seeded);
+        }
+        Self { labels, by_seed }
+    }
+
+    /// After the last row of a system with several policies: the title of its summary row
+    /// ("X, mean ± SD over N seeds") and its results.
+    fn summary_after<'a>(
+        &self,
+        results: &'a [SystemResult],
+        i: usize,
+    ) -> Option<(String, Vec<&'a SystemResult>)> {
+        let system = results[i].system;
+        let runs: Vec<&SystemResult> = results.iter().filter(|o| o.system == system).collect();
+        let last_of_system = !results[i + 1..].iter().any(|o| o.system == system);
+        (runs.len() > 1 && last_of_system).then(|| {
+            let title = format!(
+                "{}, mean ± SD over {} {}",
+                system.title(),
+                runs.len(),
+                if self.by_seed[i] { "seeds" } else { "policies" }
+            );
+            (title, runs)
+        })
+    }
+}
+
+/// Success per fixture layout of every set that draws more than one (Table I's known set:
+/// one fixture, two, a fixture beside its decoy), one row per policy as in [`markdown`],
+/// with the share of steps that pushed a decoy; empty when no set mixes layouts.
+pub fn layout_markdown(results: &[SystemResult]) -> String {
+    let Some(first) = results.first() else {
+        return String::new();
+    };
+    let rows = Rows::of(results);
+    let mut out = String::new();
+    for (set, (name, trials)) in first.sets.iter().enumerate() {
+        let mut layouts: Vec<&str> = Vec::new();
+        for e in trials.iter().flat_map(|t| &t.per_episode) {
+            if !layouts.contains(&e.layout.as_str()) {
+                layouts.push(&e.layout);
+            }
+        }
+        if layouts.len() < 2 {
+            continue;
+        }
+        layouts.sort_unstable();
+        let _ = write!(
+            out,
+            "{name}, by fixture layout (episodes pooled over trials):\n\n| Model |"
+        );
+        for layout in &layouts {
+            let n = trials
+                .iter()
+                .flat_map(|t| &t.per_episode)
+                .filter(|e| e.layout == *layout)
+                .count();
+            let _ = write!(out, " {layout} (%, n = {n}) |");
+        }
+        out.push_str(" decoy pushes (% of steps) |\n|---|");
+        out.push_str(&"---|".repeat(layouts.len() + 1));
+        // Per policy: success per layout and the decoy share, in percent.
+        let cells = |r: &SystemResult| -> Vec<f64> {
+            let episodes: Vec<&EpisodeResult> = r
+                .sets
+                .get(set)
+                .map(|(_, t)| t.iter().flat_map(|t| &t.per_episode).collect())
+                .unwrap_or_default();
+            let mut cells: Vec<f64> = layouts
+                .iter()
+                .map(|layout| {
+                    let of: Vec<&&EpisodeResult> =
+                        episodes.iter().filter(|e| e.layout == *layout).collect();
+                    let wins = of.iter().filter(|e| e.success).count();
+                    100.0 * wins as f64 / of.len().max(1) as f64
+                })
+                .collect();
+            let steps: usize = episodes.iter().map(|e| e.steps).sum();
+            let decoy: usize = episodes.iter().map(|e| e.acted_on.decoy).sum();
+            cells.push(100.0 * decoy as f64 / steps.max(1) as f64);
+            cells
+        };
+        for (i, r) in results.iter().enumerate() {
+            let _ = write!(out, "\n| {} |", rows.labels[i]);
+            for cell in cells(r) {
+                let _ = write!(out, " {cell:.1} |");
+            }
+            if let Some((title, runs)) = rows.summary_after(results, i) {
+                let _ = write!(out, "\n| **{title}** |");
+                let per_run: Vec<Vec<f64>> = runs.iter().map(|o| cells(o)).collect();
+                for column in 0..=layouts.len() {
+                    let values: Vec<f64> = per_run.iter().map(|c| c[column]).collect();
+                    let (mean, sd) = mean_sd(&values);
+                    let _ = write!(out, " **{mean:.1} ± {sd:.1}** |");
+                }
+            }
+        }
+        out.push_str("\n\n");
+    }
+    out
+}
+
+/// One CSV row per episode: its trial, layout, outcome and steps by what they acted on.
+pub fn episodes_csv(results: &[SystemResult]) -> String {
+    let mut out = String::from(
+        "system,set,trial,episode,layout,success,steps,end,on_target,on_fixture,on_decoy,on_clutter,on_nothing,refused,checkpoint\n",
+    );
+    for r in results {
+        let checkpoint = r
+            .checkpoint
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        for (set, trials) in &r.sets {
+            for t in trials {
+                for e in &t.per_episode {
+                    let a = &e.acted_on;
+                    let _ = writeln!(
+                        out,
+                        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                        r.system,
+                        set,
+                        t.trial,
+                        e.episode,
+                        e.layout,
+                        e.success,
+                        e.steps,
+                        end_name(e.end),
+                        a.target,
+                        a.fixture,
+                        a.decoy,
+                        a.clutter,
+                        a.nothing,
+                        a.refused,
+                        checkpoint
+                    );
+                }
+            }
+        }
+    }
+    out
+}
+
+/// An episode end as one CSV word.
+fn end_name(end: EpisodeEnd) -> &'static str {
+    match end {
+        EpisodeEnd::GraspSuccess => "grasp-success",
+        EpisodeEnd::TargetOutOfWorkspace => "target-out-of-workspace",
+        EpisodeEnd::StepLimit => "step-limit",
+    }
 }
 
 /// Mean steps per episode on a result's first set (the known fixtures in Table I).
@@ -490,6 +645,7 @@ mod tests {
                 episodes: 50,
                 successes,
                 mean_steps: 4.0,
+                per_episode: Vec::new(),
             })
             .collect();
         SystemResult {
@@ -531,6 +687,55 @@ mod tests {
             lines[5].starts_with("| **FA-DDQN, mean ± SD over 2 seeds** | **65.0 ± 21.2** |"),
             "{table}"
         );
+    }
+
+    #[test]
+    fn the_layout_table_counts_successes_and_decoy_pushes_per_layout() {
+        use fa_ddqn_actor::eval::ActedOn;
+        let episode = |layout: &str, success: bool, decoy: usize| EpisodeResult {
+            episode: 0,
+            layout: layout.into(),
+            success,
+            steps: 4,
+            end: if success {
+                EpisodeEnd::GraspSuccess
+            } else {
+                EpisodeEnd::StepLimit
+            },
+            acted_on: ActedOn {
+                target: 4 - decoy,
+                decoy,
+                ..ActedOn::default()
+            },
+        };
+        let with = |per_episode: Vec<EpisodeResult>| {
+            let mut r = result(System::FaDdqn, None, &[0]);
+            r.sets[0].1[0].per_episode = per_episode;
+            r
+        };
+        // 1 of 2 single-fixture episodes and 0 of 2 decoy ones; 2 decoy pushes of 16 steps.
+        let a = with(vec![
+            episode("1 fixture", true, 0),
+            episode("1 fixture", false, 0),
+            episode("1 fixture + 1 decoy", false, 2),
+            episode("1 fixture + 1 decoy", false, 0),
+        ]);
+        let table = layout_markdown(&[a.clone()]);
+        assert!(
+            table.contains("| 1 fixture (%, n = 2) | 1 fixture + 1 decoy (%, n = 2) |"),
+            "{table}"
+        );
+        assert!(table.contains("| FA-DDQN | 50.0 | 0.0 | 12.5 |"), "{table}");
+        let csv = episodes_csv(&[a]);
+        assert_eq!(csv.lines().count(), 5, "{csv}");
+        assert!(
+            csv.contains(
+                "fa-ddqn,Known Fixture,0,0,1 fixture + 1 decoy,false,4,step-limit,2,0,2,0,0,0,"
+            ),
+            "{csv}"
+        );
+        // One layout only: no table.
+        assert!(layout_markdown(&[with(vec![episode("1 fixture", true, 0)])]).is_empty());
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //! paper's), the candidate that grasps best on validation scenes of their own seed, never
 //! Table I's, or the average of the candidates' networks. The policy is written to
 //! `run_dir/policy/` (what `eval --checkpoint` and `scripts/table1.sh` take) with
-//! `selected.json`; the candidates' scores go to `run_dir/selection.csv`.
+//! `selected.json`; the candidates' scores go to `run_dir/selection.csv`. Another
+//! directory ([`PolicyOut::Dir`]) takes both instead, leaving the run's own policy as it is.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -79,15 +80,35 @@ fn validation_sets(config: &RunConfig) -> Vec<EvalSet> {
         .collect()
 }
 
+/// Where [`select_policy`] writes the policy and the candidates' scores.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PolicyOut {
+    /// The run's own: `run_dir/policy/` and `run_dir/selection.csv`.
+    Run,
+    /// This directory: the network and `selected.json` in it, the scores in its
+    /// `selection.csv` (e.g. `run_dir/policy-average/` beside the run's own policy).
+    Dir(PathBuf),
+}
+
+impl PolicyOut {
+    /// The policy directory and the scores file for the run in `run_dir`.
+    pub fn paths(&self, run_dir: &Path) -> (PathBuf, PathBuf) {
+        match self {
+            PolicyOut::Run => (run_dir.join(POLICY_DIR), run_dir.join(SCORES_FILE)),
+            PolicyOut::Dir(dir) => (dir.clone(), dir.join(SCORES_FILE)),
+        }
+    }
+}
+
 /// Chooses the policy of the run in `run_dir` among `candidates` (iteration, checkpoint
 /// directory; none: the run's own, from `train.selection.from_iteration` on) as
-/// `[train.selection]` says, `jobs` candidates at a time, and writes it to
-/// `run_dir/policy/`.
+/// `[train.selection]` says, `jobs` candidates at a time, and writes it where `out` says.
 pub fn select_policy(
     config: &RunConfig,
     run_dir: &Path,
     candidates: Option<Vec<(u64, PathBuf)>>,
     jobs: usize,
+    out: &PolicyOut,
 ) -> Result<Selection> {
     let v = &config.train.selection;
     let selection = match v.kind {
@@ -163,7 +184,8 @@ pub fn select_policy(
             }
         }
     };
-    write_policy(run_dir, &selection)?;
+    let (dir, scores) = out.paths(run_dir);
+    write_policy(&dir, &scores, &selection)?;
     Ok(selection)
 }
 
@@ -205,12 +227,16 @@ pub fn choose(scored: &[Candidate], min_gain_se: f64) -> usize {
     }
 }
 
-/// Writes the chosen network (with `average`, the mean of the candidates') to
-/// `run_dir/policy/` (atomically: a temporary directory renamed into place) beside
-/// `selected.json`, and the scores to `selection.csv`.
-fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
-    let dir = run_dir.join(POLICY_DIR);
-    let tmp = run_dir.join(format!("{POLICY_DIR}.tmp"));
+/// Writes the chosen network (with `average`, the mean of the candidates') to `dir`
+/// (atomically: a temporary directory beside it renamed into place) with `selected.json`,
+/// then the scores to `scores`.
+fn write_policy(dir: &Path, scores: &Path, selection: &Selection) -> Result<()> {
+    let name = dir
+        .file_name()
+        .with_context(|| format!("`{}` names no directory for the policy", dir.display()))?;
+    let mut tmp_name = name.to_os_string();
+    tmp_name.push(".tmp");
+    let tmp = dir.with_file_name(tmp_name);
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp)
             .with_context(|| format!("cannot clear `{}`", tmp.display()))?;
@@ -226,7 +252,7 @@ fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
         let paths: Vec<&Path> = files.iter().map(PathBuf::as_path).collect();
         weights::average(&paths)
             .and_then(|mean| mean.write(&to))
-            .with_context(|| format!("cannot average the networks of `{}`", run_dir.display()))?;
+            .with_context(|| format!("cannot average the networks into `{}`", to.display()))?;
     } else {
         let from = policy_file(&selection.best().checkpoint);
         std::fs::copy(&from, &to)
@@ -235,10 +261,10 @@ fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
     let json = serde_json::to_string_pretty(selection)?;
     std::fs::write(tmp.join(SELECTED_FILE), json)?;
     if dir.exists() {
-        std::fs::remove_dir_all(&dir)
+        std::fs::remove_dir_all(dir)
             .with_context(|| format!("cannot replace `{}`", dir.display()))?;
     }
-    std::fs::rename(&tmp, &dir).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
+    std::fs::rename(&tmp, dir).with_context(|| format!("cannot rename `{}`", tmp.display()))?;
     let mut csv = String::from("iteration,checkpoint,episodes,successes,success_percent,chosen\n");
     for (i, c) in selection.candidates.iter().enumerate() {
         let _ = writeln!(
@@ -252,8 +278,7 @@ fn write_policy(run_dir: &Path, selection: &Selection) -> Result<()> {
             i == selection.chosen || selection.kind == SelectionKind::Average
         );
     }
-    let scores = run_dir.join(SCORES_FILE);
-    std::fs::write(&scores, csv).with_context(|| format!("cannot write `{}`", scores.display()))?;
+    std::fs::write(scores, csv).with_context(|| format!("cannot write `{}`", scores.display()))?;
     Ok(())
 }
 

@@ -358,22 +358,27 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         scores
     );
     // The policy is what `eval --checkpoint` takes.
-    let policy_evaluates = || {
+    let policy_evaluates = |policy: &Path| {
         let table = eval_ok(
             dir.path(),
-            &[
-                "--system",
-                "fa-ddqn",
-                "--checkpoint",
-                path(&run.join("policy")),
-            ],
+            &["--system", "fa-ddqn", "--checkpoint", path(policy)],
         );
         assert!(table.contains("FA-DDQN"), "{table}");
     };
-    policy_evaluates();
+    policy_evaluates(&run.join("policy"));
 
-    // `--average`: the policy is the mean of the same candidates' networks.
-    let averaged = fa_ddqn(&["select", "--run-dir", path(&run), "--average"]);
+    // `--average --out`: the mean of the same candidates' networks, written beside the
+    // selected policy, which stays as it is.
+    let selected_before = fs::read(run.join("policy/policy.safetensors")).unwrap();
+    let averaged_dir = run.join("policy-average");
+    let averaged = fa_ddqn(&[
+        "select",
+        "--run-dir",
+        path(&run),
+        "--average",
+        "--out",
+        path(&averaged_dir),
+    ]);
     assert!(
         averaged.status.success(),
         "select --average failed:\n{}",
@@ -384,10 +389,22 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         "{}",
         stdout(&averaged)
     );
-    let selected = fs::read_to_string(run.join("policy/selected.json")).unwrap();
+    assert_eq!(
+        fs::read(run.join("policy/policy.safetensors")).unwrap(),
+        selected_before,
+        "--out overwrote the run's own policy"
+    );
+    assert_eq!(
+        fs::read_to_string(run.join("selection.csv")).unwrap(),
+        scores,
+        "--out overwrote the run's own scores"
+    );
+    let averaged_scores = fs::read_to_string(averaged_dir.join("selection.csv")).unwrap();
+    assert_eq!(averaged_scores.lines().count(), 4, "{averaged_scores}");
+    let selected = fs::read_to_string(averaged_dir.join("selected.json")).unwrap();
     assert!(selected.contains("\"kind\": \"average\""), "{selected}");
     let read = |p: &Path| WeightsFile::read(p).unwrap();
-    let policy = read(&run.join("policy/policy.safetensors"));
+    let policy = read(&averaged_dir.join("policy.safetensors"));
     let candidates: Vec<WeightsFile> = rows
         .iter()
         .map(|r| read(&PathBuf::from(r[1]).join("policy.safetensors")))
@@ -415,7 +432,7 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         differs.iter().all(|&d| d),
         "the mean equals a candidate: {differs:?}"
     );
-    policy_evaluates();
+    policy_evaluates(&averaged_dir);
 }
 
 #[test]
@@ -635,7 +652,8 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
         stdout.starts_with(&table),
         "stdout:\n{stdout}\ntable.md:\n{table}"
     );
-    let lines: Vec<&str> = table.lines().collect();
+    // Table I, then (after a blank line) success by fixture layout.
+    let lines: Vec<&str> = table.lines().take_while(|l| !l.is_empty()).collect();
     assert_eq!(lines.len(), 4, "{table}");
     assert!(
         lines[0].starts_with("| Model |")
@@ -667,6 +685,48 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
             other => panic!("system {other} in\n{csv}"),
         };
         assert_eq!(row[7], expected, "{csv}");
+    }
+
+    // One row per episode, adding up to each trial's successes and steps.
+    let episodes = fs::read_to_string(out.join("episodes.csv")).unwrap();
+    let per_episode: Vec<Vec<&str>> = episodes
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let mut layouts: Vec<&str> = Vec::new();
+    for trial in &rows {
+        let of_trial: Vec<&Vec<&str>> = per_episode
+            .iter()
+            .filter(|e| e[0] == trial[0] && e[1] == trial[1] && e[2] == trial[2])
+            .collect();
+        assert_eq!(of_trial.len().to_string(), trial[3], "{episodes}");
+        let wins = of_trial.iter().filter(|e| e[5] == "true").count();
+        assert_eq!(wins.to_string(), trial[4], "{episodes}\n{csv}");
+        let steps: usize = of_trial
+            .iter()
+            .map(|e| e[6].parse::<usize>().unwrap())
+            .sum();
+        let mean: f64 = trial[6].parse().unwrap();
+        assert!(
+            (steps as f64 / of_trial.len() as f64 - mean).abs() < 1e-3,
+            "{episodes}"
+        );
+        for e in &of_trial {
+            let acted: usize = e[8..14].iter().map(|c| c.parse::<usize>().unwrap()).sum();
+            assert_eq!(
+                acted.to_string(),
+                e[6],
+                "steps by role do not add up: {episodes}"
+            );
+            if !layouts.contains(&e[4]) {
+                layouts.push(e[4]);
+            }
+        }
+    }
+    assert!(layouts.iter().all(|l| l.contains("fixture")), "{layouts:?}");
+    if layouts.len() > 1 {
+        assert!(table.contains("by fixture layout"), "{table}");
     }
 
     // Deterministic: the same scenes and greedy choices again.

@@ -4,7 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
 use fa_ddqn::evaluation::{
-    EvalSet, TargetReference, csv, evaluate_many, markdown, protocol_config,
+    EvalSet, TargetReference, csv, episodes_csv, evaluate_many, layout_markdown, markdown,
+    protocol_config,
 };
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
@@ -40,7 +41,9 @@ pub struct EvalArgs {
     /// Overrides `eval.seed`.
     #[arg(long)]
     seed: Option<u64>,
-    /// Directory for `table.md` and `trials.csv` (and the resolved config).
+    /// Directory for `table.md` (Table I, then success by fixture layout), `trials.csv`,
+    /// `episodes.csv` (one row per episode: layout, outcome, what its pushes acted on) and
+    /// the resolved config.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Systems evaluated at a time, each on one libtorch thread (default: the cores, at most
@@ -97,7 +100,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let jobs = args.jobs.unwrap_or(cores).clamp(1, entries.len().max(1));
     let results = evaluate_many(&config, &entries, near, &sets, jobs)?;
-    let table = markdown(&results);
+    let mut table = markdown(&results);
+    let layouts = layout_markdown(&results);
+    if !layouts.is_empty() {
+        table.push('\n');
+        table.push_str(&layouts);
+    }
     print!("{table}");
     if let Some(out) = &args.out {
         std::fs::create_dir_all(out)
@@ -105,6 +113,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         config.write_resolved(&out.join("config.toml"))?;
         std::fs::write(out.join("table.md"), &table)?;
         std::fs::write(out.join("trials.csv"), csv(&results))?;
+        std::fs::write(out.join("episodes.csv"), episodes_csv(&results))?;
         println!("wrote {}", out.display());
     }
     Ok(())

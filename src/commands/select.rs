@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use fa_ddqn::selection::{POLICY_DIR, SCORES_FILE, Selection, select_policy};
+use fa_ddqn::selection::{PolicyOut, Selection, select_policy};
 use fa_ddqn_training::config::{RunConfig, SelectionKind};
 
 /// Flags of `fa-ddqn select`.
@@ -28,11 +28,17 @@ pub struct SelectArgs {
     /// Candidates validated at a time, each on one libtorch thread (default: the cores).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Write the policy (network and `selected.json`) and the scores (`selection.csv`)
+    /// into this directory instead of the run's `policy/` and `selection.csv`, which stay
+    /// as they are (e.g. `--average --out RUN/policy-average` beside the selected policy;
+    /// `eval` finds the Siamese weights in an ancestor of the checkpoint).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 /// Prints a selection: one line per candidate, the chosen one marked, and where the
-/// policy and the scores went.
-pub fn report(selection: &Selection, run_dir: &Path) {
+/// policy and the scores went (`out` for the run in `run_dir`).
+pub fn report(selection: &Selection, run_dir: &Path, out: &PolicyOut) {
     for (i, c) in selection.candidates.iter().enumerate() {
         let mark = if i == selection.chosen { "*" } else { " " };
         if selection.kind == SelectionKind::Average {
@@ -49,8 +55,7 @@ pub fn report(selection: &Selection, run_dir: &Path) {
             println!("{mark} iter {:>6}: the final checkpoint", c.iteration);
         }
     }
-    let policy = run_dir.join(POLICY_DIR);
-    let scores = run_dir.join(SCORES_FILE);
+    let (policy, scores) = out.paths(run_dir);
     if selection.kind == SelectionKind::Average {
         println!(
             "policy: the mean of {} networks → {} (candidates in {})",
@@ -90,13 +95,15 @@ pub fn run(args: &SelectArgs) -> Result<()> {
         None => None,
     };
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let out = args.out.clone().map_or(PolicyOut::Run, PolicyOut::Dir);
     let selection = select_policy(
         &config,
         &args.run_dir,
         candidates,
         args.jobs.unwrap_or(cores).max(1),
+        &out,
     )
     .with_context(|| format!("cannot select the policy of `{}`", args.run_dir.display()))?;
-    report(&selection, &args.run_dir);
+    report(&selection, &args.run_dir, &out);
     Ok(())
 }

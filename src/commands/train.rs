@@ -4,7 +4,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use fa_ddqn::selection::select_policy;
+use fa_ddqn::selection::{PolicyOut, select_policy};
 use fa_ddqn_runtime::{ClusterSettings, run_cluster};
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::config::Transport;
@@ -134,9 +134,9 @@ impl Progress for Reporter {
 
 /// The finished run's policy (`[train.selection]`), on the run's own thread count.
 fn choose_policy(config: &RunConfig, run_dir: &Path) -> Result<()> {
-    let selection = select_policy(config, run_dir, None, 1)
+    let selection = select_policy(config, run_dir, None, 1, &PolicyOut::Run)
         .with_context(|| format!("cannot select the policy of `{}`", run_dir.display()))?;
-    super::select::report(&selection, run_dir);
+    super::select::report(&selection, run_dir, &PolicyOut::Run);
     Ok(())
 }
 
