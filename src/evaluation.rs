@@ -720,7 +720,7 @@ mod tests {
             episode("1 fixture + 1 decoy", false, 2),
             episode("1 fixture + 1 decoy", false, 0),
         ]);
-        let table = layout_markdown(&[a.clone()]);
+        let table = layout_markdown(std::slice::from_ref(&a));
         assert!(
             table.contains("| 1 fixture (%, n = 2) | 1 fixture + 1 decoy (%, n = 2) |"),
             "{table}"
