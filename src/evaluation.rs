@@ -358,13 +358,13 @@ pub fn markdown(results: &[SystemResult]) -> String {
             for set in 0..r.sets.len() {
                 let means: Vec<f64> = runs
                     .iter()
-                    .filter_map(|o| o.sets.get(set))
+                    .filter_map(|&j| results[j].sets.get(set))
                     .map(|(_, trials)| success_summary(trials).0)
                     .collect();
                 let (mean, sd) = mean_sd(&means);
                 let _ = write!(out, " **{mean:.1} ± {sd:.1}** |");
             }
-            let steps: Vec<f64> = runs.iter().map(|o| first_set_steps(o)).collect();
+            let steps: Vec<f64> = runs.iter().map(|&j| first_set_steps(&results[j])).collect();
             let _ = write!(out, " {:.1} |", mean_sd(&steps).0);
         }
     }
@@ -419,14 +419,12 @@ impl Rows {
     }
 
     /// After the last row of a system with several policies: the title of its summary row
-    /// ("X, mean ± SD over N seeds") and its results.
-    fn summary_after<'a>(
-        &self,
-        results: &'a [SystemResult],
-        i: usize,
-    ) -> Option<(String, Vec<&'a SystemResult>)> {
+    /// ("X, mean ± SD over N seeds") and the indices of its results.
+    fn summary_after(&self, results: &[SystemResult], i: usize) -> Option<(String, Vec<usize>)> {
         let system = results[i].system;
-        let runs: Vec<&SystemResult> = results.iter().filter(|o| o.system == system).collect();
+        let runs: Vec<usize> = (0..results.len())
+            .filter(|&j| results[j].system == system)
+            .collect();
         let last_of_system = !results[i + 1..].iter().any(|o| o.system == system);
         (runs.len() > 1 && last_of_system).then(|| {
             let title = format!(
@@ -495,19 +493,19 @@ pub fn layout_markdown(results: &[SystemResult]) -> String {
             cells.push(100.0 * decoy as f64 / steps.max(1) as f64);
             cells
         };
-        for (i, r) in results.iter().enumerate() {
+        let table: Vec<Vec<f64>> = results.iter().map(cells).collect();
+        for (i, row) in table.iter().enumerate() {
             let _ = write!(out, "\n| {} |", rows.labels[i]);
-            for cell in cells(r) {
+            for cell in row {
                 let _ = write!(out, " {cell:.1} |");
             }
             if let Some((title, runs)) = rows.summary_after(results, i) {
                 let _ = write!(out, "\n| **{title}** |");
-                let per_run: Vec<Vec<f64>> = runs.iter().map(|o| cells(o)).collect();
-                for column in 0..=layouts.len() {
-                    let values: Vec<f64> = per_run.iter().map(|c| c[column]).collect();
+                (0..row.len()).for_each(|column| {
+                    let values: Vec<f64> = runs.iter().map(|&j| table[j][column]).collect();
                     let (mean, sd) = mean_sd(&values);
                     let _ = write!(out, " **{mean:.1} ± {sd:.1}** |");
-                }
+                });
             }
         }
         out.push_str("\n\n");
@@ -556,13 +554,12 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
     out
 }
 
-/// An episode end as one CSV word.
-fn end_name(end: EpisodeEnd) -> &'static str {
-    match end {
-        EpisodeEnd::GraspSuccess => "grasp-success",
-        EpisodeEnd::TargetOutOfWorkspace => "target-out-of-workspace",
-        EpisodeEnd::StepLimit => "step-limit",
-    }
+/// An episode end as one CSV word: its serde name (kebab-case, as in JSON and TOML).
+fn end_name(end: EpisodeEnd) -> String {
+    serde_json::to_value(end)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
 }
 
 /// Mean steps per episode on a result's first set (the known fixtures in Table I).
