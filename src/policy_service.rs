@@ -94,6 +94,11 @@ pub enum EngineError {
         "`perception.segmenter = \"oracle\"` reads the simulator's instance ids, which a camera frame does not carry: serve with the classical segmenter"
     )]
     OracleSegmenter,
+    /// `perception.fixture_likelihood = "oracle"` needs the simulator's ground truth.
+    #[error(
+        "`perception.fixture_likelihood = \"oracle\"` reads the simulator's ground truth (which objects are anchored), which a robot does not have: serve with \"algorithm1\""
+    )]
+    OracleFixture,
     /// The policy or the Siamese model could not be loaded.
     #[error("{0:#}")]
     Load(anyhow::Error),
@@ -108,6 +113,9 @@ impl PolicyEngine {
         }
         if config.perception.segmenter == fa_ddqn_perception::SegmenterKind::Oracle {
             return Err(EngineError::OracleSegmenter);
+        }
+        if config.perception.fixture_likelihood == fa_ddqn_perception::FixtureSource::Oracle {
+            return Err(EngineError::OracleFixture);
         }
         let policy = load_policy(&config, system, checkpoint).map_err(EngineError::Load)?;
         let siamese_file =

@@ -4,8 +4,8 @@
 use fa_ddqn_experience::Observation;
 use fa_ddqn_models::TargetSimilarity;
 use fa_ddqn_perception::{
-    FixtureTracker, FixtureUpdate, ObjectMask, PerceptionConfig, Segmenter, object_crop,
-    paint_channels, segmenter,
+    FixtureSource, FixtureTracker, FixtureUpdate, ObjectMask, PerceptionConfig, Segmenter,
+    object_crop, paint_channels, segmenter,
 };
 use fa_ddqn_sim::{Action, Env, Heightmap, SimConfig};
 
@@ -20,7 +20,8 @@ pub struct Perceived {
     pub objects: Vec<ObjectMask>,
     /// Each object's target similarity (eq. 6).
     pub similarities: Vec<f32>,
-    /// Each object's fixture likelihood (Algorithm 1).
+    /// Each object's fixture likelihood (Algorithm 1; the F channel shows these unless
+    /// `perception.fixture_likelihood = "oracle"`).
     pub likelihoods: Vec<f32>,
 }
 
@@ -42,6 +43,9 @@ pub struct Perceiver {
     segmenter: Box<dyn Segmenter>,
     tracker: FixtureTracker,
     similarity: TargetSimilarity,
+    /// Per simulator object (instance id − 1): fixed to the table. Only for
+    /// `perception.fixture_likelihood = "oracle"` ([`Self::set_ground_truth`]).
+    anchored: Option<Vec<bool>>,
 }
 
 impl std::fmt::Debug for Perceiver {
@@ -67,7 +71,21 @@ impl Perceiver {
             segmenter: segmenter(config, &sim.workspace),
             tracker: FixtureTracker::from_sim(config, sim),
             similarity,
+            anchored: None,
         })
+    }
+
+    /// Whether the F channel reads the simulator's ground truth
+    /// (`perception.fixture_likelihood = "oracle"`): then [`Self::set_ground_truth`] must be
+    /// called for every episode before [`Self::reset`].
+    pub fn needs_ground_truth(&self) -> bool {
+        self.config.fixture_likelihood == FixtureSource::Oracle
+    }
+
+    /// Gives the oracle F channel the episode's ground truth: which of `env`'s objects are
+    /// fixed to the table.
+    pub fn set_ground_truth(&mut self, env: &Env) {
+        self.anchored = Some(env.objects().iter().map(|o| o.anchored).collect());
     }
 
     /// What the agent observes of `env` (`perception.observation`: the orthographic
@@ -113,7 +131,16 @@ impl Perceiver {
             .collect();
         let similarities = self.similarity.similarities(&crops)?;
         let likelihoods = self.tracker.likelihoods().to_vec();
-        let channels = paint_channels(self.resolution, &objects, &similarities, &likelihoods)?;
+        let shown = match self.config.fixture_likelihood {
+            FixtureSource::Algorithm1 => None,
+            FixtureSource::Oracle => Some(self.oracle_likelihoods(obs, &objects)?),
+        };
+        let channels = paint_channels(
+            self.resolution,
+            &objects,
+            &similarities,
+            shown.as_deref().unwrap_or(&likelihoods),
+        )?;
         let side = self.resolution as u32;
         let stored = Observation::encode(
             side,
@@ -131,5 +158,50 @@ impl Perceiver {
             similarities,
             likelihoods,
         })
+    }
+
+    /// The oracle F: 1 for each mask whose pixels mostly show an anchored object, 0 for
+    /// the rest (the table, free objects).
+    fn oracle_likelihoods(
+        &self,
+        obs: &Heightmap,
+        objects: &[ObjectMask],
+    ) -> Result<Vec<f32>, ActorError> {
+        const WHAT: &str = "oracle fixture likelihood";
+        let Some(anchored) = &self.anchored else {
+            return Err(ActorError::unable(
+                WHAT,
+                "no ground truth for this episode: perception.fixture_likelihood = \"oracle\" \
+                 works in simulated rollouts only",
+            ));
+        };
+        if obs.instance.len() != obs.height.len() {
+            return Err(ActorError::unable(
+                WHAT,
+                "the observation carries no instance ids (only the simulator's heightmap does)",
+            ));
+        }
+        let mut counts = vec![0usize; anchored.len() + 1];
+        Ok(objects
+            .iter()
+            .map(|mask| {
+                counts.fill(0);
+                for &p in &mask.pixels {
+                    if let Some(c) = obs
+                        .instance
+                        .get(p as usize)
+                        .and_then(|&id| counts.get_mut(usize::from(id)))
+                    {
+                        *c += 1;
+                    }
+                }
+                // The most frequent object id under the mask (the table, id 0, left out).
+                let id = (1..counts.len()).max_by_key(|&i| (counts[i], std::cmp::Reverse(i)));
+                match id {
+                    Some(i) if counts[i] > 0 && anchored[i - 1] => 1.0,
+                    _ => 0.0,
+                }
+            })
+            .collect())
     }
 }

@@ -526,6 +526,9 @@ impl Rollout {
         seed: u64,
     ) -> Result<&Perceived, ActorError> {
         let env = scenes.env(&self.sim, seed)?;
+        if self.perceiver.needs_ground_truth() {
+            self.perceiver.set_ground_truth(&env);
+        }
         let obs = self.perceiver.observe(&env)?;
         let perceived = self.perceiver.reset(&obs)?;
         self.memory.reset(&obs.height);

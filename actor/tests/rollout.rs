@@ -45,12 +45,7 @@ fn trained_similarity(sim: &SimConfig, perception: &PerceptionConfig) -> TargetS
 
 /// The ground-truth role of the object that covers most of `mask`'s pixels.
 fn role_of(env: &Env, mask: &fa_ddqn_perception::ObjectMask) -> Role {
-    let obs = env.observe();
-    let mut counts = std::collections::HashMap::new();
-    for &p in &mask.pixels {
-        *counts.entry(obs.instance[p as usize]).or_insert(0) += 1;
-    }
-    let id = counts.into_iter().max_by_key(|(_, c)| *c).unwrap().0;
+    let id = majority_instance(&env.observe(), mask);
     env.objects()[usize::from(id) - 1].role
 }
 
@@ -311,4 +306,61 @@ fn a_fresh_networks_flat_maps_give_one_action_first_and_many_at_random() {
     let rotations: std::collections::HashSet<_> =
         choices.iter().map(|c| c.action.rotation).collect();
     assert!(rotations.len() > 1, "ties span rotations: {rotations:?}");
+}
+
+#[test]
+fn the_oracle_f_channel_shows_the_anchored_box_and_not_its_twin() {
+    let sim = SimConfig::default();
+    let perception = PerceptionConfig {
+        fixture_likelihood: fa_ddqn_perception::FixtureSource::Oracle,
+        ..PerceptionConfig::default()
+    };
+    let mut perceiver =
+        Perceiver::new(&perception, &sim, trained_similarity(&sim, &perception)).unwrap();
+    assert!(perceiver.needs_ground_truth());
+    let env = Env::generate(&sim, SceneGenerator::Phase3, 3).unwrap();
+    let obs = env.observe();
+    let message = perceiver.reset(&obs).unwrap_err().to_string();
+    assert!(message.contains("no ground truth"), "{message}");
+
+    perceiver.set_ground_truth(&env);
+    let perceived = perceiver.reset(&obs).unwrap();
+    let truth = env.objects();
+    let f = &perceived.stored.fixture;
+    let (mut fixtures, mut others) = (0, 0);
+    for mask in &perceived.objects {
+        let anchored = truth[usize::from(majority_instance(&obs, mask)) - 1].anchored;
+        let shown: Vec<u8> = mask.pixels.iter().map(|&p| f[p as usize]).collect();
+        let expected = if anchored { 255 } else { 0 };
+        assert!(
+            shown.iter().all(|&v| v == expected),
+            "anchored {anchored}: F under the mask {:?}",
+            &shown[..shown.len().min(8)]
+        );
+        if anchored { fixtures += 1 } else { others += 1 }
+    }
+    assert_eq!(fixtures, 1, "phase 3 has one anchored box");
+    assert!(others >= 2, "the decoy twin and the parcel show 0");
+    // Algorithm 1's likelihoods stay what the rewards read: the prior, before any push.
+    assert!(perceived.likelihoods.iter().all(|&l| l == 0.5));
+
+    // The camera frame carries no instance ids: the config refuses the pair.
+    let camera = PerceptionConfig {
+        observation: fa_ddqn_perception::ObservationSource::Camera,
+        ..perception
+    };
+    let message = camera.validate().unwrap_err().to_string();
+    assert!(
+        message.contains("perception.fixture_likelihood"),
+        "{message}"
+    );
+}
+
+/// The object id that covers most of `mask`'s pixels.
+fn majority_instance(obs: &fa_ddqn_sim::Heightmap, mask: &fa_ddqn_perception::ObjectMask) -> u16 {
+    let mut counts = std::collections::HashMap::new();
+    for &p in &mask.pixels {
+        *counts.entry(obs.instance[p as usize]).or_insert(0) += 1;
+    }
+    counts.into_iter().max_by_key(|(_, c)| *c).unwrap().0
 }

@@ -19,6 +19,20 @@ pub enum SegmenterKind {
     Oracle,
 }
 
+/// Where the F channel's fixture likelihoods come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FixtureSource {
+    /// Algorithm 1 ([`FixtureTracker`](crate::FixtureTracker)): every object starts at 0.5
+    /// and moves by what pushes show. The paper's, and the default.
+    #[default]
+    Algorithm1,
+    /// The simulator's ground truth: 1 for an object fixed to the table, 0 for one that is
+    /// not, from the first step on. A diagnostic bound on what the F channel can give (no
+    /// robot has it); the rewards still follow Algorithm 1's likelihoods.
+    Oracle,
+}
+
 /// What the agent observes each step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -67,6 +81,9 @@ pub struct PerceptionConfig {
     pub observation: ObservationSource,
     /// The segmenter Ψ_M: `"classical"` or `"oracle"`.
     pub segmenter: SegmenterKind,
+    /// The F channel: `"algorithm1"` (the paper's fixture likelihoods) or `"oracle"` (the
+    /// simulator's anchored flags, a diagnostic).
+    pub fixture_likelihood: FixtureSource,
     /// A pixel belongs to an object when its height above the table exceeds this (metres).
     pub min_object_height_m: f32,
     /// Segments smaller than this (pixels) are merged into the neighbour they share the most
@@ -93,6 +110,7 @@ impl Default for PerceptionConfig {
         Self {
             observation: ObservationSource::Heightmap,
             segmenter: SegmenterKind::Classical,
+            fixture_likelihood: FixtureSource::Algorithm1,
             min_object_height_m: 0.004,
             min_object_area_px: 40,
             split_height_step_m: 0.008,
@@ -115,6 +133,14 @@ impl PerceptionConfig {
             "perception.observation",
             "\"camera\" cannot go with perception.segmenter = \"oracle\": a reprojected camera \
              frame carries no instance ids"
+                .to_string(),
+        )?;
+        require(
+            !(self.observation == ObservationSource::Camera
+                && self.fixture_likelihood == FixtureSource::Oracle),
+            "perception.fixture_likelihood",
+            "\"oracle\" cannot go with perception.observation = \"camera\": a reprojected \
+             camera frame carries no instance ids to read the ground truth through"
                 .to_string(),
         )?;
         positive("perception.min_object_height_m", self.min_object_height_m)?;

@@ -90,7 +90,7 @@ mod segment;
 pub use channels::{
     CROP_CHANNELS, CROP_HEIGHT_SCALE_M, Channels, crop_side, object_crop, paint_channels,
 };
-pub use config::{ObservationSource, PerceptionConfig, SegmenterKind};
+pub use config::{FixtureSource, ObservationSource, PerceptionConfig, SegmenterKind};
 pub use error::PerceptionError;
 pub use fixture::{
     FixtureTracker, FixtureUpdate, LIKELIHOOD_STEP, PRIOR_LIKELIHOOD, updated_likelihood,
