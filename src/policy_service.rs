@@ -935,3 +935,29 @@ pub mod wire {
         }
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_that_reads_the_simulators_ground_truth_is_refused_at_start() {
+        let mut config = RunConfig::default();
+        config.perception.segmenter = fa_ddqn_perception::SegmenterKind::Oracle;
+        // Refused before any file is read: the checkpoint need not exist.
+        let missing = Path::new("no-such-checkpoint");
+        let refused = |config: RunConfig| match PolicyEngine::load(config, System::FaDdqn, missing)
+        {
+            Ok(_) => panic!("a config reading ground truth was accepted"),
+            Err(e) => e,
+        };
+        let err = refused(config.clone());
+        assert!(matches!(err, EngineError::OracleSegmenter), "{err}");
+        config.perception.segmenter = fa_ddqn_perception::SegmenterKind::Classical;
+        config.perception.fixture_likelihood = fa_ddqn_perception::FixtureSource::Oracle;
+        let err = refused(config);
+        assert!(matches!(err, EngineError::OracleFixture), "{err}");
+        assert!(err.to_string().contains("fixture_likelihood"), "{err}");
+    }
+}
