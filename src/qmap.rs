@@ -64,10 +64,7 @@ pub fn write_qmaps(
     if let Some(reference) = target.crop(config, config.eval.seed)? {
         perceiver.similarity_mut().set_reference(&reference)?;
     }
-    if perceiver.needs_ground_truth() {
-        perceiver.set_ground_truth(env);
-    }
-    let perceived = perceiver.reset(&perceiver.observe(env)?)?;
+    let (_, perceived) = perceiver.start(env)?;
     let choice = policy.choose(&perceived, 0.0, &mut ChaCha8Rng::seed_from_u64(0))?;
     let maps = policy
         .q_maps(&perceived)?

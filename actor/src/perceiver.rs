@@ -77,7 +77,7 @@ impl Perceiver {
 
     /// Whether the F channel reads the simulator's ground truth
     /// (`perception.fixture_likelihood = "oracle"`): then [`Self::set_ground_truth`] must be
-    /// called for every episode before [`Self::reset`].
+    /// called for every episode before [`Self::reset`] ([`Self::start`] does).
     pub fn needs_ground_truth(&self) -> bool {
         self.config.fixture_likelihood == FixtureSource::Oracle
     }
@@ -97,6 +97,18 @@ impl Perceiver {
     /// The similarity model (to swap the reference image).
     pub fn similarity_mut(&mut self) -> &mut TargetSimilarity {
         &mut self.similarity
+    }
+
+    /// Starts an episode of `env`: observes it (giving the oracle F channel the episode's
+    /// ground truth first, when the config asks for it) and [`Self::reset`]s on that first
+    /// observation, which it returns beside its perception.
+    pub fn start(&mut self, env: &Env) -> Result<(Heightmap, Perceived), ActorError> {
+        if self.needs_ground_truth() {
+            self.set_ground_truth(env);
+        }
+        let obs = self.observe(env)?;
+        let perceived = self.reset(&obs)?;
+        Ok((obs, perceived))
     }
 
     /// Starts an episode from its first observation: every object at likelihood 0.5.

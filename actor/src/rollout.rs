@@ -526,11 +526,7 @@ impl Rollout {
         seed: u64,
     ) -> Result<&Perceived, ActorError> {
         let env = scenes.env(&self.sim, seed)?;
-        if self.perceiver.needs_ground_truth() {
-            self.perceiver.set_ground_truth(&env);
-        }
-        let obs = self.perceiver.observe(&env)?;
-        let perceived = self.perceiver.reset(&obs)?;
+        let (obs, perceived) = self.perceiver.start(&env)?;
         self.memory.reset(&obs.height);
         self.episode += 1;
         self.current_maps = None;
