@@ -152,6 +152,32 @@ impl Project {
         }
     }
 
+    /// How many times Docker restarted each of `service`'s containers (its restart
+    /// policy, after the process exited with an error).
+    fn restarts(&self, service: &str) -> Vec<u64> {
+        let ids = self.compose_ok(&["ps", "-q", service]);
+        ids.lines()
+            .map(|id| {
+                let output = Command::new("docker")
+                    .args(["inspect", "-f", "{{.RestartCount}}", id])
+                    .output()
+                    .unwrap();
+                text(&output).trim().parse().unwrap()
+            })
+            .collect()
+    }
+
+    /// Asserts that no container of `service` was restarted: its process kept running
+    /// (a restart would hide an exit behind the restart policy).
+    fn assert_never_restarted(&self, service: &str) {
+        let restarts = self.restarts(service);
+        assert!(
+            restarts.iter().all(|&n| n == 0),
+            "{service} exited and was restarted {restarts:?} times; its log:\n{}",
+            self.compose_ok(&["logs", "--no-color", "--tail=80", service])
+        );
+    }
+
     /// Waits until `service`'s container reports itself healthy.
     fn wait_healthy(&self, service: &str) {
         wait_for(&format!("{service} healthy"), || {
@@ -376,12 +402,16 @@ fn compose_cluster_trains_scales_and_heals_a_replay_restart() {
             }
         })
     });
+    // Actors and learner went on in the same processes: reconnected, not restarted.
+    project.assert_never_restarted("learner");
+    project.assert_never_restarted("actor");
     wait_for("learner updates after the restart", || {
         at_least(
             metric(&learner_metrics, "fa_ddqn_learner_updates_total"),
             updates_before + 3.0,
         )
     });
+    project.assert_never_restarted("learner");
 }
 
 #[test]

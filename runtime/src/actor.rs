@@ -383,7 +383,7 @@ impl ActorDriver for RemoteActor<'_> {
             record.end.map(|e| e.to_string()).unwrap_or_default(),
             u8::from(record.grasp_success),
             record.reward_cause.name(),
-            run_dir::acted_on_name(record),
+            fa_ddqn_actor::acted_on_name(record.acted_on, record.refused),
             self.began.elapsed().as_secs_f64(),
             stepped.key.map(|k| k.to_string()).unwrap_or_default()
         );

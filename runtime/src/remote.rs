@@ -78,11 +78,30 @@ pub struct RemoteReplay {
 type Client = ReplayClient<InterceptedService<Channel, BearerToken>>;
 
 /// Whether a failed call may succeed when retried on a new connection.
+///
+/// Besides the codes that say so, a server closing gracefully counts: its HTTP/2 GOAWAY or
+/// stream reset carries NO_ERROR, which tonic reports as INTERNAL ("h2 protocol error"),
+/// and it reaches every call sent on that connection after the server began to stop
+/// (`docker compose restart replay` once killed a learner this way, CI 2026-12-21). An
+/// h2 error with any other reason stays fatal, as INTERNAL from the server itself does.
 fn is_transient(status: &Status) -> bool {
     matches!(
         status.code(),
         Code::Unavailable | Code::Unknown | Code::Cancelled | Code::Aborted
-    )
+    ) || (status.code() == Code::Internal && closed_gracefully(status))
+}
+
+/// Whether `status` came from an HTTP/2 error whose reason is NO_ERROR (the peer went
+/// away in order, without a gRPC status for the call).
+fn closed_gracefully(status: &Status) -> bool {
+    let mut cause: Option<&(dyn std::error::Error + 'static)> = std::error::Error::source(status);
+    while let Some(error) = cause {
+        if let Some(h2) = error.downcast_ref::<h2::Error>() {
+            return h2.reason() == Some(h2::Reason::NO_ERROR);
+        }
+        cause = error.source();
+    }
+    false
 }
 
 impl RemoteReplay {
@@ -406,5 +425,34 @@ impl ExperienceSource for RemoteReplay {
         if self.prefetching {
             self.start_prefetch(size);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn from_h2(reason: h2::Reason) -> Status {
+        Status::from_error(Box::new(h2::Error::from(reason)))
+    }
+
+    #[test]
+    fn a_server_closing_in_order_is_retried_and_a_broken_one_is_not() {
+        let goaway = from_h2(h2::Reason::NO_ERROR);
+        assert_eq!(
+            goaway.code(),
+            Code::Internal,
+            "tonic's mapping, the case handled"
+        );
+        assert!(is_transient(&goaway), "{goaway:?}");
+        assert!(is_transient(&from_h2(h2::Reason::REFUSED_STREAM)));
+        assert!(is_transient(&from_h2(h2::Reason::CANCEL)));
+        for fatal in [h2::Reason::PROTOCOL_ERROR, h2::Reason::INTERNAL_ERROR] {
+            assert!(!is_transient(&from_h2(fatal)), "{fatal:?}");
+        }
+        // INTERNAL from the server's own code (no h2 cause) is a bug to report, not retry.
+        assert!(!is_transient(&Status::internal("replay worker failed")));
+        assert!(!is_transient(&Status::invalid_argument("bad transition")));
+        assert!(is_transient(&Status::unavailable("cannot connect")));
     }
 }
