@@ -10,7 +10,7 @@ use std::sync::{Mutex, PoisonError};
 use anyhow::{Context, Result};
 use fa_ddqn_actor::eval::{EpisodeResult, TrialResult, run_trial, success_summary};
 use fa_ddqn_actor::siamese_data::scene_target_reference;
-use fa_ddqn_actor::{Perceiver, Policy, Rollout, SceneSource};
+use fa_ddqn_actor::{Belief, Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::{QNetwork, TargetSimilarity};
 use fa_ddqn_sim::{EpisodeEnd, SceneGenerator, SceneSpec};
 
@@ -554,6 +554,81 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
     out
 }
 
+/// One CSV row per evaluated step: what the finger acted on, then Algorithm 1's fixture
+/// likelihood after the step of each segmented object by its ground-truth role (`;` between
+/// objects of one role, `target_f` … `clutter_f`), the roles Algorithm 1 saw move (`moved`)
+/// and those it counted in the way and still (`in_way`), and on an episode's last step how
+/// it ended. What a decoy layout's twins look like to the policy, step by step.
+pub fn steps_csv(results: &[SystemResult]) -> String {
+    use fa_ddqn_sim::Role;
+    let mut out = String::from(
+        "system,set,trial,episode,layout,step,acted_on,target_f,fixture_f,decoy_f,clutter_f,moved,in_way,end,checkpoint\n",
+    );
+    for r in results {
+        let checkpoint = r
+            .checkpoint
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        for (set, trials) in &r.sets {
+            for t in trials {
+                for e in &t.per_episode {
+                    for (i, step) in e.trace.iter().enumerate() {
+                        let b = &step.beliefs;
+                        let of = |role: Role| {
+                            joined(
+                                b,
+                                |x| x.role == Some(role),
+                                |x| format!("{:.2}", x.likelihood),
+                            )
+                        };
+                        let last = i + 1 == e.trace.len();
+                        let _ = writeln!(
+                            out,
+                            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                            r.system,
+                            set,
+                            t.trial,
+                            e.episode,
+                            e.layout,
+                            i + 1,
+                            fa_ddqn_actor::acted_on_name(step.acted_on, step.refused),
+                            of(Role::Target),
+                            of(Role::Fixture),
+                            of(Role::Decoy),
+                            of(Role::Clutter),
+                            joined(b, |x| x.moved, role_word),
+                            joined(b, |x| x.in_way, role_word),
+                            if last { end_name(e.end) } else { String::new() },
+                            checkpoint
+                        );
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The `word`s of the `beliefs` that `keep` keeps, `;`-joined (one CSV cell).
+fn joined(
+    beliefs: &[Belief],
+    keep: impl Fn(&Belief) -> bool,
+    word: impl Fn(&Belief) -> String,
+) -> String {
+    beliefs
+        .iter()
+        .filter(|b| keep(b))
+        .map(word)
+        .collect::<Vec<_>>()
+        .join(";")
+}
+
+/// A segmented object's true role as a CSV word.
+fn role_word(belief: &Belief) -> String {
+    fa_ddqn_actor::acted_on_name(belief.role, false).to_string()
+}
+
 /// An episode end as one CSV word: its serde name (kebab-case, as in JSON and TOML).
 fn end_name(end: EpisodeEnd) -> String {
     serde_json::to_value(end)
@@ -687,6 +762,70 @@ mod tests {
     }
 
     #[test]
+    fn the_steps_csv_shows_each_steps_beliefs_by_role() {
+        use fa_ddqn_actor::eval::{ActedOn, StepTrace};
+        use fa_ddqn_sim::Role;
+        let belief = |role, likelihood, moved, in_way| Belief {
+            role: Some(role),
+            likelihood,
+            moved,
+            in_way,
+        };
+        // Step 1 pushes the target into the decoy, which slides (0); step 2 pushes it into
+        // the fixture, which holds (0.75); step 3 grasps.
+        let trace = vec![
+            StepTrace {
+                acted_on: Some(Role::Target),
+                refused: false,
+                beliefs: vec![
+                    belief(Role::Target, 0.0, true, false),
+                    belief(Role::Fixture, 0.5, false, false),
+                    belief(Role::Decoy, 0.0, true, false),
+                ],
+            },
+            StepTrace {
+                acted_on: Some(Role::Target),
+                refused: false,
+                beliefs: vec![
+                    belief(Role::Target, 0.0, true, false),
+                    belief(Role::Fixture, 0.75, false, true),
+                    belief(Role::Decoy, 0.0, false, false),
+                ],
+            },
+            StepTrace {
+                acted_on: None,
+                refused: true,
+                beliefs: vec![belief(Role::Fixture, 0.75, false, false)],
+            },
+        ];
+        let mut r = result(System::FaDdqn, None, &[0]);
+        r.sets[0].1[0].per_episode = vec![EpisodeResult {
+            episode: 2,
+            layout: "1 fixture + 1 decoy".into(),
+            success: true,
+            steps: 3,
+            end: EpisodeEnd::GraspSuccess,
+            acted_on: ActedOn::default(),
+            trace,
+        }];
+        let csv = steps_csv(&[r]);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 4, "{csv}");
+        assert_eq!(
+            lines[1],
+            "fa-ddqn,Known Fixture,0,2,1 fixture + 1 decoy,1,target,0.00,0.50,0.00,,target;decoy,,,"
+        );
+        assert_eq!(
+            lines[2],
+            "fa-ddqn,Known Fixture,0,2,1 fixture + 1 decoy,2,target,0.00,0.75,0.00,,target,fixture,,"
+        );
+        assert_eq!(
+            lines[3],
+            "fa-ddqn,Known Fixture,0,2,1 fixture + 1 decoy,3,refused,,0.75,,,,,grasp-success,"
+        );
+    }
+
+    #[test]
     fn the_layout_table_counts_successes_and_decoy_pushes_per_layout() {
         use fa_ddqn_actor::eval::ActedOn;
         let episode = |layout: &str, success: bool, decoy: usize| EpisodeResult {
@@ -704,6 +843,7 @@ mod tests {
                 decoy,
                 ..ActedOn::default()
             },
+            trace: Vec::new(),
         };
         let with = |per_episode: Vec<EpisodeResult>| {
             let mut r = result(System::FaDdqn, None, &[0]);

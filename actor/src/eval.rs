@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::error::ActorError;
 use crate::policy::Policy;
-use crate::rollout::{Rollout, SceneSource};
+use crate::rollout::{Belief, Rollout, SceneSource};
 
 /// The outcome of one trial.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -40,6 +40,20 @@ pub struct EpisodeResult {
     pub end: EpisodeEnd,
     /// Steps by what the finger acted on.
     pub acted_on: ActedOn,
+    /// Each step in order: what it acted on and what Algorithm 1 held afterwards.
+    pub trace: Vec<StepTrace>,
+}
+
+/// One evaluated step: what the finger acted on and Algorithm 1's beliefs after it (ground
+/// truth beside them; the policy never sees it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepTrace {
+    /// The role of the object the finger acted on (`None`: nothing, or refused).
+    pub acted_on: Option<Role>,
+    /// Whether the simulator refused the action.
+    pub refused: bool,
+    /// Each segmented object after the step.
+    pub beliefs: Vec<Belief>,
 }
 
 /// Steps of an episode counted by what the finger acted on.
@@ -130,10 +144,16 @@ pub fn run_trial(
             .unwrap_or_default();
         let mut steps = 0;
         let mut acted_on = ActedOn::default();
+        let mut trace = Vec::new();
         loop {
             let record = rollout.step(policy, epsilon, scenes)?;
             steps += 1;
             acted_on.count(record.acted_on, record.refused);
+            trace.push(StepTrace {
+                acted_on: record.acted_on,
+                refused: record.refused,
+                beliefs: record.beliefs,
+            });
             if let Some(end) = record.end {
                 per_episode.push(EpisodeResult {
                     episode,
@@ -142,6 +162,7 @@ pub fn run_trial(
                     steps,
                     end,
                     acted_on,
+                    trace,
                 });
                 break;
             }

@@ -20,11 +20,12 @@ pub mod siamese_data;
 
 pub use acting::{Acting, ActingRules, ActingSummary, ActorDriver, Stepped, run_actor_loop};
 pub use error::ActorError;
-pub use perceiver::{Perceived, Perceiver};
+pub use perceiver::{Perceived, Perceiver, majority_object};
 pub use policy::{Choice, Exploration, GreedyTies, Policy};
 pub use priority::InitialPriority;
 pub use rollout::{
-    AvoidRepeats, DEFAULT_GAMMA, NO_EFFECT_HEIGHT_M, RepeatMemory, RewardCause, RewardConfig,
-    RewardInputs, Rollout, SceneSource, Shaping, StepLimit, StepRecord, StepValues,
+    AvoidRepeats, Belief, DEFAULT_GAMMA, NO_EFFECT_HEIGHT_M, RepeatMemory, RewardCause,
+    RewardConfig, RewardInputs, Rollout, SceneSource, Shaping, StepLimit, StepRecord, StepValues,
+    acted_on_name,
 };
 pub use schedule::{CurriculumConfig, EpsilonConfig};

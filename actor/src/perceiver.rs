@@ -193,27 +193,33 @@ impl Perceiver {
                 "the observation carries no instance ids (only the simulator's heightmap does)",
             ));
         }
-        let mut counts = vec![0usize; anchored.len() + 1];
         Ok(objects
             .iter()
-            .map(|mask| {
-                counts.fill(0);
-                for &p in &mask.pixels {
-                    if let Some(c) = obs
-                        .instance
-                        .get(p as usize)
-                        .and_then(|&id| counts.get_mut(usize::from(id)))
-                    {
-                        *c += 1;
-                    }
-                }
-                // The most frequent object id under the mask (the table, id 0, left out).
-                let id = (1..counts.len()).max_by_key(|&i| (counts[i], std::cmp::Reverse(i)));
-                match id {
-                    Some(i) if counts[i] > 0 && anchored[i - 1] => 1.0,
-                    _ => 0.0,
-                }
+            .map(|mask| match majority_object(obs, mask, anchored.len()) {
+                Some(i) if anchored[i] => 1.0,
+                _ => 0.0,
             })
             .collect())
     }
+}
+
+/// The simulator object (its index among the scene's `objects`) that most of `mask`'s
+/// pixels show, from the observation's instance ids (the table, id 0, left out; ties to the
+/// lower index); `None` where the mask shows only the table or the observation carries no
+/// instance ids. Ground truth, for the oracle F and for diagnostics.
+pub fn majority_object(obs: &Heightmap, mask: &ObjectMask, objects: usize) -> Option<usize> {
+    let mut counts = vec![0usize; objects + 1];
+    for &p in &mask.pixels {
+        if let Some(c) = obs
+            .instance
+            .get(p as usize)
+            .and_then(|&id| counts.get_mut(usize::from(id)))
+        {
+            *c += 1;
+        }
+    }
+    (1..counts.len())
+        .max_by_key(|&i| (counts[i], std::cmp::Reverse(i)))
+        .filter(|&i| counts[i] > 0)
+        .map(|i| i - 1)
 }

@@ -11,7 +11,7 @@ use tch::Tensor;
 use tracing::debug;
 
 use crate::error::ActorError;
-use crate::perceiver::{Perceived, Perceiver};
+use crate::perceiver::{Perceived, Perceiver, majority_object};
 use crate::policy::{Choice, Policy};
 
 /// How the fixture-likelihood term of the reward is paid.
@@ -266,6 +266,39 @@ pub struct StepRecord {
     pub acted_on: Option<Role>,
     /// Whether the simulator refused the action.
     pub refused: bool,
+    /// What Algorithm 1 holds after the step, object by object, beside each segmented
+    /// object's ground-truth role. A diagnostic from the simulator: the policy never sees it.
+    pub beliefs: Vec<Belief>,
+}
+
+/// A step's `acted_on` word in CSV files: `refused`, the acted-on object's role
+/// (`target`, `fixture`, `decoy`, `clutter`) or `none`.
+pub fn acted_on_name(acted_on: Option<Role>, refused: bool) -> &'static str {
+    if refused {
+        return "refused";
+    }
+    match acted_on {
+        Some(Role::Target) => "target",
+        Some(Role::Fixture) => "fixture",
+        Some(Role::Decoy) => "decoy",
+        Some(Role::Clutter) => "clutter",
+        None => "none",
+    }
+}
+
+/// Algorithm 1's view of one segmented object after a step, beside the simulator's role of
+/// the object its mask mostly shows.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Belief {
+    /// The role of the object most of the mask shows (`None`: no instance ids, or only the
+    /// table).
+    pub role: Option<Role>,
+    /// Its fixture likelihood (Algorithm 1's, whatever the F channel shows).
+    pub likelihood: f32,
+    /// Whether Algorithm 1 saw it move by at least δ in this step (likelihood now 0).
+    pub moved: bool,
+    /// Whether Algorithm 1 counted it in the way of the acted-on object, and it stayed.
+    pub in_way: bool,
 }
 
 /// The acting network's own view of one transition: what it expected of the action taken
@@ -600,6 +633,21 @@ impl Rollout {
             .acted_on
             .and_then(|id| env.scene().objects.get(id.index()))
             .map(|o| o.role);
+        let roles = &env.scene().objects;
+        let beliefs = after
+            .objects
+            .iter()
+            .zip(&after.likelihoods)
+            .enumerate()
+            .map(|(i, (mask, &likelihood))| Belief {
+                role: majority_object(&obs, mask, roles.len())
+                    .and_then(|o| roles.get(o))
+                    .map(|o| o.role),
+                likelihood,
+                moved: update.as_ref().is_some_and(|u| u.moved.contains(&i)),
+                in_way: update.as_ref().is_some_and(|u| u.in_way.contains(&i)),
+            })
+            .collect();
         debug!(
             actor = %self.name,
             episode = self.episode,
@@ -653,6 +701,7 @@ impl Rollout {
             reward_cause,
             acted_on,
             refused: outcome.refused.is_some(),
+            beliefs,
         })
     }
 }

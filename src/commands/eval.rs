@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, ensure};
 use fa_ddqn::evaluation::{
     EvalSet, TargetReference, csv, episodes_csv, evaluate_many, layout_markdown, markdown,
-    protocol_config,
+    protocol_config, steps_csv,
 };
 use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
@@ -42,8 +42,9 @@ pub struct EvalArgs {
     #[arg(long)]
     seed: Option<u64>,
     /// Directory for `table.md` (Table I, then success by fixture layout), `trials.csv`,
-    /// `episodes.csv` (one row per episode: layout, outcome, what its pushes acted on) and
-    /// the resolved config.
+    /// `episodes.csv` (one row per episode: layout, outcome, what its pushes acted on),
+    /// `steps.csv` (one row per step: what it acted on, Algorithm 1's likelihood of each
+    /// object by its true role afterwards) and the resolved config.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Systems evaluated at a time, each on one libtorch thread (default: the cores, at most
@@ -114,6 +115,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         std::fs::write(out.join("table.md"), &table)?;
         std::fs::write(out.join("trials.csv"), csv(&results))?;
         std::fs::write(out.join("episodes.csv"), episodes_csv(&results))?;
+        std::fs::write(out.join("steps.csv"), steps_csv(&results))?;
         println!("wrote {}", out.display());
     }
     Ok(())

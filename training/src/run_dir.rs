@@ -254,21 +254,6 @@ pub fn checkpoints_in(root: &Path, from: u64) -> Vec<(u64, PathBuf)> {
         .collect()
 }
 
-/// The `acted_on` column of a step.
-pub fn acted_on_name(record: &fa_ddqn_actor::StepRecord) -> &'static str {
-    use fa_ddqn_sim::Role;
-    if record.refused {
-        return "refused";
-    }
-    match record.acted_on {
-        Some(Role::Target) => "target",
-        Some(Role::Fixture) => "fixture",
-        Some(Role::Decoy) => "decoy",
-        Some(Role::Clutter) => "clutter",
-        None => "none",
-    }
-}
-
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.

@@ -37,8 +37,8 @@ use crate::config::{RunConfig, SelectionConfig};
 use crate::error::{IoContext as _, Result, TrainingError, corrupt_state, report};
 use crate::parts::{self, build_learner};
 use crate::run_dir::{
-    REPLAY_DIR, acted_on_name, latest_checkpoint, open_metrics, prepare_run_dir,
-    read_checkpoint_state, restore_learner, write_checkpoint,
+    REPLAY_DIR, latest_checkpoint, open_metrics, prepare_run_dir, read_checkpoint_state,
+    restore_learner, write_checkpoint,
 };
 use crate::systems::System;
 
@@ -370,7 +370,7 @@ impl ActorDriver for Embedded<'_> {
                 .unwrap_or_default(),
             grasp_success: record.grasp_success,
             reward_cause: record.reward_cause.name(),
-            acted_on: acted_on_name(record),
+            acted_on: fa_ddqn_actor::acted_on_name(record.acted_on, record.refused),
             q_chosen: record.choice.q.map(f64::from),
             loss: last.as_ref().map(|l| l.loss),
             grad_norm: last.as_ref().map(|l| l.grad_norm),
