@@ -8,7 +8,8 @@ and what the policy did on the step after the twins were told apart.
 
 LAYOUT defaults to "1 fixture + 1 decoy". A step "used the fixture" when Algorithm 1
 counted the fixture in the way of the acted-on object and the fixture held (the target
-pushed against it), "moved the decoy" when the decoy moved by at least δ.
+pushed against it), "moved the decoy" when the decoy moved by at least δ, "head on" when
+the finger met the fixture itself first.
 """
 import collections
 import csv
@@ -68,10 +69,19 @@ def main(path, layout="1 fixture + 1 decoy"):
                 p[f"next:{nxt}"] += 1
         if not success:
             p[f"end:{end}"] += 1
+        decoy_before = None
         for s in steps:
             p["steps"] += 1
             p["decoy-moved-steps"] += "decoy" in s["moved"].split(";")
             p["fixture-used-steps"] += "fixture" in s["in_way"].split(";")
+            # Where the steps of the failed episodes went.
+            if not success:
+                p["fail-steps"] += 1
+                p["fail:head-on-fixture"] += s["acted_on"] == "fixture"
+                p["fail:decoy-at-0-moved"] += decoy_before == 0.0 and "decoy" in s["moved"].split(";")
+                p["fail:against-fixture"] += "fixture" in s["in_way"].split(";")
+                p["fail:refused"] += s["acted_on"] == "refused"
+            decoy_before = number(s["decoy_f"])
     for (system, checkpoint), p in policies.items():
         name = checkpoint.split("/")[-2] if "/" in checkpoint else system
         n = p["episodes"]
@@ -87,6 +97,12 @@ def main(path, layout="1 fixture + 1 decoy"):
         print(f"   failed episodes end: {dict(sorted(ends.items()))}")
         print(f"   steps moving the decoy {p['decoy-moved-steps']}, using the fixture"
               f" {p['fixture-used-steps']} (of {p['steps']})")
+        f = max(p["fail-steps"], 1)
+        print(f"   failed episodes' {p['fail-steps']} steps: pushed the fixture head on"
+              f" {p['fail:head-on-fixture']} ({100 * p['fail:head-on-fixture'] / f:.0f} %),"
+              f" moved the decoy already at 0 {p['fail:decoy-at-0-moved']}"
+              f" ({100 * p['fail:decoy-at-0-moved'] / f:.0f} %), target against the fixture"
+              f" without a grasp {p['fail:against-fixture']}, refused {p['fail:refused']}")
 
 
 if __name__ == "__main__":

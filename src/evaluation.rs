@@ -538,7 +538,7 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
                         e.layout,
                         e.success,
                         e.steps,
-                        end_name(e.end),
+                        e.end.name(),
                         a.target,
                         a.fixture,
                         a.decoy,
@@ -599,7 +599,7 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
                             of(Role::Clutter),
                             joined(b, |x| x.moved, role_word),
                             joined(b, |x| x.in_way, role_word),
-                            if last { end_name(e.end) } else { String::new() },
+                            if last { e.end.name() } else { "" },
                             checkpoint
                         );
                     }
@@ -627,14 +627,6 @@ fn joined(
 /// A segmented object's true role as a CSV word.
 fn role_word(belief: &Belief) -> String {
     fa_ddqn_actor::acted_on_name(belief.role, false).to_string()
-}
-
-/// An episode end as one CSV word: its serde name (kebab-case, as in JSON and TOML).
-fn end_name(end: EpisodeEnd) -> String {
-    serde_json::to_value(end)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_owned))
-        .unwrap_or_default()
 }
 
 /// Mean steps per episode on a result's first set (the known fixtures in Table I).

@@ -380,7 +380,7 @@ impl ActorDriver for RemoteActor<'_> {
             self.held.version,
             tr.reward,
             u8::from(record.choice.explored),
-            record.end.map(|e| e.to_string()).unwrap_or_default(),
+            record.end.map(|e| e.name()).unwrap_or_default(),
             u8::from(record.grasp_success),
             record.reward_cause.name(),
             fa_ddqn_actor::acted_on_name(record.acted_on, record.refused),

@@ -47,6 +47,18 @@ pub enum EpisodeEnd {
     StepLimit,
 }
 
+impl EpisodeEnd {
+    /// The end as one word, as every CSV file of a run or an evaluation spells it (its
+    /// serde name, as in JSON and TOML).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::GraspSuccess => "grasp-success",
+            Self::TargetOutOfWorkspace => "target-out-of-workspace",
+            Self::StepLimit => "step-limit",
+        }
+    }
+}
+
 impl fmt::Display for EpisodeEnd {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -330,6 +342,27 @@ impl Env {
             if let Some(p) = self.world.pose(index) {
                 *slot = p.translation.to_array();
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_episode_ends_name_is_its_serde_name() {
+        #[derive(Serialize)]
+        struct Row {
+            end: EpisodeEnd,
+        }
+        for end in [
+            EpisodeEnd::GraspSuccess,
+            EpisodeEnd::TargetOutOfWorkspace,
+            EpisodeEnd::StepLimit,
+        ] {
+            let toml = toml::to_string(&Row { end }).expect("a row serialises");
+            assert_eq!(toml.trim(), format!("end = \"{}\"", end.name()));
         }
     }
 }

@@ -548,7 +548,7 @@ mod tests {
                 i / 4 + 1,
                 i % 4 + 1,
                 if success { 1.0 } else { 0.0 },
-                if end { "step limit reached" } else { "" },
+                if end { "step-limit" } else { "" },
                 success,
                 if success { "grasp" } else { "none" },
             ));
@@ -574,7 +574,7 @@ mod tests {
                 "{i},phase1,0.5,{},1,{},false,{},{end},{},target\n",
                 i / 2 + 1,
                 if end { 1.0 } else { 0.0 },
-                if end { "grasp success" } else { "" },
+                if end { "grasp-success" } else { "" },
                 if end { "grasp" } else { "none" },
             ));
         }

@@ -366,8 +366,9 @@ impl ActorDriver for Embedded<'_> {
             explored: record.choice.explored,
             end: record
                 .end
-                .map(|e: EpisodeEnd| e.to_string())
-                .unwrap_or_default(),
+                .map(EpisodeEnd::name)
+                .unwrap_or_default()
+                .to_owned(),
             grasp_success: record.grasp_success,
             reward_cause: record.reward_cause.name(),
             acted_on: fa_ddqn_actor::acted_on_name(record.acted_on, record.refused),
