@@ -12,7 +12,7 @@ use fa_ddqn_actor::eval::{EpisodeResult, TrialResult, run_trial, success_summary
 use fa_ddqn_actor::siamese_data::scene_target_reference;
 use fa_ddqn_actor::{Belief, Perceiver, Policy, Rollout, SceneSource};
 use fa_ddqn_models::{QNetwork, TargetSimilarity};
-use fa_ddqn_sim::{EpisodeEnd, SceneGenerator, SceneSpec};
+use fa_ddqn_sim::{SceneGenerator, SceneSpec};
 
 use fa_ddqn_training::config::{EvalConfig, RunConfig};
 use fa_ddqn_training::siamese::{WEIGHTS_FILE, load_or_train, load_siamese};
@@ -513,43 +513,55 @@ pub fn layout_markdown(results: &[SystemResult]) -> String {
     out
 }
 
-/// One CSV row per episode: its trial, layout, outcome and steps by what they acted on.
-pub fn episodes_csv(results: &[SystemResult]) -> String {
-    let mut out = String::from(
-        "system,set,trial,episode,layout,success,steps,end,on_target,on_fixture,on_decoy,on_clutter,on_nothing,refused,checkpoint\n",
-    );
-    for r in results {
+/// Every evaluated episode with its result, set, trial and checkpoint (empty without one):
+/// the rows of [`episodes_csv`] and [`steps_csv`].
+fn each_episode(
+    results: &[SystemResult],
+) -> impl Iterator<Item = (&SystemResult, &str, &TrialResult, &EpisodeResult, String)> {
+    results.iter().flat_map(|r| {
         let checkpoint = r
             .checkpoint
             .as_ref()
             .map(|p| p.display().to_string())
             .unwrap_or_default();
-        for (set, trials) in &r.sets {
-            for t in trials {
-                for e in &t.per_episode {
-                    let a = &e.acted_on;
-                    let _ = writeln!(
-                        out,
-                        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                        r.system,
-                        set,
-                        t.trial,
-                        e.episode,
-                        e.layout,
-                        e.success,
-                        e.steps,
-                        e.end.name(),
-                        a.target,
-                        a.fixture,
-                        a.decoy,
-                        a.clutter,
-                        a.nothing,
-                        a.refused,
-                        checkpoint
-                    );
-                }
-            }
-        }
+        r.sets.iter().flat_map(move |(set, trials)| {
+            let checkpoint = checkpoint.clone();
+            trials.iter().flat_map(move |t| {
+                let checkpoint = checkpoint.clone();
+                t.per_episode
+                    .iter()
+                    .map(move |e| (r, set.as_str(), t, e, checkpoint.clone()))
+            })
+        })
+    })
+}
+
+/// One CSV row per episode: its trial, layout, outcome and steps by what they acted on.
+pub fn episodes_csv(results: &[SystemResult]) -> String {
+    let mut out = String::from(
+        "system,set,trial,episode,layout,success,steps,end,on_target,on_fixture,on_decoy,on_clutter,on_nothing,refused,checkpoint\n",
+    );
+    for (r, set, t, e, checkpoint) in each_episode(results) {
+        let a = &e.acted_on;
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.system,
+            set,
+            t.trial,
+            e.episode,
+            e.layout,
+            e.success,
+            e.steps,
+            e.end.name(),
+            a.target,
+            a.fixture,
+            a.decoy,
+            a.clutter,
+            a.nothing,
+            a.refused,
+            checkpoint
+        );
     }
     out
 }
@@ -564,47 +576,36 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
     let mut out = String::from(
         "system,set,trial,episode,layout,step,acted_on,target_f,fixture_f,decoy_f,clutter_f,moved,in_way,end,checkpoint\n",
     );
-    for r in results {
-        let checkpoint = r
-            .checkpoint
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_default();
-        for (set, trials) in &r.sets {
-            for t in trials {
-                for e in &t.per_episode {
-                    for (i, step) in e.trace.iter().enumerate() {
-                        let b = &step.beliefs;
-                        let of = |role: Role| {
-                            joined(
-                                b,
-                                |x| x.role == Some(role),
-                                |x| format!("{:.2}", x.likelihood),
-                            )
-                        };
-                        let last = i + 1 == e.trace.len();
-                        let _ = writeln!(
-                            out,
-                            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                            r.system,
-                            set,
-                            t.trial,
-                            e.episode,
-                            e.layout,
-                            i + 1,
-                            fa_ddqn_actor::acted_on_name(step.acted_on, step.refused),
-                            of(Role::Target),
-                            of(Role::Fixture),
-                            of(Role::Decoy),
-                            of(Role::Clutter),
-                            joined(b, |x| x.moved, role_word),
-                            joined(b, |x| x.in_way, role_word),
-                            if last { e.end.name() } else { "" },
-                            checkpoint
-                        );
-                    }
-                }
-            }
+    for (r, set, t, e, checkpoint) in each_episode(results) {
+        for (i, step) in e.trace.iter().enumerate() {
+            let b = &step.beliefs;
+            let of = |role: Role| {
+                joined(
+                    b,
+                    |x| x.role == Some(role),
+                    |x| format!("{:.2}", x.likelihood),
+                )
+            };
+            let last = i + 1 == e.trace.len();
+            let _ = writeln!(
+                out,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                r.system,
+                set,
+                t.trial,
+                e.episode,
+                e.layout,
+                i + 1,
+                fa_ddqn_actor::acted_on_name(step.acted_on, step.refused),
+                of(Role::Target),
+                of(Role::Fixture),
+                of(Role::Decoy),
+                of(Role::Clutter),
+                joined(b, |x| x.moved, role_word),
+                joined(b, |x| x.in_way, role_word),
+                if last { e.end.name() } else { "" },
+                checkpoint
+            );
         }
     }
     out
@@ -680,6 +681,7 @@ pub fn csv(results: &[SystemResult]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fa_ddqn_sim::EpisodeEnd;
 
     #[test]
     fn the_protocol_draws_table_i_with_the_eval_generators_whatever_training_drew() {
