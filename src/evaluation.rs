@@ -513,27 +513,26 @@ pub fn layout_markdown(results: &[SystemResult]) -> String {
     out
 }
 
-/// Every evaluated episode with its result, set, trial and checkpoint (empty without one):
-/// the rows of [`episodes_csv`] and [`steps_csv`].
+/// Every evaluated episode with its system's result, set and trial: the rows of
+/// [`episodes_csv`] and [`steps_csv`].
 fn each_episode(
     results: &[SystemResult],
-) -> impl Iterator<Item = (&SystemResult, &str, &TrialResult, &EpisodeResult, String)> {
+) -> impl Iterator<Item = (&SystemResult, &str, &TrialResult, &EpisodeResult)> {
     results.iter().flat_map(|r| {
-        let checkpoint = r
-            .checkpoint
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_default();
         r.sets.iter().flat_map(move |(set, trials)| {
-            let checkpoint = checkpoint.clone();
-            trials.iter().flat_map(move |t| {
-                let checkpoint = checkpoint.clone();
-                t.per_episode
-                    .iter()
-                    .map(move |e| (r, set.as_str(), t, e, checkpoint.clone()))
-            })
+            trials
+                .iter()
+                .flat_map(move |t| t.per_episode.iter().map(move |e| (r, set.as_str(), t, e)))
         })
     })
+}
+
+/// A result's checkpoint as a CSV cell (empty without one).
+fn checkpoint_cell(r: &SystemResult) -> String {
+    r.checkpoint
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default()
 }
 
 /// One CSV row per episode: its trial, layout, outcome and steps by what they acted on.
@@ -541,7 +540,7 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
     let mut out = String::from(
         "system,set,trial,episode,layout,success,steps,end,on_target,on_fixture,on_decoy,on_clutter,on_nothing,refused,checkpoint\n",
     );
-    for (r, set, t, e, checkpoint) in each_episode(results) {
+    for (r, set, t, e) in each_episode(results) {
         let a = &e.acted_on;
         let _ = writeln!(
             out,
@@ -560,7 +559,7 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
             a.clutter,
             a.nothing,
             a.refused,
-            checkpoint
+            checkpoint_cell(r)
         );
     }
     out
@@ -576,7 +575,7 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
     let mut out = String::from(
         "system,set,trial,episode,layout,step,acted_on,target_f,fixture_f,decoy_f,clutter_f,moved,in_way,end,checkpoint\n",
     );
-    for (r, set, t, e, checkpoint) in each_episode(results) {
+    for (r, set, t, e) in each_episode(results) {
         for (i, step) in e.trace.iter().enumerate() {
             let b = &step.beliefs;
             let of = |role: Role| {
@@ -604,7 +603,7 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
                 joined(b, |x| x.moved, role_word),
                 joined(b, |x| x.in_way, role_word),
                 if last { e.end.name() } else { "" },
-                checkpoint
+                checkpoint_cell(r)
             );
         }
     }
@@ -627,7 +626,10 @@ fn joined(
 
 /// A segmented object's true role as a CSV word.
 fn role_word(belief: &Belief) -> String {
-    fa_ddqn_actor::acted_on_name(belief.role, false).to_string()
+    belief
+        .role
+        .map_or("none", fa_ddqn_sim::Role::name)
+        .to_string()
 }
 
 /// Mean steps per episode on a result's first set (the known fixtures in Table I).
@@ -767,30 +769,31 @@ mod tests {
         };
         // Step 1 pushes the target into the decoy, which slides (0); step 2 pushes it into
         // the fixture, which holds (0.75); step 3 grasps.
+        let step = |acted_on, refused, beliefs| StepTrace {
+            acted_on,
+            refused,
+            beliefs,
+        };
         let trace = vec![
-            StepTrace {
-                acted_on: Some(Role::Target),
-                refused: false,
-                beliefs: vec![
+            step(
+                Some(Role::Target),
+                false,
+                vec![
                     belief(Role::Target, 0.0, true, false),
                     belief(Role::Fixture, 0.5, false, false),
                     belief(Role::Decoy, 0.0, true, false),
                 ],
-            },
-            StepTrace {
-                acted_on: Some(Role::Target),
-                refused: false,
-                beliefs: vec![
+            ),
+            step(
+                Some(Role::Target),
+                false,
+                vec![
                     belief(Role::Target, 0.0, true, false),
                     belief(Role::Fixture, 0.75, false, true),
                     belief(Role::Decoy, 0.0, false, false),
                 ],
-            },
-            StepTrace {
-                acted_on: None,
-                refused: true,
-                beliefs: vec![belief(Role::Fixture, 0.75, false, false)],
-            },
+            ),
+            step(None, true, vec![belief(Role::Fixture, 0.75, false, false)]),
         ];
         let mut r = result(System::FaDdqn, None, &[0]);
         r.sets[0].1[0].per_episode = vec![EpisodeResult {

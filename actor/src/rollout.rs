@@ -277,13 +277,7 @@ pub fn acted_on_name(acted_on: Option<Role>, refused: bool) -> &'static str {
     if refused {
         return "refused";
     }
-    match acted_on {
-        Some(Role::Target) => "target",
-        Some(Role::Fixture) => "fixture",
-        Some(Role::Decoy) => "decoy",
-        Some(Role::Clutter) => "clutter",
-        None => "none",
-    }
+    acted_on.map_or("none", Role::name)
 }
 
 /// Algorithm 1's view of one segmented object after a step, beside the simulator's role of

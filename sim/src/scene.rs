@@ -47,6 +47,18 @@ pub enum Role {
     Clutter,
 }
 
+impl Role {
+    /// The role as one word, as CSV files spell it (its serde name, as in scene files).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Target => "target",
+            Self::Fixture => "fixture",
+            Self::Decoy => "decoy",
+            Self::Clutter => "clutter",
+        }
+    }
+}
+
 /// The solid shape of an object. Objects rest on the table with their local z axis up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
@@ -595,6 +607,18 @@ impl Footprint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_roles_name_is_its_serde_name() {
+        #[derive(Serialize)]
+        struct Row {
+            role: Role,
+        }
+        for role in [Role::Target, Role::Fixture, Role::Decoy, Role::Clutter] {
+            let toml = toml::to_string(&Row { role }).expect("a row serialises");
+            assert_eq!(toml.trim(), format!("role = \"{}\"", role.name()));
+        }
+    }
     use proptest::prelude::*;
 
     const GOOD: &str = r#"

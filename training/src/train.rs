@@ -123,7 +123,7 @@ pub struct MetricsRow {
     /// Whether the action was random.
     pub explored: bool,
     /// Episode end, when this step ended it.
-    pub end: String,
+    pub end: &'static str,
     /// Whether the target was grasped.
     pub grasp_success: bool,
     /// Why the step earned its reward: `grasp`, `likelihood`, `target-lost` or `none`.
@@ -364,11 +364,7 @@ impl ActorDriver for Embedded<'_> {
             step: tr.step,
             reward: tr.reward,
             explored: record.choice.explored,
-            end: record
-                .end
-                .map(EpisodeEnd::name)
-                .unwrap_or_default()
-                .to_owned(),
+            end: record.end.map(EpisodeEnd::name).unwrap_or_default(),
             grasp_success: record.grasp_success,
             reward_cause: record.reward_cause.name(),
             acted_on: fa_ddqn_actor::acted_on_name(record.acted_on, record.refused),
