@@ -4,9 +4,11 @@ the decoy layout's episodes went: when Algorithm 1 first told the anchored fixtu
 decoy twin (their likelihoods differ after the step), how the episodes that failed ended,
 and what the policy did on the step after the twins were told apart.
 
-    experiments/twins.py DIR/steps.csv [LAYOUT]
+    experiments/twins.py DIR/steps.csv [LAYOUT] [SET]
 
-LAYOUT defaults to "1 fixture + 1 decoy". A step "used the fixture" when Algorithm 1
+LAYOUT defaults to "1 fixture + 1 decoy"; SET (the steps.csv `set` column: "Known Fixture",
+"Novel Fixture" or a scene file's name) keeps one set where a layout occurs in several
+("1 fixture" is in both of Table I's); default all. A step "used the fixture" when Algorithm 1
 counted the fixture in the way of the acted-on object and the fixture held (the target
 pushed against it), "moved the decoy" when the decoy moved by at least δ, "head on" when
 the finger met the fixture itself first.
@@ -21,19 +23,19 @@ def number(cell):
     return float(cell.split(";")[0]) if cell else None
 
 
-def episodes(path, layout):
+def episodes(path, layout, only_set=None):
     by_episode = collections.OrderedDict()
     for row in csv.DictReader(open(path)):
-        if row["layout"] != layout:
+        if row["layout"] != layout or only_set not in (None, row["set"]):
             continue
         key = (row["system"], row["checkpoint"], row["set"], row["trial"], row["episode"])
         by_episode.setdefault(key, []).append(row)
     return by_episode
 
 
-def main(path, layout="1 fixture + 1 decoy"):
+def main(path, layout="1 fixture + 1 decoy", only_set=None):
     policies = collections.OrderedDict()
-    for (system, checkpoint, *_), steps in episodes(path, layout).items():
+    for (system, checkpoint, *_), steps in episodes(path, layout, only_set).items():
         p = policies.setdefault((system, checkpoint), collections.Counter())
         end = steps[-1]["end"]
         success = end == "grasp-success"
@@ -86,7 +88,7 @@ def main(path, layout="1 fixture + 1 decoy"):
         name = checkpoint.split("/")[-2] if "/" in checkpoint else system
         n = p["episodes"]
         print(f"== {name} ({system}): {p['success']}/{n} = {100 * p['success'] / max(n, 1):.1f} %"
-              f" on {layout!r}; mean steps {p['steps'] / max(n, 1):.2f}")
+              f" on {layout!r}{'' if only_set is None else f' ({only_set})'}; mean steps {p['steps'] / max(n, 1):.2f}")
         print(f"   apart before the end: ok {p['ok:apart']}, fail {p['fail:apart']};"
               f" never apart: ok {p['ok:never-apart']}, fail {p['fail:never-apart']};"
               f" first apart at step {p['apart-step-sum'] / max(p['apart-n'], 1):.2f} on average"
