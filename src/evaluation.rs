@@ -513,26 +513,29 @@ pub fn layout_markdown(results: &[SystemResult]) -> String {
     out
 }
 
-/// Every evaluated episode with its system's result, set and trial: the rows of
-/// [`episodes_csv`] and [`steps_csv`].
+/// Every evaluated episode with the CSV cells that open each of its rows in
+/// [`episodes_csv`] and [`steps_csv`] (`system,set,trial,episode,layout`) and the one that
+/// closes them (its checkpoint, empty without one), each formatted once per episode.
 fn each_episode(
     results: &[SystemResult],
-) -> impl Iterator<Item = (&SystemResult, &str, &TrialResult, &EpisodeResult)> {
+) -> impl Iterator<Item = (String, String, &EpisodeResult)> {
     results.iter().flat_map(|r| {
+        let checkpoint = r
+            .checkpoint
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
         r.sets.iter().flat_map(move |(set, trials)| {
-            trials
-                .iter()
-                .flat_map(move |t| t.per_episode.iter().map(move |e| (r, set.as_str(), t, e)))
+            let checkpoint = checkpoint.clone();
+            trials.iter().flat_map(move |t| {
+                let checkpoint = checkpoint.clone();
+                t.per_episode.iter().map(move |e| {
+                    let lead = format!("{},{set},{},{},{}", r.system, t.trial, e.episode, e.layout);
+                    (lead, checkpoint.clone(), e)
+                })
+            })
         })
     })
-}
-
-/// A result's checkpoint as a CSV cell (empty without one).
-fn checkpoint_cell(r: &SystemResult) -> String {
-    r.checkpoint
-        .as_ref()
-        .map(|p| p.display().to_string())
-        .unwrap_or_default()
 }
 
 /// One CSV row per episode: its trial, layout, outcome and steps by what they acted on.
@@ -540,16 +543,11 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
     let mut out = String::from(
         "system,set,trial,episode,layout,success,steps,end,on_target,on_fixture,on_decoy,on_clutter,on_nothing,refused,checkpoint\n",
     );
-    for (r, set, t, e) in each_episode(results) {
+    for (lead, checkpoint, e) in each_episode(results) {
         let a = &e.acted_on;
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            r.system,
-            set,
-            t.trial,
-            e.episode,
-            e.layout,
+            "{lead},{},{},{},{},{},{},{},{},{},{checkpoint}",
             e.success,
             e.steps,
             e.end.name(),
@@ -559,7 +557,6 @@ pub fn episodes_csv(results: &[SystemResult]) -> String {
             a.clutter,
             a.nothing,
             a.refused,
-            checkpoint_cell(r)
         );
     }
     out
@@ -575,7 +572,7 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
     let mut out = String::from(
         "system,set,trial,episode,layout,step,acted_on,target_f,fixture_f,decoy_f,clutter_f,moved,in_way,end,checkpoint\n",
     );
-    for (r, set, t, e) in each_episode(results) {
+    for (lead, checkpoint, e) in each_episode(results) {
         for (i, step) in e.trace.iter().enumerate() {
             let b = &step.beliefs;
             let of = |role: Role| {
@@ -588,12 +585,7 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
             let last = i + 1 == e.trace.len();
             let _ = writeln!(
                 out,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                r.system,
-                set,
-                t.trial,
-                e.episode,
-                e.layout,
+                "{lead},{},{},{},{},{},{},{},{},{},{checkpoint}",
                 i + 1,
                 fa_ddqn_actor::acted_on_name(step.acted_on, step.refused),
                 of(Role::Target),
@@ -603,7 +595,6 @@ pub fn steps_csv(results: &[SystemResult]) -> String {
                 joined(b, |x| x.moved, role_word),
                 joined(b, |x| x.in_way, role_word),
                 if last { e.end.name() } else { "" },
-                checkpoint_cell(r)
             );
         }
     }

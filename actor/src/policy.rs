@@ -3,7 +3,8 @@
 use fa_ddqn_experience::GridAction;
 use fa_ddqn_models::argmax_valid;
 use fa_ddqn_models::{
-    ActionMask, DescentFootprint, InputChannels, masks_to_grid, state_tensor, valid_actions,
+    ActionMask, DescentFootprint, InputChannels, input_batch, masks_to_grid, stored_planes,
+    valid_actions,
 };
 use fa_ddqn_models::{ModelError, QNetwork};
 use rand::Rng;
@@ -147,7 +148,10 @@ impl Policy {
         let Some(net) = self.network() else {
             return Ok(None);
         };
-        let state = state_tensor(&perceived.stored, self.channels, net.device()).unsqueeze(0);
+        let state = input_batch(
+            &[stored_planes(&perceived.stored, self.channels)],
+            net.device(),
+        );
         let maps = tch::no_grad(|| net.forward_all(&state))?;
         Ok(Some(maps.squeeze_dim(0).to_device(Device::Cpu)))
     }

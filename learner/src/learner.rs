@@ -8,8 +8,8 @@ use fa_ddqn_experience::SampledItem;
 use fa_ddqn_models::argmax_valid;
 use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
 use fa_ddqn_models::{
-    ActionMask, DescentFootprint, InputChannels, action_mask, mask_to_grid, masks_to_grid,
-    state_tensor, valid_actions,
+    ActionMask, DescentFootprint, InputChannels, StoredPlanes, action_mask, input_batch,
+    mask_to_grid, masks_to_grid, stored_planes, valid_actions,
 };
 use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
 use serde::{Deserialize, Serialize};
@@ -208,7 +208,7 @@ impl Learner {
             rewards.push(f64::from(t.reward));
             cells.push((a.row as usize / cell) * grid + a.col as usize / cell);
             rots.push(a.rotation as usize);
-            states.push(state_tensor(&t.state, self.channels, device));
+            states.push(stored_planes(&t.state, self.channels));
             occupied.push(mask_to_grid(&action_mask(&t.state, self.mask), side, cell));
         }
         let values = self.bootstrap_values(batch)?;
@@ -227,7 +227,7 @@ impl Learner {
         let is_weights: Vec<f32> = batch.iter().map(|i| i.weight as f32).collect();
         let is_weights = Tensor::from_slice(&is_weights).to_device(device);
 
-        let states = Tensor::stack(&states, 0);
+        let states = input_batch(&states, device);
         self.optimiser.zero_grad();
         let q = self.online.forward_pairs(&states, &rots)?;
         let (loss, td) = masked_loss(
@@ -288,9 +288,9 @@ impl Learner {
         if live.is_empty() {
             return Ok(values);
         }
-        let next: Vec<Tensor> = live
+        let next: Vec<StoredPlanes> = live
             .iter()
-            .map(|i| state_tensor(&i.transition.next_state, self.channels, device))
+            .map(|i| stored_planes(&i.transition.next_state, self.channels))
             .collect();
         let angles = &self.online.geometry().angles_deg;
         let valid: Vec<u8> = live
@@ -308,7 +308,7 @@ impl Learner {
             .collect();
         let n = live.len() as i64;
         let r = angles.len() as i64;
-        let next = Tensor::stack(&next, 0);
+        let next = input_batch(&next, device);
         let valid = Tensor::from_slice(&valid)
             .reshape([n, r, grid, grid])
             .to_kind(Kind::Bool)

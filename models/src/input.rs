@@ -1,13 +1,8 @@
 //! Network inputs from stored observations: the one conversion used when acting and when
 //! learning, so both see exactly the same (quantised) channels.
-
-use std::sync::LazyLock;
-
 use fa_ddqn_experience::Observation;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
-
-use crate::qnet::INPUT_CHANNELS;
 
 /// ImageNet channel means, as the trunks' usual input normalisation.
 const RGB_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -136,51 +131,100 @@ pub fn valid_actions(
     valid
 }
 
-/// `[6, H, W]` float input of one observation: RGB normalised with ImageNet statistics,
-/// height / [`DEPTH_SCALE_M`], S and F in `[0, 1]` (or zero, per `channels`).
-pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) -> Tensor {
-    // Byte channels through tables of their 256 values, computed once with the same
-    // operations as per pixel (so the input is bit for bit what it was), one plane at a time.
-    static RGB: LazyLock<[[f32; 256]; 3]> = LazyLock::new(|| {
-        std::array::from_fn(|c| {
-            std::array::from_fn(|v| (v as f32 / 255.0 - RGB_MEAN[c]) / RGB_STD[c])
-        })
+/// One observation's channels as tensors of their stored types: RGB `[H, W, 3]` and S, F
+/// `[2, H, W]` as bytes, heights `[H, W]` as f16. A quarter of the float input's bytes, copied
+/// once out of the replay's buffers: a learner stacks these and [`input_batch`] turns the
+/// batch into the network's input on its device (a GPU receives bytes, not floats).
+#[derive(Debug)]
+pub struct StoredPlanes {
+    /// `[H, W, 3]` u8, as stored (interleaved).
+    rgb: Tensor,
+    /// `[H, W]` f16 heights in metres.
+    depth: Tensor,
+    /// `[2, H, W]` u8 of S·255 and F·255; `None` for [`InputChannels::RgbdOnly`].
+    sf: Option<Tensor>,
+}
+
+/// The stored planes of `obs` (see [`StoredPlanes`]); S and F are left out for
+/// [`InputChannels::RgbdOnly`] (the input then reads zero there).
+pub fn stored_planes(obs: &Observation, channels: InputChannels) -> StoredPlanes {
+    let (h, w) = (i64::from(obs.height), i64::from(obs.width));
+    let rgb = Tensor::from_slice(&obs.rgb).reshape([h, w, 3]);
+    // Little-endian f16 as stored, read as the host's f16: every platform libtorch's CPU
+    // wheels ship for is little-endian.
+    let depth = Tensor::from_data_size(&obs.depth_f16, &[h, w], Kind::Half);
+    let sf = (channels == InputChannels::Full).then(|| {
+        Tensor::cat(
+            &[
+                Tensor::from_slice(&obs.similarity),
+                Tensor::from_slice(&obs.fixture),
+            ],
+            0,
+        )
+        .reshape([2, h, w])
     });
-    static UNIT: LazyLock<[f32; 256]> = LazyLock::new(|| std::array::from_fn(|v| v as f32 / 255.0));
-    let (rgb, unit) = (&*RGB, &*UNIT);
-    let n = obs.pixels();
-    let mut data = vec![0f32; INPUT_CHANNELS as usize * n];
-    let (colour, rest) = data.split_at_mut(3 * n);
-    let (red, green_blue) = colour.split_at_mut(n);
-    let (green, blue) = green_blue.split_at_mut(n);
-    for (((px, r), g), b) in obs
-        .rgb
-        .chunks_exact(3)
-        .zip(red.iter_mut())
-        .zip(green.iter_mut())
-        .zip(blue.iter_mut())
-    {
-        *r = rgb[0][usize::from(px[0])];
-        *g = rgb[1][usize::from(px[1])];
-        *b = rgb[2][usize::from(px[2])];
-    }
-    let (depth, sf) = rest.split_at_mut(n);
-    obs.depth_m_into(depth);
-    for d in depth.iter_mut() {
-        *d /= DEPTH_SCALE_M;
-    }
-    if channels == InputChannels::Full {
-        let (s_plane, f_plane) = sf.split_at_mut(n);
-        for (out, &s) in s_plane.iter_mut().zip(obs.similarity.iter()) {
-            *out = unit[usize::from(s)];
-        }
-        for (out, &f) in f_plane.iter_mut().zip(obs.fixture.iter()) {
-            *out = unit[usize::from(f)];
-        }
-    }
-    Tensor::from_slice(&data)
-        .reshape([INPUT_CHANNELS, i64::from(obs.height), i64::from(obs.width)])
-        .to_device(device)
+    StoredPlanes { rgb, depth, sf }
+}
+
+/// `[B, 6, H, W]` float input of a batch of [`stored_planes`] on `device`: RGB normalised
+/// with ImageNet statistics, height / [`DEPTH_SCALE_M`], S and F in `[0, 1]` (zero where left
+/// out). The planes move to `device` as stored and the conversion runs there, as whole-batch
+/// operations in the order of the per-pixel formula `(v / 255 − mean) / std` (height:
+/// `(h / DEPTH_SCALE_M − 0) / 1`, S and F: `(v / 255 − 0) / 1`, both exact identities), each
+/// correctly rounded, so the input is bit for bit that formula's (tests hold it to that for
+/// every byte value and every f16 height). All of the batch must come from observations of
+/// one size.
+pub fn input_batch(batch: &[StoredPlanes], device: Device) -> Tensor {
+    let stack = |planes: Vec<&Tensor>| Tensor::stack(&planes, 0).to_device(device);
+    let rgb = stack(batch.iter().map(|p| &p.rgb).collect())
+        .permute([0, 3, 1, 2])
+        .to_kind(Kind::Float);
+    let depth = stack(batch.iter().map(|p| &p.depth).collect())
+        .to_kind(Kind::Float)
+        .unsqueeze(1);
+    let sf = if batch.iter().any(|p| p.sf.is_some()) {
+        // (An item without S and F reads zero there.)
+        let zeros = |p: &StoredPlanes| {
+            Tensor::zeros_like(&p.depth)
+                .to_kind(Kind::Uint8)
+                .repeat([2, 1, 1])
+        };
+        let planes: Vec<Tensor> = batch
+            .iter()
+            .map(|p| {
+                p.sf.as_ref()
+                    .map_or_else(|| zeros(p), Tensor::shallow_clone)
+            })
+            .collect();
+        stack(planes.iter().collect()).to_kind(Kind::Float)
+    } else {
+        Tensor::zeros_like(&depth).repeat([1, 2, 1, 1])
+    };
+    let per_channel = |values: [f32; 6]| {
+        Tensor::from_slice(&values)
+            .reshape([1, 6, 1, 1])
+            .to_device(device)
+    };
+    let [m0, m1, m2] = RGB_MEAN;
+    let [s0, s1, s2] = RGB_STD;
+    let mut input = Tensor::cat(&[rgb, depth, sf], 1);
+    let _ = input.g_div_(&per_channel([
+        255.0,
+        255.0,
+        255.0,
+        DEPTH_SCALE_M,
+        255.0,
+        255.0,
+    ]));
+    let _ = input.g_sub_(&per_channel([m0, m1, m2, 0.0, 0.0, 0.0]));
+    let _ = input.g_div_(&per_channel([s0, s1, s2, 1.0, 1.0, 1.0]));
+    input
+}
+
+/// `[6, H, W]` float input of one observation ([`input_batch`] of its [`stored_planes`]):
+/// the same conversion whether acting or learning.
+pub fn state_tensor(obs: &Observation, channels: InputChannels, device: Device) -> Tensor {
+    input_batch(&[stored_planes(obs, channels)], device).squeeze_dim(0)
 }
 
 /// Per-rotation pixel masks (`rotations × side²`) on the Q-map grid (`rotations × (side/cell)²`).
@@ -284,6 +328,65 @@ mod tests {
         let got = Vec::<f32>::try_from(&got).unwrap();
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&got), bits(&want));
+    }
+
+    #[test]
+    fn heights_are_bit_for_bit_the_per_pixel_formula_over_every_f16() {
+        // Every finite f16 bit pattern as a height, through the tensor path and through
+        // `to_f32() / DEPTH_SCALE_M`.
+        let side = 256u32;
+        let values: Vec<half::f16> = (0..=u16::MAX)
+            .map(half::f16::from_bits)
+            .map(|h| if h.is_finite() { h } else { half::f16::ZERO })
+            .collect();
+        let depth: Vec<u8> = values.iter().flat_map(|h| h.to_le_bytes()).collect();
+        let n = (side * side) as usize;
+        let obs = Observation {
+            height: side,
+            width: side,
+            rgb: vec![0; 3 * n].into(),
+            depth_f16: depth.into(),
+            similarity: vec![0; n].into(),
+            fixture: vec![0; n].into(),
+            occupancy: vec![0; n / 8].into(),
+        };
+        let got = state_tensor(&obs, InputChannels::Full, Device::Cpu)
+            .get(3)
+            .flatten(0, -1);
+        let got = Vec::<f32>::try_from(&got).unwrap();
+        let want: Vec<f32> = values.iter().map(|h| h.to_f32() / DEPTH_SCALE_M).collect();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
+    }
+
+    #[test]
+    fn a_batch_is_its_observations_inputs_stacked() {
+        let a = observation();
+        let b = Observation::encode(
+            4,
+            4,
+            &(0..48).map(|i| (i * 5) as u8).collect::<Vec<_>>(),
+            &[0.02; 16],
+            &[0.25; 16],
+            &[0.75; 16],
+            &[true; 16],
+        )
+        .unwrap();
+        for channels in [InputChannels::Full, InputChannels::RgbdOnly] {
+            let batch = input_batch(
+                &[stored_planes(&a, channels), stored_planes(&b, channels)],
+                Device::Cpu,
+            );
+            let one_by_one = Tensor::stack(
+                &[
+                    state_tensor(&a, channels, Device::Cpu),
+                    state_tensor(&b, channels, Device::Cpu),
+                ],
+                0,
+            );
+            assert_eq!(batch.size(), vec![2, 6, 4, 4]);
+            assert!(batch.equal(&one_by_one), "{channels:?}");
+        }
     }
 
     #[test]

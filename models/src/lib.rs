@@ -1,8 +1,8 @@
 //! The neural networks of FA-DDQN, in one place for the actor (inference) and the learner
 //! (training): the affordance Q-network Ψ_A ([`QNetwork`]), the Siamese target-similarity
 //! net Ψ_T ([`SiameseNet`], [`TargetSimilarity`]), their shared trunks ([`TrunkKind`]), the
-//! conversion of stored replay observations into network inputs ([`state_tensor`],
-//! [`valid_actions`]) and checked safetensors files ([`weights`]).
+//! conversion of stored replay observations into network inputs ([`stored_planes`],
+//! [`input_batch`], [`state_tensor`], [`valid_actions`]) and checked safetensors files ([`weights`]).
 //!
 //! This crate owns tensors and libtorch. It must not depend on the simulator's physics, on
 //! gRPC services or on an async runtime; of the workspace it reads the experience types of
@@ -17,8 +17,9 @@ pub mod weights;
 
 pub use error::ModelError;
 pub use input::{
-    ActionMask, DEPTH_SCALE_M, DescentFootprint, InputChannels, action_mask, mask_tensor,
-    mask_to_grid, masks_to_grid, state_tensor, valid_actions,
+    ActionMask, DEPTH_SCALE_M, DescentFootprint, InputChannels, StoredPlanes, action_mask,
+    input_batch, mask_tensor, mask_to_grid, masks_to_grid, state_tensor, stored_planes,
+    valid_actions,
 };
 pub use layers::TrunkKind;
 pub use qnet::{

@@ -1,7 +1,7 @@
 //! `fa-ddqn bench-cluster`: env steps/s and learner updates/s of the embedded mode and of
 //! local clusters with 1, 2, … actors, measured one after the other in one run on the same
 //! config (so the ratios compare like with like); and the learner's own sampling path, the
-//! row `fa-ddqn replay bench` adds beside the gRPC figures ([`learner_sampling`]).
+//! rows `fa-ddqn replay bench` adds beside the gRPC figures ([`learner_sampling`]).
 
 use std::fmt;
 use std::fs;
@@ -183,19 +183,21 @@ pub fn cluster_throughput(
     Ok(ThroughputReport { iterations, rows })
 }
 
-/// The learner's own sampling path against the benchmark table of `fa-ddqn replay bench` at
-/// `addr`: [`RemoteReplay`](crate::RemoteReplay) driven as the learner's update loop drives it
-/// (sample a batch, ask for the next one to be prefetched, then use this one), each item
-/// decoded and turned into the learner's input tensors (state and next state, every channel,
-/// on the CPU). Bytes are the transitions' payload, as in the gRPC figures. Call it outside
-/// `runtime` (the client blocks on it).
+/// The learner's own sampling path against the replay server at `addr` (a separate
+/// process): `RemoteReplay` as the learner's update loop drives it (sample a batch,
+/// prefetch the next, use this one), each item's state and next state copied out of the
+/// replay's buffers into the tensors the learner stacks ([`stored_planes`](fa_ddqn_models::stored_planes)). Two rows: that
+/// path, and the same with each batch's planes turned into the network's float input as the
+/// learner does before its forward pass ([`input_batch`](fa_ddqn_models::input_batch), here on the CPU), each over
+/// `settings.transitions` transitions. Bytes are the transitions' payload, as in the gRPC
+/// figures. Call it outside `runtime` (the client blocks on it).
 pub fn learner_sampling(
     runtime: tokio::runtime::Handle,
     addr: std::net::SocketAddr,
     settings: &fa_ddqn_replay::bench::BenchSettings,
-) -> Result<fa_ddqn_replay::bench::Figure> {
+) -> Result<Vec<fa_ddqn_replay::bench::Figure>> {
     use fa_ddqn_experience::ExperienceSource as _;
-    use fa_ddqn_models::{InputChannels, state_tensor};
+    use fa_ddqn_models::{InputChannels, input_batch, stored_planes};
     use std::time::Duration;
 
     let mut replay = crate::RemoteReplay::connect(
@@ -215,30 +217,52 @@ pub fn learner_sampling(
     )?;
     let batch = settings.batch as usize;
     let batches = (settings.transitions / batch).max(1);
-    let started = Instant::now();
-    let mut sampled = 0;
-    for i in 0..batches {
-        let items = replay.sample(batch)?;
-        if i + 1 < batches {
-            replay.prefetch(batch);
+    let mut figures = Vec::new();
+    for normalise in [false, true] {
+        let started = Instant::now();
+        let mut sampled = 0;
+        for i in 0..batches {
+            let items = replay.sample(batch)?;
+            if i + 1 < batches || !normalise {
+                replay.prefetch(batch);
+            }
+            let (states, next): (Vec<_>, Vec<_>) = items
+                .iter()
+                .map(|item| {
+                    let t = &item.transition;
+                    (
+                        stored_planes(&t.state, InputChannels::Full),
+                        stored_planes(&t.next_state, InputChannels::Full),
+                    )
+                })
+                .unzip();
+            if normalise {
+                let _ = std::hint::black_box((
+                    input_batch(&states, tch::Device::Cpu),
+                    input_batch(&next, tch::Device::Cpu),
+                ));
+            } else {
+                let _ = std::hint::black_box((states, next));
+            }
+            sampled += items.len();
         }
-        for item in &items {
-            let t = &item.transition;
-            let _ = std::hint::black_box((
-                state_tensor(&t.state, InputChannels::Full, tch::Device::Cpu),
-                state_tensor(&t.next_state, InputChannels::Full, tch::Device::Cpu),
-            ));
-        }
-        sampled += items.len();
+        let name = if normalise {
+            format!(
+                "learner sampling path + float input (batches of {batch}, prefetch, separate process)"
+            )
+        } else {
+            format!(
+                "learner sampling path (batches of {batch}, prefetch, into tensors, separate process)"
+            )
+        };
+        figures.push(fa_ddqn_replay::bench::figure(
+            name,
+            sampled,
+            Some(fa_ddqn_replay::bench::bench_payload_bytes(settings)),
+            started.elapsed(),
+        ));
     }
-    Ok(fa_ddqn_replay::bench::figure(
-        format!(
-            "learner sampling path (batches of {batch}, prefetch, into tensors, separate process)"
-        ),
-        sampled,
-        Some(fa_ddqn_replay::bench::bench_payload_bytes(settings)),
-        started.elapsed(),
-    ))
+    Ok(figures)
 }
 
 #[cfg(test)]

@@ -178,7 +178,7 @@ pub fn run(command: ReplayCommand) -> Result<()> {
             if let Some(child) = child {
                 // The learner's own path against the same separate-process server, after
                 // the gRPC figures; printed beside them, before the shared-memory rows.
-                let learner = fa_ddqn_runtime::bench::learner_sampling(
+                let learner: Vec<_> = fa_ddqn_runtime::bench::learner_sampling(
                     runtime.handle().clone(),
                     child.addr,
                     &settings,
@@ -189,7 +189,7 @@ pub fn run(command: ReplayCommand) -> Result<()> {
                     .iter()
                     .position(|f| f.name.starts_with("iceoryx2"))
                     .unwrap_or(report.figures.len());
-                report.figures.insert(at, learner);
+                report.figures.splice(at..at, learner);
                 child.stop()?;
             }
             print!("{report}");

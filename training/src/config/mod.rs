@@ -312,6 +312,79 @@ mod tests {
         RunConfig::load(Some(&path)).unwrap();
     }
 
+    /// Every leaf of a resolved config as `dotted.key = value` (arrays whole).
+    fn leaves(config: &RunConfig) -> std::collections::BTreeMap<String, String> {
+        fn walk(
+            prefix: &str,
+            value: &toml::Value,
+            out: &mut std::collections::BTreeMap<String, String>,
+        ) {
+            match value {
+                toml::Value::Table(table) => table.iter().for_each(|(k, v)| {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&key, v, out);
+                }),
+                leaf => {
+                    out.insert(prefix.to_string(), leaf.to_string());
+                }
+            }
+        }
+        let mut out = std::collections::BTreeMap::new();
+        walk("", &toml::Value::try_from(config).unwrap(), &mut out);
+        out
+    }
+
+    /// README: the cluster's config "is configs/cpu.toml with the service addresses, the run
+    /// directory and one libtorch thread per container". It was a hand copy that lost keys
+    /// cpu.toml gained (`greedy_ties`, `[train.selection]`); this keeps the two together.
+    #[test]
+    fn the_clusters_config_is_the_cpu_configuration() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let cpu = leaves(&RunConfig::load(Some(&root.join("configs/cpu.toml"))).unwrap());
+        let cluster =
+            leaves(&RunConfig::load(Some(&root.join("deploy/config/cluster.toml"))).unwrap());
+        // The cluster's own facts: where the services are, the run directory on the `runs`
+        // volume, one thread per container, learner checkpoints (and replay checkpoints)
+        // often enough that a restarted container loses little, and actors that run ahead
+        // of the learner (Ape-X) as a scaled `actor` service must.
+        let own = [
+            "distributed.learner",
+            "distributed.learner_listen",
+            "distributed.lockstep",
+            "distributed.replay",
+            "replay.checkpoint_interval_s",
+            "train.checkpoint_every",
+            "train.run_dir",
+            "train.threads",
+        ];
+        let keys: std::collections::BTreeSet<&String> = cpu.keys().chain(cluster.keys()).collect();
+        let differing: Vec<String> = keys
+            .into_iter()
+            .filter(|k| !own.contains(&k.as_str()) && cpu.get(*k) != cluster.get(*k))
+            .map(|k| {
+                format!(
+                    "{k}: cpu.toml {:?}, cluster.toml {:?}",
+                    cpu.get(k),
+                    cluster.get(k)
+                )
+            })
+            .collect();
+        assert!(differing.is_empty(), "{differing:#?}");
+        // And the own keys are really the cluster's (a key dropped from the list above would
+        // show here rather than pass unseen).
+        for key in own {
+            assert_ne!(
+                cpu.get(key),
+                cluster.get(key),
+                "{key} is no longer the cluster's own"
+            );
+        }
+    }
+
     #[test]
     fn replay_shapes_are_the_simulators() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/cpu.toml");
