@@ -245,11 +245,24 @@ impl Drop for Roles {
 
 pub const PATIENCE: std::time::Duration = std::time::Duration::from_secs(120);
 
-/// A free port on loopback.
+/// A free port on loopback, never one this test process was given before: a port is
+/// free again as soon as its probe closes, so two picks before either is bound could get the
+/// same one (a CI run did: the learner's weight service and a later actor's metrics both got
+/// 41605, and the actor could not listen).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    static GIVEN: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
+    let mut given = GIVEN
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    loop {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        if !given.contains(&port) {
+            given.push(port);
+            return port;
+        }
+    }
 }
