@@ -7,8 +7,10 @@
 # Usage: scripts/table1.sh [OUT_DIR]   (default runs/table1)
 #   FA_DDQN_TABLE1_SYSTEMS  systems trained with FA_DDQN_TABLE1_SEEDS (default "fa-ddqn to-dqn")
 #   FA_DDQN_TABLE1_SEEDS    their training seeds (default "0 1 2")
-#   FA_DDQN_TABLE1_ABLATIONS systems trained with the first seed only
+#   FA_DDQN_TABLE1_ABLATIONS systems trained with FA_DDQN_TABLE1_ABLATION_SEEDS
 #                           (default "fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum")
+#   FA_DDQN_TABLE1_ABLATION_SEEDS  their training seeds (default: the first of
+#                           FA_DDQN_TABLE1_SEEDS; the README's table used "0 1 2" for FA-DQN)
 #   FA_DDQN_TABLE1_JOBS     trainings at a time (default 2: one per core)
 #   FA_DDQN_TABLE1_CONFIG   the config file (default configs/cpu.toml)
 #   FA_DDQN_TABLE1_EVAL_CONFIG  the config the evaluations use (default: the training one;
@@ -35,13 +37,16 @@ jobs=${FA_DDQN_TABLE1_JOBS:-2}
 read -r -a systems <<< "${FA_DDQN_TABLE1_SYSTEMS:-fa-ddqn to-dqn}"
 read -r -a seeds <<< "${FA_DDQN_TABLE1_SEEDS:-0 1 2}"
 read -r -a ablations <<< "${FA_DDQN_TABLE1_ABLATIONS-fa-dqn fa-ddqn-zero fa-ddqn-no-curriculum}"
+read -r -a ablation_seeds <<< "${FA_DDQN_TABLE1_ABLATION_SEEDS:-${seeds[0]}}"
 mkdir -p "$out"
 
 runs=()
 for system in "${systems[@]}"; do
   for seed in "${seeds[@]}"; do runs+=("$system:$seed"); done
 done
-for system in "${ablations[@]}"; do runs+=("$system:${seeds[0]}"); done
+for system in "${ablations[@]}"; do
+  for seed in "${ablation_seeds[@]}"; do runs+=("$system:$seed"); done
+done
 
 # The run's policy: the checkpoint that `[train.selection]` chose when training ended.
 policy() { printf '%s/policy' "$1"; }

@@ -131,8 +131,8 @@ pub fn valid_actions(
     valid
 }
 
-/// One observation's channels as tensors of their stored types: RGB `[H, W, 3]` and S, F
-/// `[2, H, W]` as bytes, heights `[H, W]` as f16. A quarter of the float input's bytes, copied
+/// One observation's channels as tensors of their stored types: RGB `[H, W, 3]`, S and F
+/// `[H, W]` each as bytes, heights `[H, W]` as f16. A quarter of the float input's bytes, copied
 /// once out of the replay's buffers: a learner stacks these and [`input_batch`] turns the
 /// batch into the network's input on its device (a GPU receives bytes, not floats).
 #[derive(Debug)]
@@ -141,8 +141,8 @@ pub struct StoredPlanes {
     rgb: Tensor,
     /// `[H, W]` f16 heights in metres.
     depth: Tensor,
-    /// `[2, H, W]` u8 of S·255 and F·255; `None` for [`InputChannels::RgbdOnly`].
-    sf: Option<Tensor>,
+    /// `[H, W]` u8 of S·255 and of F·255; `None` for [`InputChannels::RgbdOnly`].
+    sf: Option<[Tensor; 2]>,
 }
 
 /// The stored planes of `obs` (see [`StoredPlanes`]); S and F are left out for
@@ -153,15 +153,9 @@ pub fn stored_planes(obs: &Observation, channels: InputChannels) -> StoredPlanes
     // Little-endian f16 as stored, read as the host's f16: every platform libtorch's CPU
     // wheels ship for is little-endian.
     let depth = Tensor::from_data_size(&obs.depth_f16, &[h, w], Kind::Half);
+    // S and F apart: `input_batch` stacks them straight into the batch (one copy each).
     let sf = (channels == InputChannels::Full).then(|| {
-        Tensor::cat(
-            &[
-                Tensor::from_slice(&obs.similarity),
-                Tensor::from_slice(&obs.fixture),
-            ],
-            0,
-        )
-        .reshape([2, h, w])
+        [&obs.similarity, &obs.fixture].map(|plane| Tensor::from_slice(plane).reshape([h, w]))
     });
     StoredPlanes { rgb, depth, sf }
 }
@@ -183,20 +177,20 @@ pub fn input_batch(batch: &[StoredPlanes], device: Device) -> Tensor {
         .to_kind(Kind::Float)
         .unsqueeze(1);
     let sf = if batch.iter().any(|p| p.sf.is_some()) {
-        // (An item without S and F reads zero there.)
-        let zeros = |p: &StoredPlanes| {
-            Tensor::zeros_like(&p.depth)
-                .to_kind(Kind::Uint8)
-                .repeat([2, 1, 1])
-        };
-        let planes: Vec<Tensor> = batch
+        // S and F of item 0, then of item 1, …: `[2B, H, W]` is `[B, 2, H, W]` in memory.
+        // (An item without S and F reads zero there; all items have one size.)
+        let zero = Tensor::zeros_like(&batch[0].depth).to_kind(Kind::Uint8);
+        let planes: Vec<&Tensor> = batch
             .iter()
-            .map(|p| {
-                p.sf.as_ref()
-                    .map_or_else(|| zeros(p), Tensor::shallow_clone)
+            .flat_map(|p| match &p.sf {
+                Some([s, f]) => [s, f],
+                None => [&zero, &zero],
             })
             .collect();
-        stack(planes.iter().collect()).to_kind(Kind::Float)
+        let (h, w) = (depth.size()[2], depth.size()[3]);
+        stack(planes)
+            .reshape([batch.len() as i64, 2, h, w])
+            .to_kind(Kind::Float)
     } else {
         Tensor::zeros_like(&depth).repeat([1, 2, 1, 1])
     };
@@ -387,6 +381,22 @@ mod tests {
             assert_eq!(batch.size(), vec![2, 6, 4, 4]);
             assert!(batch.equal(&one_by_one), "{channels:?}");
         }
+        // An item without S and F among items with them reads zero there, alone.
+        let mixed = input_batch(
+            &[
+                stored_planes(&a, InputChannels::RgbdOnly),
+                stored_planes(&b, InputChannels::Full),
+            ],
+            Device::Cpu,
+        );
+        let one_by_one = Tensor::stack(
+            &[
+                state_tensor(&a, InputChannels::RgbdOnly, Device::Cpu),
+                state_tensor(&b, InputChannels::Full, Device::Cpu),
+            ],
+            0,
+        );
+        assert!(mixed.equal(&one_by_one));
     }
 
     #[test]

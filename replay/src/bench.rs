@@ -1,7 +1,8 @@
 //! Throughput figures of the replay paths, measured side by side in one run: sum-tree
 //! sample+update, gRPC insert, sample (unary and streamed) and priority updates (unary and
 //! streamed) on loopback, iceoryx2 insert,
-//! and memcpy of the same bytes as the limit (`fa-ddqn replay bench`). Inserts are timed
+//! and memcpy of the same bytes as the limit (`fa-ddqn replay bench`); and `Sample` latency
+//! against table size up to a byte budget ([`sample_latency`], `replay bench --latency`). Inserts are timed
 //! into a full table (each one evicts the oldest item), the state a replay server spends
 //! its life in; the limit they are compared with copies into a full FIFO ring of the same
 //! size.
@@ -44,6 +45,10 @@ pub struct BenchSettings {
     pub batch: u32,
     /// Priority updates per measurement (each batch size of [`UPDATE_BATCHES`]).
     pub priority_updates: usize,
+    /// The Sample-latency figures' byte budget ([`sample_latency`]): their table grows to
+    /// as many transitions as it holds. `None`: the throughput figures' table of
+    /// [`TABLE_CAPACITY`] items.
+    pub latency_budget: Option<u64>,
 }
 
 impl Default for BenchSettings {
@@ -54,6 +59,7 @@ impl Default for BenchSettings {
             side: 224,
             batch: 8,
             priority_updates: 500_000,
+            latency_budget: None,
         }
     }
 }
@@ -197,12 +203,191 @@ pub fn bench_payload_bytes(settings: &BenchSettings) -> usize {
 }
 
 fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
+    let defaults = TableConfig::default();
+    let (capacity, max_bytes) = match settings.latency_budget {
+        Some(budget) => (latency_capacity(settings), budget),
+        None => (TABLE_CAPACITY, defaults.max_bytes),
+    };
     TableConfig {
         name: name.to_owned(),
-        capacity: TABLE_CAPACITY,
+        capacity,
+        max_bytes,
         shape: bench_shape(settings),
-        ..TableConfig::default()
+        ..defaults
     }
+}
+
+/// Transitions the Sample-latency figures' table holds: as many as its byte budget takes,
+/// as the table counts a transition's bytes (at least one).
+pub fn latency_capacity(settings: &BenchSettings) -> usize {
+    let budget = settings
+        .latency_budget
+        .unwrap_or(TableConfig::default().max_bytes);
+    (budget / transition(settings.side, 0).memory_bytes()).max(1) as usize
+}
+
+/// The table sizes of the Sample-latency figures: 10², 10³, … below `capacity`, then
+/// `capacity` itself.
+pub fn latency_sizes(capacity: usize) -> Vec<usize> {
+    let mut sizes: Vec<usize> = std::iter::successors(Some(100usize), |n| n.checked_mul(10))
+        .take_while(|&n| n < capacity)
+        .collect();
+    sizes.push(capacity);
+    sizes
+}
+
+/// `Sample` latency at one table size.
+#[derive(Debug, Clone)]
+pub struct LatencyRow {
+    /// Items the table held (the server's count).
+    pub items: u64,
+    /// Bytes the table held (the server's count).
+    pub bytes: u64,
+    /// Calls timed.
+    pub calls: usize,
+    /// Median, 90th and 99th percentile (nearest rank) and the slowest call.
+    pub p50: Duration,
+    /// 90th percentile.
+    pub p90: Duration,
+    /// 99th percentile.
+    pub p99: Duration,
+    /// The slowest call.
+    pub max: Duration,
+    /// Mean over the calls.
+    pub mean: Duration,
+}
+
+impl LatencyRow {
+    fn of(items: u64, bytes: u64, mut times: Vec<Duration>) -> Self {
+        times.sort_unstable();
+        let n = times.len().max(1);
+        let rank = |q: f64| times.get(((q * n as f64).ceil() as usize).clamp(1, n) - 1);
+        let at = |q: f64| rank(q).copied().unwrap_or_default();
+        Self {
+            items,
+            bytes,
+            calls: times.len(),
+            p50: at(0.5),
+            p90: at(0.9),
+            p99: at(0.99),
+            max: times.last().copied().unwrap_or_default(),
+            mean: times.iter().sum::<Duration>() / n as u32,
+        }
+    }
+}
+
+/// The Sample-latency figures of one run ([`sample_latency`]).
+#[derive(Debug, Clone)]
+pub struct LatencyReport {
+    /// Bytes of one transition's payloads.
+    pub transition_bytes: usize,
+    /// Items per `Sample` call.
+    pub batch: u32,
+    /// Where the client ran.
+    pub placement: Placement,
+    /// One row per table size, smallest first.
+    pub rows: Vec<LatencyRow>,
+}
+
+impl fmt::Display for LatencyReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "unary Sample latency, batches of {}, transitions of {} payload bytes, client in a {} \
+             (one call at a time)",
+            self.batch,
+            self.transition_bytes,
+            match self.placement {
+                Placement::InProcess => "task of the server's process",
+                Placement::SeparateProcess => "separate process",
+            }
+        )?;
+        writeln!(
+            f,
+            "{:>9} {:>10} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "items", "MB held", "calls", "p50 µs", "p90 µs", "p99 µs", "max µs", "mean µs"
+        )?;
+        let us = |d: Duration| d.as_secs_f64() * 1e6;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "{:>9} {:>10.0} {:>6} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
+                r.items,
+                r.bytes as f64 / 1e6,
+                r.calls,
+                us(r.p50),
+                us(r.p90),
+                us(r.p99),
+                us(r.max),
+                us(r.mean)
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// `Sample` latency against table size: fills the benchmark server's table at `addr`
+/// (served with `settings.latency_budget`, [`serve_bench_table`]) to each of
+/// [`latency_sizes`] in turn with streamed inserts and times `calls` unary `Sample` calls
+/// of `settings.batch` items at each size, one at a time as a learner without prefetch
+/// makes them (after 10 untimed ones).
+pub async fn sample_latency(
+    settings: &BenchSettings,
+    addr: std::net::SocketAddr,
+    placement: Placement,
+    calls: usize,
+) -> Result<LatencyReport, ServeError> {
+    const WARM_UP_CALLS: usize = 10;
+    let t = transition(settings.side, 0);
+    let mut client = bench_client(addr).await?;
+    let wire = t.to_proto();
+    let mut rows = Vec::new();
+    let mut inserted = 0;
+    for size in latency_sizes(latency_capacity(settings)) {
+        inserted += insert_stream(&mut client, insert_requests(&wire, size - inserted)).await?;
+        let info = client
+            .info(pb::InfoRequest::default())
+            .await
+            .map_err(status)?
+            .into_inner();
+        let table = info
+            .tables
+            .first()
+            .ok_or_else(|| ServeError::Bench("the server reports no table".into()))?;
+        let mut times = Vec::with_capacity(calls);
+        for call in 0..WARM_UP_CALLS + calls {
+            let request = pb::SampleRequest {
+                table: String::new(),
+                batch_size: settings.batch,
+                timeout_ms: 1000,
+            };
+            let started = Instant::now();
+            let items = client
+                .sample(request)
+                .await
+                .map_err(status)?
+                .into_inner()
+                .items;
+            let took = started.elapsed();
+            if items.len() != settings.batch as usize {
+                return Err(ServeError::Bench(format!(
+                    "a Sample call returned {} items, not {}",
+                    items.len(),
+                    settings.batch
+                )));
+            }
+            if call >= WARM_UP_CALLS {
+                times.push(took);
+            }
+        }
+        rows.push(LatencyRow::of(table.size, table.bytes, times));
+    }
+    Ok(LatencyReport {
+        transition_bytes: payload_bytes(&t),
+        batch: settings.batch,
+        placement,
+        rows,
+    })
 }
 
 /// A figure from `ops` operations of `bytes_per_op` payload bytes each in `elapsed` (also for
@@ -330,23 +515,9 @@ pub async fn grpc_figures(
     placement: Placement,
 ) -> Result<Vec<Figure>, ServeError> {
     let t = transition(settings.side, 0);
-    // The endpoint every client of this project uses (its HTTP/2 windows and frame size).
-    let channel = crate::tls::endpoint(&format!("http://{addr}"), None)?
-        .connect()
-        .await?;
-    let mut client = ReplayClient::new(channel)
-        .max_decoding_message_size(256 << 20)
-        .max_encoding_message_size(256 << 20);
+    let mut client = bench_client(addr).await?;
     let wire = t.to_proto();
-    let requests = |count: usize| -> Vec<pb::InsertRequest> {
-        (0..count)
-            .map(|_| pb::InsertRequest {
-                table: String::new(),
-                transition: Some(wire.clone()),
-                priority: 1.0,
-            })
-            .collect()
-    };
+    let requests = |count: usize| insert_requests(&wire, count);
     insert_stream(&mut client, requests(WARM_UP_INSERTS)).await?;
     let started = Instant::now();
     let acked = insert_stream(&mut client, requests(settings.transitions)).await?;
@@ -495,6 +666,21 @@ fn applied(reply: &pb::UpdatePrioritiesResponse) -> Result<usize, ServeError> {
 
 /// [`grpc_figures`] against a server started in this process.
 async fn bench_grpc_in_process(settings: &BenchSettings) -> Result<Vec<Figure>, ServeError> {
+    with_server_in_process(settings, |addr| {
+        grpc_figures(settings, addr, Placement::InProcess)
+    })
+    .await
+}
+
+/// Runs `measure` against the benchmark server ([`serve_bench_table`] of `settings`) started
+/// in this process on a free loopback port, and stops the server after it.
+pub async fn with_server_in_process<T, Fut>(
+    settings: &BenchSettings,
+    measure: impl FnOnce(std::net::SocketAddr) -> Fut,
+) -> Result<T, ServeError>
+where
+    Fut: Future<Output = Result<T, ServeError>>,
+{
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?;
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -507,12 +693,36 @@ async fn bench_grpc_in_process(settings: &BenchSettings) -> Result<Vec<Figure>, 
             .await
         }
     });
-    let result = grpc_figures(settings, addr, Placement::InProcess).await;
+    let result = measure(addr).await;
     let _ = stop.send(());
     server
         .await
         .map_err(|e| ServeError::Bench(e.to_string()))??;
     result
+}
+
+/// A client of the benchmark server at `addr`, through the endpoint every client of this
+/// project uses (its HTTP/2 windows and frame size).
+async fn bench_client(
+    addr: std::net::SocketAddr,
+) -> Result<ReplayClient<tonic::transport::Channel>, ServeError> {
+    let channel = crate::tls::endpoint(&format!("http://{addr}"), None)?
+        .connect()
+        .await?;
+    Ok(ReplayClient::new(channel)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20))
+}
+
+/// `count` inserts of `wire` at priority 1 (its payloads shared, not copied).
+fn insert_requests(wire: &pb::Transition, count: usize) -> Vec<pb::InsertRequest> {
+    (0..count)
+        .map(|_| pb::InsertRequest {
+            table: String::new(),
+            transition: Some(wire.clone()),
+            priority: 1.0,
+        })
+        .collect()
 }
 
 /// Sends `requests` over one Insert stream; the number of acks.
@@ -616,4 +826,72 @@ pub async fn run(
         transition_bytes: payload_bytes(&t),
         figures,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latency_sizes_are_powers_of_ten_up_to_the_capacity() {
+        assert_eq!(latency_sizes(5_000), vec![100, 1_000, 5_000]);
+        assert_eq!(latency_sizes(1_000), vec![100, 1_000]);
+        assert_eq!(latency_sizes(50), vec![50]);
+    }
+
+    #[test]
+    fn latency_percentiles_are_nearest_rank() {
+        let times: Vec<Duration> = (1..=100).rev().map(Duration::from_micros).collect();
+        let row = LatencyRow::of(7, 9, times);
+        assert_eq!((row.items, row.bytes, row.calls), (7, 9, 100));
+        assert_eq!(row.p50, Duration::from_micros(50));
+        assert_eq!(row.p90, Duration::from_micros(90));
+        assert_eq!(row.p99, Duration::from_micros(99));
+        assert_eq!(row.max, Duration::from_micros(100));
+        assert_eq!(row.mean, Duration::from_nanos(50_500));
+    }
+
+    #[test]
+    fn the_latency_table_holds_its_byte_budget() {
+        let mut settings = BenchSettings {
+            side: 16,
+            ..BenchSettings::default()
+        };
+        let counted = transition(16, 0).memory_bytes();
+        settings.latency_budget = Some(250 * counted + counted / 2);
+        assert_eq!(latency_capacity(&settings), 250);
+        let table = table_config("t", &settings);
+        assert_eq!(
+            (table.capacity, table.max_bytes),
+            (250, 250 * counted + counted / 2)
+        );
+        settings.latency_budget = None;
+        assert_eq!(table_config("t", &settings).capacity, TABLE_CAPACITY);
+    }
+
+    /// A real server on an ephemeral port: the table grows to each size and every timed
+    /// call returns a full batch.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn sample_latency_fills_the_table_to_each_size() {
+        let mut settings = BenchSettings {
+            side: 16,
+            batch: 4,
+            ..BenchSettings::default()
+        };
+        let counted = transition(16, 0).memory_bytes();
+        settings.latency_budget = Some(150 * counted);
+        let report = with_server_in_process(&settings, |addr| {
+            sample_latency(&settings, addr, Placement::InProcess, 20)
+        })
+        .await
+        .unwrap();
+        let sizes: Vec<u64> = report.rows.iter().map(|r| r.items).collect();
+        assert_eq!(sizes, vec![100, 150]);
+        for row in &report.rows {
+            assert_eq!(row.calls, 20);
+            assert_eq!(row.bytes, row.items * counted);
+            assert!(row.p50 <= row.p99 && row.p99 <= row.max);
+        }
+        assert!(report.to_string().contains("batches of 4"));
+    }
 }

@@ -190,7 +190,11 @@ pub fn cluster_throughput(
 /// path, and the same with each batch's planes turned into the network's float input as the
 /// learner does before its forward pass ([`input_batch`](fa_ddqn_models::input_batch), here on the CPU), each over
 /// `settings.transitions` transitions. Bytes are the transitions' payload, as in the gRPC
-/// figures. Call it outside `runtime` (the client blocks on it).
+/// figures. libtorch runs on one thread, as the CPU configuration's learner does
+/// (`train.threads = 1`, deploy/config/cluster.toml): with more, its OpenMP workers spin
+/// between operations and take the cores that the client's runtime and the server need (two
+/// thirds of this row's samples on a 2-core VM were libgomp's spin loop). Call it outside
+/// `runtime` (the client blocks on it).
 pub fn learner_sampling(
     runtime: tokio::runtime::Handle,
     addr: std::net::SocketAddr,
@@ -200,6 +204,7 @@ pub fn learner_sampling(
     use fa_ddqn_models::{InputChannels, input_batch, stored_planes};
     use std::time::Duration;
 
+    tch::set_num_threads(1);
     let mut replay = crate::RemoteReplay::connect(
         runtime,
         &format!("http://{addr}"),

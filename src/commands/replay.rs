@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_replay::bench::BenchSettings;
+use fa_ddqn_replay::bench::{BenchSettings, Placement};
 use fa_ddqn_replay::{
     CheckpointError, Checkpointer, ReplayServer, ReplayStore, client_token, endpoint,
 };
@@ -50,6 +50,20 @@ pub struct BenchArgs {
     /// a server in a child process, as the training roles are placed).
     #[arg(long)]
     in_process_only: bool,
+    /// Items per sampled batch.
+    #[arg(long, default_value_t = BenchSettings::default().batch)]
+    batch: u32,
+    /// Instead of the throughput figures: unary `Sample` latency (p50, p90, p99, max, mean)
+    /// against table size, from 100 items to `--latency-budget`'s worth by powers of ten.
+    #[arg(long)]
+    latency: bool,
+    /// The latency figures' byte budget: their table grows to as many transitions as it
+    /// holds (default: a table's default `max_bytes`, 4 GiB).
+    #[arg(long, default_value_t = fa_ddqn_replay::TableConfig::default().max_bytes)]
+    latency_budget: u64,
+    /// Timed `Sample` calls per table size of the latency figures.
+    #[arg(long, default_value_t = 200)]
+    latency_calls: usize,
     /// Internal: serve the benchmark's table, print its address, and stop when stdin
     /// closes (the child process of the separate-process figures).
     #[arg(long, hide = true)]
@@ -62,8 +76,9 @@ impl BenchArgs {
             transitions: self.transitions,
             tree_ops: self.tree_ops,
             side: self.side,
+            batch: self.batch,
             priority_updates: self.priority_updates,
-            ..Default::default()
+            latency_budget: self.latency.then_some(self.latency_budget),
         }
     }
 }
@@ -164,6 +179,34 @@ pub fn run(command: ReplayCommand) -> Result<()> {
         ReplayCommand::Bench(args) if args.serve_table => {
             runtime.block_on(serve_bench_table(&args.settings()))
         }
+        ReplayCommand::Bench(args) if args.latency => {
+            let settings = args.settings();
+            let report = if args.in_process_only {
+                runtime.block_on(fa_ddqn_replay::bench::with_server_in_process(
+                    &settings,
+                    |addr| {
+                        fa_ddqn_replay::bench::sample_latency(
+                            &settings,
+                            addr,
+                            Placement::InProcess,
+                            args.latency_calls,
+                        )
+                    },
+                ))?
+            } else {
+                let child = BenchServerProcess::start(&args)?;
+                let report = runtime.block_on(fa_ddqn_replay::bench::sample_latency(
+                    &settings,
+                    child.addr,
+                    Placement::SeparateProcess,
+                    args.latency_calls,
+                ));
+                child.stop()?;
+                report?
+            };
+            print!("{report}");
+            Ok(())
+        }
         ReplayCommand::Bench(args) => {
             let settings = args.settings();
             let child = if args.in_process_only {
@@ -234,6 +277,15 @@ impl BenchServerProcess {
         let mut child = Command::new(&exe)
             .args(["replay", "bench", "--serve-table", "--side"])
             .arg(args.side.to_string())
+            .args(if args.latency {
+                vec![
+                    "--latency".to_owned(),
+                    "--latency-budget".to_owned(),
+                    args.latency_budget.to_string(),
+                ]
+            } else {
+                Vec::new()
+            })
             .env(
                 "RUST_LOG",
                 std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()),
