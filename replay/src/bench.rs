@@ -47,7 +47,7 @@ pub struct BenchSettings {
     pub priority_updates: usize,
     /// The Sample-latency figures' byte budget ([`sample_latency`]): their table grows to
     /// as many transitions as it holds. `None`: the throughput figures' table of
-    /// [`TABLE_CAPACITY`] items.
+    /// 256 items.
     pub latency_budget: Option<u64>,
 }
 
