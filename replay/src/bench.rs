@@ -182,7 +182,7 @@ fn payload_bytes(t: &Transition) -> usize {
 }
 
 /// Items the benchmark tables hold.
-const TABLE_CAPACITY: usize = 256;
+pub const TABLE_CAPACITY: usize = 256;
 /// Inserts before the timed ones: the table fills, then every item is replaced once, so the
 /// timed inserts each evict one and the allocator hands back memory that evictions freed —
 /// the state a long-running replay server is in.
@@ -204,26 +204,23 @@ pub fn bench_payload_bytes(settings: &BenchSettings) -> usize {
 
 fn table_config(name: &str, settings: &BenchSettings) -> TableConfig {
     let defaults = TableConfig::default();
-    let (capacity, max_bytes) = match settings.latency_budget {
-        Some(budget) => (latency_capacity(settings), budget),
-        None => (TABLE_CAPACITY, defaults.max_bytes),
-    };
     TableConfig {
         name: name.to_owned(),
-        capacity,
-        max_bytes,
+        capacity: latency_capacity(settings),
+        max_bytes: settings.latency_budget.unwrap_or(defaults.max_bytes),
         shape: bench_shape(settings),
         ..defaults
     }
 }
 
-/// Transitions the Sample-latency figures' table holds: as many as its byte budget takes,
-/// as the table counts a transition's bytes (at least one).
+/// Transitions the benchmark's table holds: as many as `settings.latency_budget` takes, as
+/// the table counts a transition's bytes (at least one); without a budget, the throughput
+/// figures' [`TABLE_CAPACITY`].
 pub fn latency_capacity(settings: &BenchSettings) -> usize {
-    let budget = settings
-        .latency_budget
-        .unwrap_or(TableConfig::default().max_bytes);
-    (budget / transition(settings.side, 0).memory_bytes()).max(1) as usize
+    match settings.latency_budget {
+        Some(budget) => (budget / transition(settings.side, 0).memory_bytes()).max(1) as usize,
+        None => TABLE_CAPACITY,
+    }
 }
 
 /// The table sizes of the Sample-latency figures: 10², 10³, … below `capacity`, then
@@ -245,7 +242,7 @@ pub struct LatencyRow {
     pub bytes: u64,
     /// Calls timed.
     pub calls: usize,
-    /// Median, 90th and 99th percentile (nearest rank) and the slowest call.
+    /// Median (percentiles by nearest rank).
     pub p50: Duration,
     /// 90th percentile.
     pub p90: Duration,
