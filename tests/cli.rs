@@ -448,6 +448,17 @@ fn replay_bench_prints_every_path_side_by_side() {
 }
 
 #[test]
+fn replay_bench_refuses_a_zero_latency_budget_naming_the_flag() {
+    let output = fa_ddqn(&["replay", "bench", "--latency", "--latency-budget", "0"]);
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(
+        err.contains("--latency-budget") && err.contains("'0'"),
+        "{err}"
+    );
+}
+
+#[test]
 fn the_replay_shape_follows_the_simulator_and_cannot_be_set_apart() {
     let dir = tempfile::tempdir().unwrap();
     // The full rotation profile: the tables take its count, nothing else to set.

@@ -353,11 +353,7 @@ pub async fn sample_latency(
             .ok_or_else(|| ServeError::Bench("the server reports no table".into()))?;
         let mut times = Vec::with_capacity(calls);
         for call in 0..WARM_UP_CALLS + calls {
-            let request = pb::SampleRequest {
-                table: String::new(),
-                batch_size: settings.batch,
-                timeout_ms: 1000,
-            };
+            let request = sample_request(settings);
             let started = Instant::now();
             let items = client
                 .sample(request)
@@ -528,11 +524,7 @@ pub async fn grpc_figures(
     let started = Instant::now();
     let mut sampled = 0;
     for _ in 0..batches {
-        let request = pb::SampleRequest {
-            table: String::new(),
-            batch_size: settings.batch,
-            timeout_ms: 1000,
-        };
+        let request = sample_request(settings);
         sampled += client
             .sample(request)
             .await
@@ -551,11 +543,7 @@ pub async fn grpc_figures(
     let started = Instant::now();
     let mut stream = client
         .sample_stream(pb::SampleStreamRequest {
-            batch: Some(pb::SampleRequest {
-                table: String::new(),
-                batch_size: settings.batch,
-                timeout_ms: 1000,
-            }),
+            batch: Some(sample_request(settings)),
             batches: batches as u64,
             max_in_flight: SAMPLE_IN_FLIGHT,
         })
@@ -709,6 +697,15 @@ async fn bench_client(
     Ok(ReplayClient::new(channel)
         .max_decoding_message_size(256 << 20)
         .max_encoding_message_size(256 << 20))
+}
+
+/// One batch of `settings.batch` from the server's (only) table.
+fn sample_request(settings: &BenchSettings) -> pb::SampleRequest {
+    pb::SampleRequest {
+        table: String::new(),
+        batch_size: settings.batch,
+        timeout_ms: 1000,
+    }
 }
 
 /// `count` inserts of `wire` at priority 1 (its payloads shared, not copied).

@@ -1,6 +1,7 @@
 //! `fa-ddqn bench-cluster`: env steps/s and learner updates/s of the embedded mode and of
 //! local clusters with 1, 2, … actors, measured one after the other in one run on the same
-//! config (so the ratios compare like with like); and the learner's own sampling path, the
+//! config (so the ratios compare like with like), with each cluster role's busy time and
+//! from it how many actors one learner keeps up with; and the learner's own sampling path, the
 //! rows `fa-ddqn replay bench` adds beside the gRPC figures ([`learner_sampling`]).
 
 use std::fmt;
@@ -18,14 +19,61 @@ use fa_ddqn_training::{IoContext as _, TrainingError};
 /// One measured mode.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Throughput {
-    /// `embedded` or `N actor(s)`.
-    pub mode: String,
+    /// Actors of the cluster; 0 for the embedded mode.
+    pub actors: u32,
     /// Env steps per second over the run (all actors).
     pub steps_per_s: f64,
     /// Learner updates per second.
     pub updates_per_s: f64,
+    /// The learner's busy time per update, from its `metrics.csv` (cluster modes only: the
+    /// embedded loop does not time its parts).
+    pub learner: Option<LearnerCost>,
     /// Wall-clock seconds of the whole run, process start-up included.
     pub wall_s: f64,
+}
+
+/// Mean milliseconds of one learner update: fetching its batch from the replay server
+/// (`sample_ms`) and the Double-DQN step (`learn_ms`); waits for inserts are left out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LearnerCost {
+    /// Mean `sample_ms` over the run's updates.
+    pub sample_ms: f64,
+    /// Mean `learn_ms` over the run's updates.
+    pub learn_ms: f64,
+}
+
+impl Throughput {
+    /// `embedded` or `N actor(s)`.
+    pub fn mode(&self) -> String {
+        match self.actors {
+            0 => "embedded".into(),
+            1 => "1 actor".into(),
+            n => format!("{n} actors"),
+        }
+    }
+
+    /// Milliseconds one actor takes per env step (its share of the run's step rate).
+    pub fn actor_step_ms(&self) -> Option<f64> {
+        (self.actors > 0 && self.steps_per_s > 0.0)
+            .then(|| 1e3 * f64::from(self.actors) / self.steps_per_s)
+    }
+
+    /// How many actors stepping at this run's pace one learner keeps up with at
+    /// `updates_per_step` updates per transition (the embedded loop's replay ratio): an
+    /// actor inserts one transition every [`actor_step_ms`](Self::actor_step_ms), the
+    /// learner needs `updates_per_step` updates of its measured busy time per transition.
+    /// The second value is the same with the learning step free (an accelerator much faster
+    /// than this CPU): the sampling path alone bounds it.
+    pub fn actors_per_learner(&self, updates_per_step: usize) -> Option<(f64, f64)> {
+        let step = self.actor_step_ms()?;
+        let cost = self.learner?;
+        let per_transition = updates_per_step as f64;
+        let feeds = |ms: f64| (ms > 0.0).then(|| step / (ms * per_transition));
+        Some((
+            feeds(cost.sample_ms + cost.learn_ms)?,
+            feeds(cost.sample_ms)?,
+        ))
+    }
 }
 
 /// The figures of one benchmark run.
@@ -33,6 +81,11 @@ pub struct Throughput {
 pub struct ThroughputReport {
     /// Transitions per run.
     pub iterations: u64,
+    /// Learner updates per transition (`train.updates_per_step`).
+    pub updates_per_step: usize,
+    /// Whether the cluster actors waited for the learner at every step
+    /// (`distributed.lockstep`); their step time then includes the learner's.
+    pub lockstep: bool,
     /// One row per mode; the first is the embedded mode.
     pub rows: Vec<Throughput>,
 }
@@ -41,24 +94,51 @@ impl fmt::Display for ThroughputReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "{} transitions per run; rates over the run's own steps (first to last row)",
-            self.iterations
+            "{} transitions per run; rates over the run's own steps (first to last row); \
+             cluster actors {}",
+            self.iterations,
+            if self.lockstep {
+                "in lockstep (each step waits for the learner)"
+            } else {
+                "free-running"
+            }
         )?;
         writeln!(
             f,
-            "| mode | env steps/s | learner updates/s | vs embedded (steps) | wall s |"
+            "| mode | env steps/s | learner updates/s | vs embedded (steps) | wall s \
+             | actor ms/step | learner ms/update (sample + learn) \
+             | actors one learner feeds | … with learning free |"
         )?;
-        writeln!(f, "|---|---|---|---|---|")?;
+        writeln!(f, "|---|---|---|---|---|---|---|---|---|")?;
         let base = self.rows.first().map_or(1.0, |r| r.steps_per_s);
+        let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".into());
         for r in &self.rows {
+            let feeds = r.actors_per_learner(self.updates_per_step);
             writeln!(
                 f,
-                "| {} | {:.2} | {:.2} | {:.2}× | {:.1} |",
-                r.mode,
+                "| {} | {:.2} | {:.2} | {:.2}× | {:.1} | {} | {} | {} | {} |",
+                r.mode(),
                 r.steps_per_s,
                 r.updates_per_s,
                 r.steps_per_s / base,
-                r.wall_s
+                r.wall_s,
+                or_dash(r.actor_step_ms().map(|ms| format!("{ms:.0}"))),
+                or_dash(r.learner.map(|c| format!(
+                    "{:.0} ({:.0} + {:.0})",
+                    c.sample_ms + c.learn_ms,
+                    c.sample_ms,
+                    c.learn_ms
+                ))),
+                or_dash(feeds.map(|(n, _)| format!("{n:.1}"))),
+                or_dash(feeds.map(|(_, n)| format!("{n:.1}"))),
+            )?;
+        }
+        if !self.lockstep {
+            writeln!(
+                f,
+                "(actors one learner feeds = actor ms/step ÷ (learner ms/update × {} \
+                 update(s) per transition), each role on cores of its own)",
+                self.updates_per_step
             )?;
         }
         Ok(())
@@ -89,20 +169,36 @@ fn read_column(path: &Path, name: &str) -> Result<Vec<String>> {
         .collect::<Result<_, _>>()?)
 }
 
-/// The `elapsed_s` column of a run's CSV file.
-fn elapsed_column(path: &Path) -> Result<Vec<f64>> {
-    read_column(path, "elapsed_s")?
+/// The numbers of column `name` of a run's CSV file.
+fn number_column(path: &Path, name: &str) -> Result<Vec<f64>> {
+    read_column(path, name)?
         .iter()
         .map(|v| {
             v.parse().map_err(|_| {
                 RuntimeError::from(TrainingError::Corrupt {
                     path: path.to_owned(),
                     what: "a run's CSV file".into(),
-                    reason: format!("bad elapsed_s `{v}`"),
+                    reason: format!("bad {name} `{v}`"),
                 })
             })
         })
         .collect()
+}
+
+/// The `elapsed_s` column of a run's CSV file.
+fn elapsed_column(path: &Path) -> Result<Vec<f64>> {
+    number_column(path, "elapsed_s")
+}
+
+/// The learner's mean busy time per update from its `metrics.csv`; `None` without rows.
+fn learner_cost(metrics: &Path) -> Result<Option<LearnerCost>> {
+    let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let sample = mean(number_column(metrics, "sample_ms")?);
+    let learn = mean(number_column(metrics, "learn_ms")?);
+    Ok(sample.zip(learn).map(|(sample_ms, learn_ms)| LearnerCost {
+        sample_ms,
+        learn_ms,
+    }))
 }
 
 /// Rows per second between a file's first and last row.
@@ -148,9 +244,10 @@ pub fn cluster_throughput(
         .count();
     let steps_per_s = rate(&steps);
     rows.push(Throughput {
-        mode: "embedded".into(),
+        actors: 0,
         steps_per_s,
         updates_per_s: steps_per_s * learned as f64 / steps.len().max(1) as f64,
+        learner: None,
         wall_s,
     });
 
@@ -172,15 +269,21 @@ pub fn cluster_throughput(
             .iter()
             .map(|e| rate(e))
             .sum();
-        let updates_per_s = rate(&elapsed_column(&run.join("metrics.csv"))?);
+        let metrics = run.join("metrics.csv");
         rows.push(Throughput {
-            mode: format!("{n} actor{}", if n == 1 { "" } else { "s" }),
+            actors: n,
             steps_per_s,
-            updates_per_s,
+            updates_per_s: rate(&elapsed_column(&metrics)?),
+            learner: learner_cost(&metrics)?,
             wall_s,
         });
     }
-    Ok(ThroughputReport { iterations, rows })
+    Ok(ThroughputReport {
+        iterations,
+        updates_per_step: config.train.updates_per_step,
+        lockstep: config.distributed.lockstep,
+        rows,
+    })
 }
 
 /// The learner's own sampling path against the replay server at `addr` (a separate
@@ -279,6 +382,99 @@ mod tests {
         assert_eq!(rate(&[1.0, 1.5, 2.0, 3.0]), 1.5);
         assert_eq!(rate(&[2.0]), 0.0);
         assert_eq!(rate(&[]), 0.0);
+    }
+
+    fn row(actors: u32, steps_per_s: f64, learner: Option<LearnerCost>) -> Throughput {
+        Throughput {
+            actors,
+            steps_per_s,
+            updates_per_s: 1.0,
+            learner,
+            wall_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_learner_feeds_as_many_actors_as_its_update_fits_into_their_step() {
+        let cost = LearnerCost {
+            sample_ms: 10.0,
+            learn_ms: 40.0,
+        };
+        // Two actors at 8 steps/s together: 250 ms a step each; 50 ms an update.
+        let two = row(2, 8.0, Some(cost));
+        assert_eq!(two.actor_step_ms(), Some(250.0));
+        assert_eq!(two.actors_per_learner(1), Some((5.0, 25.0)));
+        // Two updates per transition halve it.
+        assert_eq!(two.actors_per_learner(2), Some((2.5, 12.5)));
+        // The embedded mode has no roles to set against each other.
+        let embedded = row(0, 4.0, None);
+        assert_eq!(
+            (embedded.actor_step_ms(), embedded.actors_per_learner(1)),
+            (None, None)
+        );
+        assert_eq!(embedded.mode(), "embedded");
+        assert_eq!(row(1, 4.0, None).mode(), "1 actor");
+        assert_eq!(two.mode(), "2 actors");
+        // A run without learner rows, or without steps, gives no figure rather than infinity.
+        assert_eq!(row(1, 4.0, None).actors_per_learner(1), None);
+        assert_eq!(row(1, 0.0, Some(cost)).actors_per_learner(1), None);
+        let free = LearnerCost {
+            sample_ms: 0.0,
+            learn_ms: 0.0,
+        };
+        assert_eq!(row(1, 4.0, Some(free)).actors_per_learner(1), None);
+    }
+
+    #[test]
+    fn the_report_prints_the_role_costs_of_cluster_rows_only() {
+        let cost = LearnerCost {
+            sample_ms: 10.0,
+            learn_ms: 40.0,
+        };
+        let report = ThroughputReport {
+            iterations: 120,
+            updates_per_step: 1,
+            lockstep: false,
+            rows: vec![row(0, 4.0, None), row(2, 8.0, Some(cost))],
+        };
+        let text = report.to_string();
+        assert!(text.contains("free-running"), "{text}");
+        assert!(
+            text.contains("| embedded | 4.00 | 1.00 | 1.00× | 1.0 | – | – | – | – |"),
+            "{text}"
+        );
+        assert!(
+            text.contains(
+                "| 2 actors | 8.00 | 1.00 | 2.00× | 1.0 | 250 | 50 (10 + 40) | 5.0 | 25.0 |"
+            ),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn the_learner_cost_is_the_mean_of_its_update_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
+        fs::write(
+            &path,
+            "update,sample_ms,learn_ms,elapsed_s\n1,2,30,0.1\n2,4,50,0.2\n",
+        )
+        .unwrap();
+        assert_eq!(
+            learner_cost(&path).unwrap(),
+            Some(LearnerCost {
+                sample_ms: 3.0,
+                learn_ms: 40.0
+            })
+        );
+        fs::write(&path, "update,sample_ms,learn_ms,elapsed_s\n").unwrap();
+        assert_eq!(learner_cost(&path).unwrap(), None);
+        fs::write(&path, "update,sample_ms,learn_ms,elapsed_s\n1,x,30,0.1\n").unwrap();
+        let err = learner_cost(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("bad sample_ms `x`") && err.contains("metrics.csv"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -159,12 +159,19 @@ pub struct BenchClusterArgs {
     /// Where the runs go (default: a temporary directory, removed afterwards).
     #[arg(long)]
     work_dir: Option<std::path::PathBuf>,
+    /// Cluster actors run ahead of the learner (`distributed.lockstep = false`) whatever the
+    /// config says: the per-role costs behind the "actors one learner feeds" columns.
+    #[arg(long)]
+    free_running: bool,
 }
 
 /// Runs `fa-ddqn bench-cluster`.
 pub fn run_cluster(args: &BenchClusterArgs) -> Result<()> {
     let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
         config.apply_system(config.train.system);
+        if args.free_running {
+            config.distributed.lockstep = false;
+        }
     })?;
     let temporary;
     let work = match &args.work_dir {

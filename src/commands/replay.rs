@@ -59,7 +59,11 @@ pub struct BenchArgs {
     latency: bool,
     /// The latency figures' byte budget: their table grows to as many transitions as it
     /// holds (default: a table's default `max_bytes`, 4 GiB).
-    #[arg(long, default_value_t = fa_ddqn_replay::TableConfig::default().max_bytes)]
+    #[arg(
+        long,
+        default_value_t = fa_ddqn_replay::TableConfig::default().max_bytes,
+        value_parser = clap::value_parser!(u64).range(1..)
+    )]
     latency_budget: u64,
     /// Timed `Sample` calls per table size of the latency figures.
     #[arg(long, default_value_t = 200)]
