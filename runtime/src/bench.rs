@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use crate::cluster::{ClusterSettings, run_cluster};
 use crate::error::{Result, RuntimeError};
-use fa_ddqn_training::config::RunConfig;
+use fa_ddqn_training::config::{RunConfig, SelectionKind};
 use fa_ddqn_training::train::{NoProgress, train};
 use fa_ddqn_training::{IoContext as _, TrainingError};
 
@@ -62,17 +62,13 @@ impl Throughput {
     /// `updates_per_step` updates per transition (the embedded loop's replay ratio): an
     /// actor inserts one transition every [`actor_step_ms`](Self::actor_step_ms), the
     /// learner needs `updates_per_step` updates of its measured busy time per transition.
-    /// The second value is the same with the learning step free (an accelerator much faster
-    /// than this CPU): the sampling path alone bounds it.
-    pub fn actors_per_learner(&self, updates_per_step: usize) -> Option<(f64, f64)> {
+    /// (`sample_ms` is the wait for a batch prefetched during the previous update, so it
+    /// hides sampling's own cost: it is no bound for a learner whose step is much faster.)
+    pub fn actors_per_learner(&self, updates_per_step: usize) -> Option<f64> {
         let step = self.actor_step_ms()?;
         let cost = self.learner?;
-        let per_transition = updates_per_step as f64;
-        let feeds = |ms: f64| (ms > 0.0).then(|| step / (ms * per_transition));
-        Some((
-            feeds(cost.sample_ms + cost.learn_ms)?,
-            feeds(cost.sample_ms)?,
-        ))
+        let per_update = cost.sample_ms + cost.learn_ms;
+        (per_update > 0.0).then(|| step / (per_update * updates_per_step as f64))
     }
 }
 
@@ -107,16 +103,16 @@ impl fmt::Display for ThroughputReport {
             f,
             "| mode | env steps/s | learner updates/s | vs embedded (steps) | wall s \
              | actor ms/step | learner ms/update (sample + learn) \
-             | actors one learner feeds | … with learning free |"
+             | actors one learner feeds |"
         )?;
-        writeln!(f, "|---|---|---|---|---|---|---|---|---|")?;
+        writeln!(f, "|---|---|---|---|---|---|---|---|")?;
         let base = self.rows.first().map_or(1.0, |r| r.steps_per_s);
         let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".into());
         for r in &self.rows {
             let feeds = r.actors_per_learner(self.updates_per_step);
             writeln!(
                 f,
-                "| {} | {:.2} | {:.2} | {:.2}× | {:.1} | {} | {} | {} | {} |",
+                "| {} | {:.2} | {:.2} | {:.2}× | {:.1} | {} | {} | {} |",
                 r.mode(),
                 r.steps_per_s,
                 r.updates_per_s,
@@ -124,13 +120,12 @@ impl fmt::Display for ThroughputReport {
                 r.wall_s,
                 or_dash(r.actor_step_ms().map(|ms| format!("{ms:.0}"))),
                 or_dash(r.learner.map(|c| format!(
-                    "{:.0} ({:.0} + {:.0})",
+                    "{:.0} ({:.1} + {:.0})",
                     c.sample_ms + c.learn_ms,
                     c.sample_ms,
                     c.learn_ms
                 ))),
-                or_dash(feeds.map(|(n, _)| format!("{n:.1}"))),
-                or_dash(feeds.map(|(_, n)| format!("{n:.1}"))),
+                or_dash(feeds.map(|n| format!("{n:.2}"))),
             )?;
         }
         if !self.lockstep {
@@ -209,6 +204,17 @@ fn rate(elapsed: &[f64]) -> f64 {
     }
 }
 
+/// `config` as every benchmarked mode runs it: `iterations` transitions, no checkpoints
+/// and so no checkpoint selection (a config that validates checkpoints from iteration
+/// 3000 on, as `configs/cpu.toml` does, would be refused by the cluster's roles).
+fn bench_run_config(config: &RunConfig, iterations: u64) -> RunConfig {
+    let mut config = config.clone();
+    config.train.iterations = iterations;
+    config.train.checkpoint_every = 0;
+    config.train.selection.kind = SelectionKind::Final;
+    config
+}
+
 /// Measures the embedded mode and a cluster of each size in `actors`, `iterations`
 /// transitions each, in run directories under `work`.
 pub fn cluster_throughput(
@@ -219,9 +225,7 @@ pub fn cluster_throughput(
     work: &Path,
 ) -> Result<ThroughputReport> {
     let stop = AtomicBool::new(false);
-    let mut config = config.clone();
-    config.train.iterations = iterations;
-    config.train.checkpoint_every = 0;
+    let mut config = bench_run_config(config, iterations);
     // One Siamese net for every mode, trained before any clock starts.
     let siamese_dir = work.join("siamese");
     fs::create_dir_all(&siamese_dir).io("create", &siamese_dir)?;
@@ -403,9 +407,9 @@ mod tests {
         // Two actors at 8 steps/s together: 250 ms a step each; 50 ms an update.
         let two = row(2, 8.0, Some(cost));
         assert_eq!(two.actor_step_ms(), Some(250.0));
-        assert_eq!(two.actors_per_learner(1), Some((5.0, 25.0)));
+        assert_eq!(two.actors_per_learner(1), Some(5.0));
         // Two updates per transition halve it.
-        assert_eq!(two.actors_per_learner(2), Some((2.5, 12.5)));
+        assert_eq!(two.actors_per_learner(2), Some(2.5));
         // The embedded mode has no roles to set against each other.
         let embedded = row(0, 4.0, None);
         assert_eq!(
@@ -440,13 +444,11 @@ mod tests {
         let text = report.to_string();
         assert!(text.contains("free-running"), "{text}");
         assert!(
-            text.contains("| embedded | 4.00 | 1.00 | 1.00× | 1.0 | – | – | – | – |"),
+            text.contains("| embedded | 4.00 | 1.00 | 1.00× | 1.0 | – | – | – |"),
             "{text}"
         );
         assert!(
-            text.contains(
-                "| 2 actors | 8.00 | 1.00 | 2.00× | 1.0 | 250 | 50 (10 + 40) | 5.0 | 25.0 |"
-            ),
+            text.contains("| 2 actors | 8.00 | 1.00 | 2.00× | 1.0 | 250 | 50 (10.0 + 40) | 5.00 |"),
             "{text}"
         );
     }
@@ -475,6 +477,23 @@ mod tests {
             err.contains("bad sample_ms `x`") && err.contains("metrics.csv"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn the_cpu_configuration_benchmarks_without_checkpoint_selection() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/cpu.toml");
+        let config = RunConfig::load(Some(&path)).unwrap();
+        assert_ne!(config.train.selection.kind, SelectionKind::Final);
+        let mut short = config.clone();
+        short.train.iterations = 120;
+        assert!(
+            short.train.validate().is_err(),
+            "the case this guards against"
+        );
+        let bench = bench_run_config(&config, 120);
+        assert_eq!(bench.train.iterations, 120);
+        assert_eq!(bench.train.checkpoint_every, 0);
+        bench.train.validate().unwrap();
     }
 
     #[test]
