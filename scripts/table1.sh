@@ -10,8 +10,8 @@
 #   FA_DDQN_TABLE1_SEEDS    their training seeds (default "0 1 2")
 #   FA_DDQN_TABLE1_ABLATIONS systems trained with FA_DDQN_TABLE1_ABLATION_SEEDS
 #                           (default "fa-ddqn-zero fa-ddqn-no-curriculum")
-#   FA_DDQN_TABLE1_ABLATION_SEEDS  their training seeds (default: the first of
-#                           FA_DDQN_TABLE1_SEEDS)
+#   FA_DDQN_TABLE1_ABLATION_SEEDS  their training seeds (default: FA_DDQN_TABLE1_SEEDS,
+#                           as the README's table since round 28)
 #   FA_DDQN_TABLE1_JOBS     trainings at a time (default 2: one per core)
 #   FA_DDQN_TABLE1_CONFIG   the config file (default configs/cpu.toml)
 #   FA_DDQN_TABLE1_EVAL_CONFIG  the config the evaluations use (default: the training one;
@@ -21,7 +21,7 @@
 #                           of FA_DDQN_TABLE1_SYSTEMS (default: scenes/ood-*.toml; "" skips)
 #   FA_DDQN_TABLE1_SCENE_EPISODES  episodes per scene file (default 50)
 # Disk: a training holds up to three replay checkpoints (about 6 GB) while it runs and one
-# (about 2 GB) once it has finished, so the eleven runs need about 34 GB.
+# (about 2 GB) once it has finished, so the fifteen runs need about 46 GB.
 # Each run is evaluated with its policy (`RUN/policy/`, the checkpoint that `[train.selection]`
 # chose when its training ended). A training whose run directory already holds its policy is
 # not run again, and an interrupted one continues (--resume), so the script can be stopped and
@@ -38,7 +38,7 @@ jobs=${FA_DDQN_TABLE1_JOBS:-2}
 read -r -a systems <<< "${FA_DDQN_TABLE1_SYSTEMS:-fa-ddqn to-dqn fa-dqn}"
 read -r -a seeds <<< "${FA_DDQN_TABLE1_SEEDS:-0 1 2}"
 read -r -a ablations <<< "${FA_DDQN_TABLE1_ABLATIONS-fa-ddqn-zero fa-ddqn-no-curriculum}"
-read -r -a ablation_seeds <<< "${FA_DDQN_TABLE1_ABLATION_SEEDS:-${seeds[0]}}"
+read -r -a ablation_seeds <<< "${FA_DDQN_TABLE1_ABLATION_SEEDS:-${seeds[*]}}"
 mkdir -p "$out"
 
 runs=()
