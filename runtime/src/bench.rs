@@ -109,7 +109,10 @@ impl fmt::Display for ThroughputReport {
         let base = self.rows.first().map_or(1.0, |r| r.steps_per_s);
         let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".into());
         for r in &self.rows {
-            let feeds = r.actors_per_learner(self.updates_per_step);
+            // In lockstep an actor's step includes its wait for the learner: no role cost.
+            let feeds = r
+                .actors_per_learner(self.updates_per_step)
+                .filter(|_| !self.lockstep);
             writeln!(
                 f,
                 "| {} | {:.2} | {:.2} | {:.2}× | {:.1} | {} | {} | {} |",
@@ -443,6 +446,17 @@ mod tests {
         };
         let text = report.to_string();
         assert!(text.contains("free-running"), "{text}");
+        let lockstep = ThroughputReport {
+            lockstep: true,
+            ..report.clone()
+        }
+        .to_string();
+        assert!(lockstep.contains("in lockstep"), "{lockstep}");
+        assert!(
+            lockstep
+                .contains("| 2 actors | 8.00 | 1.00 | 2.00× | 1.0 | 250 | 50 (10.0 + 40) | – |"),
+            "{lockstep}"
+        );
         assert!(
             text.contains("| embedded | 4.00 | 1.00 | 1.00× | 1.0 | – | – | – |"),
             "{text}"
