@@ -35,6 +35,7 @@ decode_failure!(Code::InvalidArgument =>
     replay::InsertRequest,
     replay::SampleRequest,
     replay::SampleStreamRequest,
+    replay::SampleCreditRequest,
     replay::UpdatePrioritiesRequest,
     replay::InfoRequest,
     replay::ListItemsRequest,

@@ -563,6 +563,50 @@ pub async fn grpc_figures(
         Some(payload_bytes(&t)),
         started.elapsed(),
     ));
+    // The same batches from one SampleOnDemand stream with one credit ahead of the client,
+    // as the learner's sampling path keeps it: a credit for the next batch goes out as each
+    // batch arrives.
+    let started = Instant::now();
+    let (credits, rx) = tokio::sync::mpsc::channel(4);
+    let credit = |first: bool, n: u32| pb::SampleCreditRequest {
+        batch: first.then(|| sample_request(settings)),
+        credits: n,
+    };
+    let ahead = 2.min(batches) as u32;
+    credits
+        .send(credit(true, ahead))
+        .await
+        .map_err(|_| ServeError::Bench("the credit queue closed".into()))?;
+    let mut stream = client
+        .sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .map_err(status)?
+        .into_inner();
+    let (mut sampled, mut granted) = (0, ahead as usize);
+    for _ in 0..batches {
+        let batch =
+            stream.message().await.map_err(status)?.ok_or_else(|| {
+                ServeError::Bench("the sample-on-demand stream ended early".into())
+            })?;
+        sampled += batch.items.len();
+        if granted < batches {
+            credits
+                .send(credit(false, 1))
+                .await
+                .map_err(|_| ServeError::Bench("the credit queue closed".into()))?;
+            granted += 1;
+        }
+    }
+    drop(credits);
+    figures.push(figure(
+        format!(
+            "gRPC sample (on demand, batches of {}, 1 credit ahead, {placement})",
+            settings.batch
+        ),
+        sampled,
+        Some(payload_bytes(&t)),
+        started.elapsed(),
+    ));
     let keys: Vec<u64> = client
         .list_items(pb::ListItemsRequest {
             table: String::new(),

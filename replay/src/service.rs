@@ -38,7 +38,8 @@ pub struct ReplayService {
     limits: RequestLimits,
     max_message_bytes: usize,
     tokens: Tokens,
-    /// One permit per `SampleStream` that may be open (`limits.max_sample_streams`).
+    /// One permit per `SampleStream` or `SampleOnDemand` stream that may be open
+    /// (`limits.max_sample_streams`).
     sample_streams: Arc<tokio::sync::Semaphore>,
 }
 
@@ -93,6 +94,19 @@ impl Sampler {
 }
 
 impl ReplayService {
+    /// One of the `limits.max_sample_streams` permits for a sample stream of either kind.
+    fn sample_stream_permit(&self) -> Result<tokio::sync::OwnedSemaphorePermit, Status> {
+        Arc::clone(&self.sample_streams)
+            .try_acquire_owned()
+            .map_err(|_| {
+                Status::resource_exhausted(format!(
+                    "{} sample streams are open, this server's limit \
+                     (replay.limits.max_sample_streams)",
+                    self.limits.max_sample_streams
+                ))
+            })
+    }
+
     /// Checks a `Sample` request (its fields named after `prefix`) against the bounds.
     fn sampler(&self, prefix: &str, request: &pb::SampleRequest) -> Result<Sampler, Status> {
         let table = Arc::clone(self.store.table(&request.table)?);
@@ -158,6 +172,141 @@ impl ReplayService {
 
 /// Checks `value` of request field `field` against this server's `bound` (config key
 /// `replay.<key>`): INVALID_ARGUMENT naming both when it is over.
+/// A stream's sampling thread: draws a batch whenever `next(batches sent so far)` says so and
+/// sends it, holding `permit` (one of `limits.max_sample_streams`); it stops when `next` says
+/// no, when the client has gone (the receiver is dropped), or after sending a batch that failed.
+fn send_batches(
+    sampler: Sampler,
+    batches: mpsc::Sender<Result<pb::SampleResponse, Status>>,
+    permit: tokio::sync::OwnedSemaphorePermit,
+    mut next: impl FnMut(u64) -> bool + Send + 'static,
+) {
+    tokio::task::spawn_blocking(move || {
+        let _permit = permit;
+        let mut sent = 0u64;
+        while next(sent) {
+            let batch = sampler.batch().map_err(Status::from);
+            let failed = batch.is_err();
+            if let Err(status) = &batch {
+                debug!(sent, %status, "sample stream ended");
+            }
+            if batches.blocking_send(batch).is_err() || failed {
+                break;
+            }
+            sent += 1;
+        }
+    });
+}
+
+/// The credits of one `SampleOnDemand` request (`first`: the stream's first), checked: at
+/// least one, and the batches named in the first request only.
+fn credits_of(request: &pb::SampleCreditRequest, first: bool) -> Result<u32, Status> {
+    if request.credits == 0 {
+        return Err(Status::invalid_argument(
+            "field `credits`: must be at least 1",
+        ));
+    }
+    if !first && request.batch.is_some() {
+        return Err(Status::invalid_argument(
+            "field `batch`: set in the stream's first request only",
+        ));
+    }
+    Ok(request.credits)
+}
+
+/// Credits a `SampleOnDemand` stream has granted and its thread not yet used, bounded by
+/// `limits.max_sample_in_flight`; shared by the task that reads the client's requests and the
+/// thread that answers them.
+struct Credits {
+    state: std::sync::Mutex<CreditState>,
+    granted: std::sync::Condvar,
+    limit: u32,
+}
+
+struct CreditState {
+    outstanding: u32,
+    /// No more credits can come (the client closed its side or went away).
+    closed: bool,
+}
+
+impl Credits {
+    fn new(first: u32, limit: u32) -> Result<Self, Status> {
+        within("credits", u64::from(first), u64::from(limit), LIMIT_KEY)?;
+        Ok(Self {
+            state: std::sync::Mutex::new(CreditState {
+                outstanding: first,
+                closed: false,
+            }),
+            granted: std::sync::Condvar::new(),
+            limit,
+        })
+    }
+
+    /// Adds `n` credits, refused when the outstanding ones would pass the limit.
+    fn grant(&self, n: u32) -> Result<(), Status> {
+        let mut state = self.lock();
+        let total = u64::from(state.outstanding) + u64::from(n);
+        within(
+            "credits (granted and not yet used)",
+            total,
+            u64::from(self.limit),
+            LIMIT_KEY,
+        )?;
+        state.outstanding = total as u32;
+        self.granted.notify_one();
+        Ok(())
+    }
+
+    /// No more credits will come: the answering thread ends once the outstanding ones are used.
+    fn close(&self) {
+        self.lock().closed = true;
+        self.granted.notify_one();
+    }
+
+    /// Blocks until a credit is there and takes it; false once none is left and none can come.
+    fn take(&self) -> bool {
+        let mut state = self.lock();
+        loop {
+            if state.outstanding > 0 {
+                state.outstanding -= 1;
+                return true;
+            }
+            if state.closed {
+                return false;
+            }
+            state = self
+                .granted
+                .wait(state)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+    }
+
+    /// A guard that closes the credits when dropped: the reader's task holds it, so the
+    /// answering thread is released however the task ends, a server shutting down (which
+    /// drops tasks without running them to the end, and waits for blocking threads) included.
+    fn closer(self: &Arc<Self>) -> CloseOnDrop {
+        CloseOnDrop(Arc::clone(self))
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, CreditState> {
+        self.state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
+/// Closes its [`Credits`] when dropped.
+struct CloseOnDrop(Arc<Credits>);
+
+impl Drop for CloseOnDrop {
+    fn drop(&mut self) {
+        self.0.close();
+    }
+}
+
+/// The limit that bounds a sample stream's batches ahead of its client.
+const LIMIT_KEY: &str = "limits.max_sample_in_flight";
+
 fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> {
     if value > bound {
         Err(Status::invalid_argument(format!(
@@ -270,34 +419,76 @@ impl Replay for ReplayService {
             u64::from(self.limits.max_sample_in_flight),
             "limits.max_sample_in_flight",
         )?;
-        let permit = Arc::clone(&self.sample_streams)
-            .try_acquire_owned()
-            .map_err(|_| {
-                Status::resource_exhausted(format!(
-                    "{} sample streams are open, this server's limit \
-                     (replay.limits.max_sample_streams)",
-                    self.limits.max_sample_streams
-                ))
-            })?;
+        let permit = self.sample_stream_permit()?;
         // The channel holds what is ready ahead of the client; the thread samples the next
         // batch meanwhile, and stops when the client has gone (the receiver is dropped).
         let (batches, rx) = mpsc::channel(in_flight as usize);
         let wanted = request.batches;
-        tokio::task::spawn_blocking(move || {
-            let _permit = permit;
-            let mut sent = 0u64;
-            while wanted == 0 || sent < wanted {
-                let batch = sampler.batch().map_err(Status::from);
-                let failed = batch.is_err();
-                if let Err(status) = &batch {
-                    debug!(sent, %status, "sample stream ended");
+        send_batches(sampler, batches, permit, move |sent| {
+            wanted == 0 || sent < wanted
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    type SampleOnDemandStream =
+        Pin<Box<dyn Stream<Item = Result<pb::SampleResponse, Status>> + Send>>;
+
+    async fn sample_on_demand(
+        &self,
+        request: Request<Streaming<pb::SampleCreditRequest>>,
+    ) -> Result<Response<Self::SampleOnDemandStream>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
+        let mut inbound = request.into_inner();
+        let first = inbound
+            .message()
+            .await
+            .map_err(|status| oversize_as_resource_exhausted("SampleOnDemand", status))?
+            .ok_or_else(|| {
+                Status::invalid_argument(
+                    "the stream ended before its first request (which names the batches)",
+                )
+            })?;
+        let credits = credits_of(&first, true)?;
+        let batch = first.batch.as_ref().ok_or_else(|| {
+            Status::invalid_argument("field `batch`: missing in the stream's first request")
+        })?;
+        let sampler = self.sampler("batch.", batch)?;
+        let credits = Arc::new(Credits::new(credits, self.limits.max_sample_in_flight)?);
+        let permit = self.sample_stream_permit()?;
+        // One batch waits for the client beside the one being sampled: credits, not this
+        // channel, decide how far ahead batches are drawn.
+        let (batches, rx) = mpsc::channel(1);
+        let errors = batches.clone();
+        let reader_credits = Arc::clone(&credits);
+        let closer = credits.closer();
+        tokio::spawn(async move {
+            let _closer = closer;
+            loop {
+                match inbound.message().await {
+                    Ok(Some(request)) => {
+                        if let Err(status) =
+                            credits_of(&request, false).and_then(|n| reader_credits.grant(n))
+                        {
+                            debug!(%status, "sample credits refused");
+                            let _ = errors.send(Err(status)).await;
+                            break;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(status) => {
+                        debug!(%status, "sample credit stream failed");
+                        let _ = errors
+                            .send(Err(oversize_as_resource_exhausted(
+                                "SampleOnDemand",
+                                status,
+                            )))
+                            .await;
+                        break;
+                    }
                 }
-                if batches.blocking_send(batch).is_err() || failed {
-                    break;
-                }
-                sent += 1;
             }
         });
+        send_batches(sampler, batches, permit, move |_| credits.take());
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 

@@ -48,10 +48,11 @@ pub struct RequestLimits {
     /// thread that long).
     pub max_sample_timeout_ms: u32,
     /// Largest `SampleStream.max_in_flight`: batches a stream may hold ready ahead of its
-    /// client (each up to `max_message_bytes`).
+    /// client (each up to `max_message_bytes`); also the most credits a `SampleOnDemand`
+    /// stream may have granted and not yet had answered.
     pub max_sample_in_flight: u32,
-    /// `SampleStream`s open at once (each holds a sampling thread while it is open); one
-    /// more is RESOURCE_EXHAUSTED.
+    /// `SampleStream`s and `SampleOnDemand` streams open at once (each holds a sampling
+    /// thread while it is open); one more is RESOURCE_EXHAUSTED.
     pub max_sample_streams: u32,
     /// Largest number of keys in one `UpdatePriorities` call.
     pub max_priority_updates: usize,

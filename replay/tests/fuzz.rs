@@ -120,11 +120,12 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
     let f = fixture();
     let tried = std::cell::Cell::new(0u32);
     let answers = Answers::default();
-    for rpc in UNARY
-        .iter()
-        .copied()
-        .chain(["Insert", "UpdatePrioritiesStream", "SampleStream"])
-    {
+    for rpc in UNARY.iter().copied().chain([
+        "Insert",
+        "UpdatePrioritiesStream",
+        "SampleOnDemand",
+        "SampleStream",
+    ]) {
         runner(BYTE_CASES)
             .run(&proptest::collection::vec(any::<u8>(), 0..512), |bytes| {
                 tried.set(tried.get() + 1);
@@ -132,7 +133,10 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
                 let result: Result<(), tonic::Status> = f.runtime.block_on(async {
                     let mut grpc = tonic::client::Grpc::new(f.channel.clone());
                     grpc.ready().await.unwrap();
-                    if rpc == "Insert" || rpc == "UpdatePrioritiesStream" {
+                    // A lucky byte string that is a valid first SampleOnDemand request grants at
+                    // most `max_sample_in_flight` credits; the client's side then closes, and
+                    // the stream ends once they are answered.
+                    if matches!(rpc, "Insert" | "UpdatePrioritiesStream" | "SampleOnDemand") {
                         let request = tonic::Request::new(tokio_stream::iter(vec![bytes]));
                         let mut replies = grpc
                             .streaming(request, path(rpc), RawCodec)
@@ -170,7 +174,7 @@ fn arbitrary_bytes_at_every_rpc_are_refused_precisely_and_lose_nothing() {
             })
             .unwrap();
     }
-    assert_eq!(tried.get(), 10 * BYTE_CASES);
+    assert_eq!(tried.get(), 11 * BYTE_CASES);
     eprintln!("{} byte strings: {:?}", tried.get(), answers.borrow());
 }
 

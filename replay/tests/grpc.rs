@@ -119,14 +119,15 @@ async fn insert_all(
     out
 }
 
-async fn size(client: &mut ReplayClient<Channel>) -> u64 {
+/// The first table's bookkeeping, as `Info` reports it.
+async fn table_info(client: &mut ReplayClient<Channel>) -> pb::TableInfo {
     client
         .info(pb::InfoRequest::default())
         .await
         .unwrap()
         .into_inner()
-        .tables[0]
-        .size
+        .tables
+        .swap_remove(0)
 }
 
 #[tokio::test]
@@ -288,14 +289,7 @@ async fn a_sample_stream_sends_its_batches_stops_with_its_client_and_is_bounded(
 
     // Until cancelled: the server samples ahead (`max_in_flight` batches, plus what the
     // client's HTTP/2 window takes) and stops once the client has gone.
-    let samples = |info: pb::InfoResponse| info.tables[0].samples;
-    let before = samples(
-        client
-            .info(pb::InfoRequest::default())
-            .await
-            .unwrap()
-            .into_inner(),
-    );
+    let before = table_info(&mut client).await.samples;
     let mut stream = client
         .sample_stream(stream_request(1, 0, 2))
         .await
@@ -306,21 +300,9 @@ async fn a_sample_stream_sends_its_batches_stops_with_its_client_and_is_bounded(
     }
     drop(stream);
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let after = samples(
-        client
-            .info(pb::InfoRequest::default())
-            .await
-            .unwrap()
-            .into_inner(),
-    );
+    let after = table_info(&mut client).await.samples;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let later = samples(
-        client
-            .info(pb::InfoRequest::default())
-            .await
-            .unwrap()
-            .into_inner(),
-    );
+    let later = table_info(&mut client).await.samples;
     assert_eq!(
         after, later,
         "the server went on sampling for a client that left"
@@ -334,6 +316,117 @@ async fn a_sample_stream_sends_its_batches_stops_with_its_client_and_is_bounded(
         (stream_request(5000, 1, 1), "batch.batch_size"),
     ] {
         let status = client.sample_stream(request).await.err().unwrap();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(status.message().contains(field), "{}", status.message());
+    }
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_sample_on_demand_stream_draws_one_batch_per_credit_after_the_updates_before_it() {
+    let server = TestServer::start(config(vec![table_config(100)]), None, false).await;
+    let mut client = server.client().await;
+    let credit = |batch_size: Option<u32>, credits: u32| pb::SampleCreditRequest {
+        batch: batch_size.map(|batch_size| pb::SampleRequest {
+            table: String::new(),
+            batch_size,
+            timeout_ms: 50,
+        }),
+        credits,
+    };
+    let open = |first: pb::SampleCreditRequest| {
+        let (credits, rx) = tokio::sync::mpsc::channel(4);
+        credits.try_send(first).unwrap();
+        (credits, tokio_stream::wrappers::ReceiverStream::new(rx))
+    };
+    // An empty table: the first batch waits out its timeout and ends the stream.
+    let (_credits, requests) = open(credit(Some(1), 1));
+    let mut stream = client
+        .sample_on_demand(requests)
+        .await
+        .unwrap()
+        .into_inner();
+    let status = stream.message().await.unwrap_err();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+
+    let acks = insert_all(
+        &mut client,
+        (0..10).map(|i| insert_request(i, 1.0)).collect(),
+    )
+    .await;
+    let keys: Vec<u64> = acks.iter().map(|a| a.as_ref().unwrap().key).collect();
+    let before = table_info(&mut client).await.samples;
+    let (credits, requests) = open(credit(Some(1), 2));
+    let mut stream = client
+        .sample_on_demand(requests)
+        .await
+        .unwrap()
+        .into_inner();
+    for _ in 0..2 {
+        let batch = stream.message().await.unwrap().unwrap();
+        let item = &batch.items[0];
+        let id = (item.info.as_ref().unwrap().key - 1) as u32;
+        assert_eq!(item.transition.as_ref().unwrap(), &wire_transition(id));
+    }
+    // Nothing beyond the credits: no batch arrives and none is drawn.
+    let waited = tokio::time::timeout(Duration::from_millis(300), stream.message()).await;
+    assert!(waited.is_err(), "a batch came without a credit: {waited:?}");
+    let after = table_info(&mut client).await.samples;
+    assert_eq!(after, before + 2, "the server sampled ahead of its credits");
+
+    // A credit granted after an update has been answered draws with the new priorities.
+    client
+        .update_priorities(pb::UpdatePrioritiesRequest {
+            table: String::new(),
+            updates: vec![pb::PriorityUpdate {
+                key: keys[7],
+                priority: 1e12,
+            }],
+        })
+        .await
+        .unwrap();
+    for _ in 0..3 {
+        credits.send(credit(None, 1)).await.unwrap();
+        let batch = stream.message().await.unwrap().unwrap();
+        assert_eq!(batch.items[0].info.as_ref().unwrap().key, keys[7]);
+    }
+    // The client closes its side: the outstanding credits are answered, then the stream ends.
+    credits.send(credit(None, 2)).await.unwrap();
+    drop(credits);
+    let mut rest = 0;
+    while let Some(batch) = stream.message().await.unwrap() {
+        rest += batch.items.len();
+    }
+    assert_eq!(rest, 2);
+
+    // Bounds of the first request, checked before anything is sampled.
+    for (first, field) in [
+        (credit(Some(1), 0), "credits"),
+        (credit(None, 1), "batch"),
+        (credit(Some(1), 99), "credits"),
+        (credit(Some(0), 1), "batch.batch_size"),
+        (credit(Some(5000), 1), "batch.batch_size"),
+    ] {
+        let (_credits, requests) = open(first);
+        let status = client.sample_on_demand(requests).await.err().unwrap();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(status.message().contains(field), "{}", status.message());
+    }
+    // ... and of later ones: they end the stream with the status.
+    for (later, field) in [
+        (credit(Some(1), 1), "batch"),
+        (credit(None, 0), "credits"),
+        (credit(None, 99), "credits"),
+    ] {
+        let (credits, requests) = open(credit(Some(1), 1));
+        let mut stream = client
+            .sample_on_demand(requests)
+            .await
+            .unwrap()
+            .into_inner();
+        stream.message().await.unwrap().unwrap();
+        credits.send(later).await.unwrap();
+        let status = stream.message().await.unwrap_err();
         assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
         assert!(status.message().contains(field), "{}", status.message());
     }
@@ -543,7 +636,7 @@ async fn bad_input_gets_precise_codes_and_loses_nothing() {
     // Two good items, plus item 3 acknowledged before the NaN in its stream: nothing lost,
     // and the server keeps serving.
     let mut client = server.client().await;
-    assert_eq!(size(&mut client).await, 3);
+    assert_eq!(table_info(&mut client).await.size, 3);
     server.stop().await;
 }
 
@@ -565,7 +658,7 @@ async fn a_client_that_disappears_mid_stream_keeps_what_was_acknowledged() {
     drop(acks);
     drop(client);
     let mut client = server.client().await;
-    assert_eq!(size(&mut client).await, 3);
+    assert_eq!(table_info(&mut client).await.size, 3);
     server.stop().await;
 }
 
@@ -912,7 +1005,7 @@ async fn a_server_with_shm_ingest_receives_same_host_transitions() {
         // The samples live in the publisher's memory until received.
         wait_done.recv().unwrap();
     });
-    while size(&mut client).await < 5 {
+    while table_info(&mut client).await.size < 5 {
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
     let item = client
@@ -1032,7 +1125,7 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
         })
         .await
         .unwrap();
-    assert_eq!(size(&mut client).await, 5);
+    assert_eq!(table_info(&mut client).await.size, 5);
 
     // One SampleStream may be open: a second is RESOURCE_EXHAUSTED until the first ends.
     let endless = || pb::SampleStreamRequest {

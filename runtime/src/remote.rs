@@ -42,8 +42,8 @@ pub struct RemoteStats {
     pub resent: u64,
 }
 
-/// A `Sample` call running in the background.
-type PendingSample = tokio::task::JoinHandle<Result<pb::SampleResponse, Status>>;
+/// Requests the sample stream holds before granting a credit waits.
+const CREDIT_QUEUE: usize = 4;
 
 /// An open `Insert` stream.
 struct InsertStream {
@@ -51,7 +51,23 @@ struct InsertStream {
     acks: Streaming<pb::InsertResponse>,
 }
 
+/// An open `SampleOnDemand` stream: batches of `size`, `ahead` of them granted and not yet
+/// read.
+struct OnDemand {
+    size: usize,
+    credits: mpsc::Sender<pb::SampleCreditRequest>,
+    batches: Streaming<pb::SampleResponse>,
+    ahead: u32,
+}
+
 /// A replay server reached over gRPC.
+///
+/// Batches come from one `SampleOnDemand` stream, a credit per batch: a
+/// [`sample`](ExperienceSource::sample) with no batch granted ahead grants one and waits for
+/// it, and [`prefetch`](ExperienceSource::prefetch) grants the next batch's credit at once, so
+/// that the server draws it while the learner learns on the current one (drawn before the
+/// current batch's priority updates, as a prefetched call would be) and no call is set up per
+/// batch.
 pub struct RemoteReplay {
     runtime: Handle,
     endpoint: String,
@@ -64,7 +80,7 @@ pub struct RemoteReplay {
     token: BearerToken,
     tls: Option<Tls>,
     inserts: Option<InsertStream>,
-    prefetched: Option<(usize, PendingSample)>,
+    on_demand: Option<OnDemand>,
     max_priority: f64,
     inserts_since_refresh: u32,
     /// Read the table's maximum priority again after this many inserts.
@@ -132,7 +148,7 @@ impl RemoteReplay {
             token,
             tls,
             inserts: None,
-            prefetched: None,
+            on_demand: None,
             max_priority: 0.0,
             inserts_since_refresh: MAX_PRIORITY_REFRESH,
             max_priority_refresh: MAX_PRIORITY_REFRESH,
@@ -179,18 +195,73 @@ impl RemoteReplay {
         })
     }
 
-    /// Starts sampling a batch of `size` in the background, so that the next
-    /// [`sample`](ExperienceSource::sample) of that size finds it ready (the learner asks for
-    /// batch t + 1 while it learns on batch t). Without a connection it does nothing.
-    fn start_prefetch(&mut self, size: usize) {
-        let Some(mut client) = self.client.clone() else {
-            return;
-        };
-        let request = self.sample_request(size);
-        let call = self
+    /// Opens a `SampleOnDemand` stream of batches of `size` with one credit granted.
+    fn open_on_demand(&mut self, size: usize) -> Result<(), Status> {
+        self.on_demand = None;
+        let mut client = self.client()?;
+        let (credits, rx) = mpsc::channel(CREDIT_QUEUE);
+        // The server answers the call once it has read the first request, so that request
+        // is queued before the call is made.
+        credits
+            .try_send(pb::SampleCreditRequest {
+                batch: Some(self.sample_request(size)),
+                credits: 1,
+            })
+            .map_err(|_| Status::internal("a new credit queue refused its first request"))?;
+        let batches = self
             .runtime
-            .spawn(async move { Ok(client.sample(request).await?.into_inner()) });
-        self.prefetched = Some((size, call));
+            .block_on(client.sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx)))?
+            .into_inner();
+        self.on_demand = Some(OnDemand {
+            size,
+            credits,
+            batches,
+            ahead: 1,
+        });
+        Ok(())
+    }
+
+    /// Grants the open stream one more batch (it must be open).
+    fn grant(&mut self) -> Result<(), Status> {
+        let Some(stream) = self.on_demand.as_mut() else {
+            return Err(Status::internal("no sample stream open"));
+        };
+        let credit = pb::SampleCreditRequest {
+            batch: None,
+            credits: 1,
+        };
+        if self.runtime.block_on(stream.credits.send(credit)).is_err() {
+            self.on_demand = None;
+            return Err(Status::unavailable("sample stream closed"));
+        }
+        stream.ahead += 1;
+        Ok(())
+    }
+
+    /// One batch of `size` from the sample stream (opened, or granted a credit, first when
+    /// none is on its way). A failed stream is dropped: the next call opens a new one.
+    fn sample_once(&mut self, size: usize) -> Result<pb::SampleResponse, Status> {
+        match &self.on_demand {
+            Some(stream) if stream.size == size && stream.ahead > 0 => {}
+            Some(stream) if stream.size == size => self.grant()?,
+            _ => self.open_on_demand(size)?,
+        }
+        let Some(stream) = self.on_demand.as_mut() else {
+            return Err(Status::internal("no sample stream open"));
+        };
+        let read = self.runtime.block_on(stream.batches.message());
+        stream.ahead = stream.ahead.saturating_sub(1);
+        match read {
+            Ok(Some(response)) => Ok(response),
+            Ok(None) => {
+                self.on_demand = None;
+                Err(Status::unavailable("the sample stream ended"))
+            }
+            Err(status) => {
+                self.on_demand = None;
+                Err(status)
+            }
+        }
     }
 
     fn sample_request(&self, size: usize) -> pb::SampleRequest {
@@ -299,6 +370,7 @@ impl RemoteReplay {
                 Err(status) if is_transient(&status) => {
                     self.client = None;
                     self.inserts = None;
+                    self.on_demand = None;
                     if self.backoff.give_up.is_some_and(|g| began.elapsed() >= g) {
                         return Err(ExperienceError::Unreachable {
                             store: self.store_name(),
@@ -385,21 +457,20 @@ impl ExperienceSource for RemoteReplay {
     }
 
     fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError> {
-        if let Some((prefetched_size, call)) = self.prefetched.take() {
-            match self.runtime.block_on(call) {
-                Ok(Ok(response)) if prefetched_size == size => return self.items(response),
-                // A batch of another size, or a call that failed: sample again below,
+        let prefetched = self
+            .on_demand
+            .as_ref()
+            .is_some_and(|stream| stream.size == size && stream.ahead > 0);
+        if prefetched {
+            match self.sample_once(size) {
+                Ok(response) => return self.items(response),
+                // A batch granted ahead that failed (the rate limiter held it past its
+                // timeout, or the connection broke): sample again below, on a new stream,
                 // with the retries a direct call gets.
-                Ok(Ok(_)) => {}
-                Ok(Err(status)) => tracing::debug!(%status, "prefetched sample failed"),
-                Err(e) => tracing::debug!(error = %e, "prefetched sample task failed"),
+                Err(status) => tracing::debug!(%status, "prefetched sample failed"),
             }
         }
-        let request = self.sample_request(size);
-        let response = self.with_retries("sample", move |mut client| {
-            let request = request.clone();
-            async move { Ok(client.sample(request).await?.into_inner()) }
-        })?;
+        let (response, _) = self.retry("sample", |replay| replay.sample_once(size))?;
         self.items(response)
     }
 
@@ -422,8 +493,17 @@ impl ExperienceSource for RemoteReplay {
     }
 
     fn prefetch(&mut self, size: usize) {
-        if self.prefetching {
-            self.start_prefetch(size);
+        if !self.prefetching {
+            return;
+        }
+        let granted = match &self.on_demand {
+            Some(stream) if stream.size == size => self.grant(),
+            // Without a connection this does nothing; the next sample connects.
+            _ if self.client.is_none() => Ok(()),
+            _ => self.open_on_demand(size),
+        };
+        if let Err(status) = granted {
+            tracing::debug!(%status, "granting the next batch failed");
         }
     }
 }

@@ -133,6 +133,15 @@ class ReplayClientTest(unittest.TestCase):
         self.assertEqual([r.updated for r in replies], [1] * len(keys) + [0])
         self.assertEqual(list(replies[-1].unknown_keys), [424242])
 
+        # Batches for credits: 2 granted in the first request, 1 in the second; the stream
+        # ends once the requests are done and every credit is answered.
+        credits = [
+            pb.SampleCreditRequest(batch=pb.SampleRequest(batch_size=1, timeout_ms=5000), credits=2),
+            pb.SampleCreditRequest(credits=1),
+        ]
+        on_demand = list(self.stub.SampleOnDemand(iter(credits)))
+        self.assertEqual([len(b.items) for b in on_demand], [1, 1, 1])
+
         # More batches ahead than the server allows: refused before anything is sampled.
         too_many = pb.SampleStreamRequest(batch=pb.SampleRequest(batch_size=1), max_in_flight=1000)
         with self.assertRaises(grpc.RpcError) as caught:

@@ -1,0 +1,168 @@
+//! `RemoteReplay`'s sampling against a real replay server on 127.0.0.1: one batch drawn
+//! ahead per prefetch and no more, none in lockstep, and a batch asked for after a priority
+//! update drawn with it.
+
+#![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
+
+use std::time::Duration;
+
+use fa_ddqn_experience::{ExperienceSource, GridAction, Observation, Transition, TransitionSink};
+use fa_ddqn_replay::BearerToken;
+use fa_ddqn_replay::bench::{BenchSettings, bench_shape, serve_bench_table};
+use fa_ddqn_runtime::RemoteReplay;
+use fa_ddqn_training::config::Backoff;
+
+const SIDE: u32 = 8;
+
+fn transition(step: u32) -> Transition {
+    let n = (SIDE * SIDE) as usize;
+    let rgb = vec![step as u8; 3 * n];
+    let depth = vec![0.01; n];
+    let s = vec![0.5; n];
+    let g = vec![false; n];
+    let observation = Observation::encode(SIDE, SIDE, &rgb, &depth, &s, &s, &g).unwrap();
+    Transition {
+        state: observation.clone(),
+        action: GridAction {
+            row: 0,
+            col: 1,
+            rotation: 2,
+        },
+        reward: 0.0,
+        next_state: observation,
+        terminal: false,
+        actor: "test".into(),
+        episode: 0,
+        step,
+    }
+}
+
+struct Server {
+    runtime: tokio::runtime::Runtime,
+    addr: std::net::SocketAddr,
+    _stop: tokio::sync::oneshot::Sender<()>,
+    settings: BenchSettings,
+}
+
+fn server() -> Server {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let settings = BenchSettings {
+        side: SIDE,
+        ..BenchSettings::default()
+    };
+    let listener = runtime
+        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+        .unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let served = settings.clone();
+    runtime.spawn(async move {
+        serve_bench_table(&served, listener, async {
+            let _ = stopped.await;
+        })
+        .await
+        .unwrap();
+    });
+    Server {
+        runtime,
+        addr,
+        _stop: stop,
+        settings,
+    }
+}
+
+impl Server {
+    fn connect(&self) -> RemoteReplay {
+        RemoteReplay::connect(
+            self.runtime.handle().clone(),
+            &format!("http://{}", self.addr),
+            None,
+            "",
+            bench_shape(&self.settings),
+            Backoff {
+                initial: Duration::from_millis(20),
+                max: Duration::from_millis(200),
+                give_up: Some(Duration::from_secs(10)),
+            },
+            Duration::from_secs(1),
+            64 << 20,
+            BearerToken::default(),
+        )
+        .unwrap()
+    }
+}
+
+/// Items the server has sampled so far, once what is under way has had time to land.
+fn sampled(replay: &mut RemoteReplay) -> u64 {
+    std::thread::sleep(Duration::from_millis(300));
+    replay.info().unwrap().samples
+}
+
+#[test]
+fn a_prefetch_draws_one_batch_ahead_and_a_later_sample_sees_the_updates_before_it() {
+    let server = server();
+    let mut replay = server.connect();
+    let mut keys = Vec::new();
+    for step in 0..8 {
+        let priority = replay.initial_priority().unwrap();
+        keys.push(replay.insert(transition(step), priority).unwrap().unwrap());
+    }
+
+    assert_eq!(replay.sample(1).unwrap().len(), 1);
+    assert_eq!(sampled(&mut replay), 1);
+    // One batch ahead, and only one, however long the client takes.
+    replay.prefetch(1);
+    assert_eq!(sampled(&mut replay), 2);
+    assert_eq!(sampled(&mut replay), 2);
+    // The next sample is that batch: nothing more is drawn for it.
+    assert_eq!(replay.sample(1).unwrap().len(), 1);
+    assert_eq!(sampled(&mut replay), 2);
+
+    // With nothing ahead, a sample asked for after an update is drawn with it.
+    let heavy = keys[5];
+    assert!(
+        replay
+            .update_priorities(&[(heavy, 1e12)])
+            .unwrap()
+            .is_empty()
+    );
+    for _ in 0..3 {
+        let batch = replay.sample(1).unwrap();
+        assert_eq!(batch[0].info.key, heavy);
+    }
+    // A batch drawn ahead before an update was drawn without it; the one after is not.
+    replay.prefetch(1);
+    assert_eq!(sampled(&mut replay), 6);
+    let light = keys[2];
+    assert!(
+        replay
+            .update_priorities(&[(heavy, 1e-6), (light, 1e12)])
+            .unwrap()
+            .is_empty()
+    );
+    assert_eq!(replay.sample(1).unwrap()[0].info.key, heavy, "drawn ahead");
+    assert_eq!(replay.sample(1).unwrap()[0].info.key, light, "drawn after");
+
+    // A batch of another size than the one drawn ahead is sampled anew.
+    replay.prefetch(1);
+    assert_eq!(replay.sample(3).unwrap().len(), 3);
+}
+
+#[test]
+fn in_lockstep_nothing_is_drawn_ahead() {
+    let server = server();
+    let mut replay = server.connect().in_lockstep();
+    for step in 0..4 {
+        let priority = replay.initial_priority().unwrap();
+        replay.insert(transition(step), priority).unwrap();
+    }
+    for round in 1..=3u64 {
+        assert_eq!(replay.sample(2).unwrap().len(), 2);
+        replay.prefetch(2);
+        assert_eq!(sampled(&mut replay), 2 * round);
+    }
+}
