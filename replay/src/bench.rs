@@ -572,11 +572,9 @@ pub async fn grpc_figures(
         batch: first.then(|| sample_request(settings)),
         credits: n,
     };
+    let closed = |_| ServeError::Bench("the credit queue closed".into());
     let ahead = 2.min(batches) as u32;
-    credits
-        .send(credit(true, ahead))
-        .await
-        .map_err(|_| ServeError::Bench("the credit queue closed".into()))?;
+    credits.send(credit(true, ahead)).await.map_err(closed)?;
     let mut stream = client
         .sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx))
         .await
@@ -590,10 +588,7 @@ pub async fn grpc_figures(
             })?;
         sampled += batch.items.len();
         if granted < batches {
-            credits
-                .send(credit(false, 1))
-                .await
-                .map_err(|_| ServeError::Bench("the credit queue closed".into()))?;
+            credits.send(credit(false, 1)).await.map_err(closed)?;
             granted += 1;
         }
     }

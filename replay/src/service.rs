@@ -230,16 +230,16 @@ struct CreditState {
 }
 
 impl Credits {
-    fn new(first: u32, limit: u32) -> Result<Self, Status> {
-        within("credits", u64::from(first), u64::from(limit), LIMIT_KEY)?;
-        Ok(Self {
+    /// No credits yet, at most `limit` outstanding.
+    fn new(limit: u32) -> Self {
+        Self {
             state: std::sync::Mutex::new(CreditState {
-                outstanding: first,
+                outstanding: 0,
                 closed: false,
             }),
             granted: std::sync::Condvar::new(),
             limit,
-        })
+        }
     }
 
     /// Adds `n` credits, refused when the outstanding ones would pass the limit.
@@ -448,26 +448,25 @@ impl Replay for ReplayService {
                     "the stream ended before its first request (which names the batches)",
                 )
             })?;
-        let credits = credits_of(&first, true)?;
+        let first_credits = credits_of(&first, true)?;
         let batch = first.batch.as_ref().ok_or_else(|| {
             Status::invalid_argument("field `batch`: missing in the stream's first request")
         })?;
         let sampler = self.sampler("batch.", batch)?;
-        let credits = Arc::new(Credits::new(credits, self.limits.max_sample_in_flight)?);
+        let credits = Arc::new(Credits::new(self.limits.max_sample_in_flight));
+        credits.grant(first_credits)?;
         let permit = self.sample_stream_permit()?;
         // One batch waits for the client beside the one being sampled: credits, not this
         // channel, decide how far ahead batches are drawn.
         let (batches, rx) = mpsc::channel(1);
         let errors = batches.clone();
-        let reader_credits = Arc::clone(&credits);
-        let closer = credits.closer();
+        let reader = credits.closer();
         tokio::spawn(async move {
-            let _closer = closer;
             loop {
                 match inbound.message().await {
                     Ok(Some(request)) => {
                         if let Err(status) =
-                            credits_of(&request, false).and_then(|n| reader_credits.grant(n))
+                            credits_of(&request, false).and_then(|n| reader.0.grant(n))
                         {
                             debug!(%status, "sample credits refused");
                             let _ = errors.send(Err(status)).await;

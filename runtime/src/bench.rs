@@ -295,8 +295,8 @@ pub fn cluster_throughput(
 
 /// The learner's own sampling path against the replay server at `addr` (a separate
 /// process): `RemoteReplay` as the learner's update loop drives it (sample a batch from its
-/// `SampleOnDemand` stream, grant the next batch's credit, use this one), each item's state and next state copied out of the
-/// replay's buffers into the tensors the learner stacks ([`stored_planes`](fa_ddqn_models::stored_planes)). Two rows: that
+/// `SampleOnDemand` stream, grant the next batch's credit, use this one), each item's state
+/// and next state copied out of the replay's buffers into the tensors the learner stacks ([`stored_planes`](fa_ddqn_models::stored_planes)). Two rows: that
 /// path, and the same with each batch's planes turned into the network's float input as the
 /// learner does before its forward pass ([`input_batch`](fa_ddqn_models::input_batch), here on the CPU), each over
 /// `settings.transitions` transitions. Bytes are the transitions' payload, as in the gRPC
