@@ -450,7 +450,7 @@ fn fit(
                 config.learner.huber_delta,
             );
             loss.backward();
-            optimiser.step();
+            optimiser.step(1.0);
             total += loss.double_value(&[]);
         }
         final_loss = total / steps_per_epoch.max(1) as f64;

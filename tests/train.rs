@@ -36,15 +36,25 @@ fn train(run: &Path, args: &[&str]) -> Output {
     fa_ddqn(&all)
 }
 
+/// `fa-ddqn train --config CONFIG --run-dir RUN`.
+fn train_config(config: &Path, run: &Path) -> Output {
+    fa_ddqn(&["train", "--config", path(config), "--run-dir", path(run)])
+}
+
+/// [`train_config`], which must succeed; its stdout.
+fn train_config_ok(config: &Path, run: &Path) -> String {
+    trained(&train_config(config, run))
+}
+
 /// [`train`], which must succeed; its stdout.
 fn train_ok(run: &Path, args: &[&str]) -> String {
-    let output = train(run, args);
-    assert!(
-        output.status.success(),
-        "train failed:\n{}",
-        stderr(&output)
-    );
-    stdout(&output)
+    trained(&train(run, args))
+}
+
+/// The stdout of a `train` that must have succeeded.
+fn trained(output: &Output) -> String {
+    assert!(output.status.success(), "train failed:\n{}", stderr(output));
+    stdout(output)
 }
 
 /// `fa-ddqn eval --config CONFIG ARGS…` run in `cwd`, a test's own directory: were eval to
@@ -318,9 +328,7 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
         "kind = \"validation\"\nfrom_iteration = 5\nknown_episodes = 2\nnovel_episodes = 1\nmin_gain_se = 0.0",
     );
     let run = dir.path().join("run");
-    let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
-    assert!(out.status.success(), "train failed:\n{}", stderr(&out));
-    let printed = stdout(&out);
+    let printed = train_config_ok(&config, &run);
     assert!(printed.contains("validation episodes"), "{printed}");
 
     let scores = fs::read_to_string(run.join("selection.csv")).unwrap();
@@ -539,6 +547,40 @@ fn resume_continues_from_the_newest_checkpoint() {
         int(&read_toml(&run.join("config.toml")), "train", "iterations"),
         20
     );
+}
+
+/// `[learner.lr_schedule] kind = "linear"` spans the run's planned updates (11 here: 12
+/// iterations, learning from the second): the run is the constant-rate ci run until the
+/// decay starts, differs after it, and its resolved config says which schedule it ran.
+#[test]
+fn a_linear_learning_rate_schedule_changes_the_run_only_after_its_decay_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ci_config_with(
+        dir.path(),
+        "linear.toml",
+        "[learner.lr_schedule]\nkind = \"linear\"\ndecay_from = 0.5\nfinal_factor = 0.1",
+    );
+    let run = dir.path().join("run");
+    train_config_ok(&config, &run);
+    let constant = metrics(&ci_run().run);
+    let linear = metrics(&run);
+    assert_eq!(linear.len(), constant.len());
+    let without_time = |rows: &[Vec<String>]| -> Vec<Vec<String>> {
+        rows.iter().map(|r| r[..r.len() - 1].to_vec()).collect()
+    };
+    // Updates 0–5 (of 11) at the configured rate: the first five rows are the same run.
+    assert_eq!(without_time(&linear[..5]), without_time(&constant[..5]));
+    // The last loss follows four updates at a lowered rate.
+    let loss = |rows: &[Vec<String>]| rows.last().unwrap()[12].clone();
+    assert_ne!(
+        loss(&linear),
+        loss(&constant),
+        "the schedule changed nothing"
+    );
+    let resolved = read_toml(&run.join("config.toml"));
+    let schedule = resolved["learner"]["lr_schedule"].as_table().unwrap();
+    assert_eq!(schedule["kind"].as_str(), Some("linear"));
+    assert_eq!(schedule["final_factor"].as_float(), Some(0.1));
 }
 
 #[test]
@@ -835,7 +877,7 @@ fn assert_config_refused(name: &str, text: &str, expected: &[&str]) {
     let config = dir.path().join(name);
     fs::write(&config, text).unwrap();
     let run = dir.path().join("run");
-    let output = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    let output = train_config(&config, &run);
     assert_refused(&output, expected);
     assert!(!run.exists(), "a refused config created the run directory");
 }
@@ -983,7 +1025,7 @@ fn local_td_priorities_are_the_actors_td_errors_where_replay_max_gives_the_max()
         let file = dir.path().join(format!("{rule}.toml"));
         fs::write(&file, toml::to_string(&config).unwrap()).unwrap();
         let run = dir.path().join(rule);
-        let output = fa_ddqn(&["train", "--config", path(&file), "--run-dir", path(&run)]);
+        let output = train_config(&file, &run);
         assert!(output.status.success(), "{rule}: {}", stderr(&output));
         let written = read_toml(&run.join("config.toml"));
         assert_eq!(written["train"]["initial_priority"].as_str(), Some(rule));
@@ -1093,8 +1135,7 @@ fn training_and_evaluation_run_from_the_camera_path() {
         "[perception]\nobservation = \"camera\"",
     );
     let run = dir.path().join("run");
-    let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
-    assert!(out.status.success(), "train failed:\n{}", stderr(&out));
+    train_config_ok(&config, &run);
     let resolved = fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(resolved.contains("observation = \"camera\""), "{resolved}");
     let out = fa_ddqn(&[
@@ -1114,7 +1155,7 @@ fn training_and_evaluation_run_from_the_camera_path() {
         "camera.toml",
         "[perception]\nobservation = \"camera\"\nsegmenter = \"oracle\"",
     );
-    let out = fa_ddqn(&["train", "--config", path(&config), "--run-dir", path(&run)]);
+    let out = train_config(&config, &run);
     assert!(!out.status.success());
     assert!(
         stderr(&out).contains("perception.observation"),

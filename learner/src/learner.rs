@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use fa_ddqn_check::{at_least, in_range, require};
+use fa_ddqn_check::{InvalidField, at_least, in_range, require};
 use fa_ddqn_experience::SampledItem;
 use fa_ddqn_models::argmax_valid;
 use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
@@ -18,6 +18,7 @@ use tch::{Device, Kind, Tensor};
 use crate::dqn::{TargetRule, TargetUpdate, gather_cells, masked_loss};
 use crate::error::LearnerError;
 use crate::optimiser::{Optimiser, OptimiserConfig};
+use crate::schedule::LrSchedule;
 
 /// Learning hyperparameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -39,6 +40,8 @@ pub struct LearnerConfig {
     pub priority_epsilon: f64,
     /// Optimiser and learning rate.
     pub optimiser: OptimiserConfig,
+    /// The learning rate over the run's planned updates (constant: the paper's).
+    pub lr_schedule: LrSchedule,
     /// Gradients are scaled down to this global L2 norm before each step (0: no clipping,
     /// the paper's).
     pub max_grad_norm: f64,
@@ -55,6 +58,7 @@ impl Default for LearnerConfig {
             batch_size: 4,
             priority_epsilon: 1e-3,
             optimiser: OptimiserConfig::default(),
+            lr_schedule: LrSchedule::Constant,
             max_grad_norm: 0.0,
         }
     }
@@ -80,6 +84,7 @@ impl LearnerConfig {
             }
             TargetUpdate::Polyak { tau } => in_range("learner.target_update.tau", tau, 1e-9, 1.0)?,
         }
+        self.lr_schedule.validate()?;
         self.optimiser.validate()
     }
 }
@@ -97,6 +102,8 @@ pub struct LearnStep {
     pub mean_target: f64,
     /// Global L2 norm of the gradient before clipping.
     pub grad_norm: f64,
+    /// The learning rate of this step (the configured one under a constant schedule).
+    pub learning_rate: f64,
 }
 
 /// Online and target networks with their optimiser.
@@ -110,6 +117,8 @@ pub struct Learner {
     target: QNetwork,
     optimiser: Optimiser,
     updates: u64,
+    /// The run's planned updates, which a non-constant `lr_schedule` spans.
+    planned_updates: Option<u64>,
 }
 
 impl Learner {
@@ -139,6 +148,36 @@ impl Learner {
             target,
             optimiser,
             updates: 0,
+            planned_updates: None,
+        })
+    }
+
+    /// The same learner with `lr_schedule` spanning `planned` updates (a run's
+    /// `train.iterations × train.updates_per_step`); a non-constant schedule needs it.
+    #[must_use]
+    pub fn with_planned_updates(mut self, planned: u64) -> Self {
+        self.planned_updates = Some(planned);
+        self
+    }
+
+    /// The learning rate of the next step.
+    pub fn learning_rate(&self) -> Result<f64, LearnerError> {
+        Ok(self.config.optimiser.learning_rate() * self.lr_factor()?)
+    }
+
+    /// The next step's factor on the configured learning rate.
+    fn lr_factor(&self) -> Result<f64, LearnerError> {
+        let schedule = self.config.lr_schedule;
+        Ok(match self.planned_updates {
+            Some(planned) => schedule.factor(self.updates, planned),
+            None if !schedule.needs_plan() => 1.0,
+            None => {
+                return Err(LearnerError::Argument(InvalidField::new(
+                    "learner.lr_schedule",
+                    "spans the run's planned updates, and this learner was given none \
+                     (Learner::with_planned_updates)",
+                )));
+            }
         })
     }
 
@@ -211,6 +250,7 @@ impl Learner {
             states.push(stored_planes(&t.state, self.channels));
             occupied.push(mask_to_grid(&action_mask(&t.state, self.mask), side, cell));
         }
+        let lr_factor = self.lr_factor()?;
         let values = self.bootstrap_values(batch)?;
         let target_values: Vec<f32> = rewards
             .iter()
@@ -241,7 +281,7 @@ impl Learner {
         );
         loss.backward();
         let grad_norm = self.optimiser.clip_grad_norm(self.config.max_grad_norm);
-        self.optimiser.step();
+        self.optimiser.step(lr_factor);
         self.updates += 1;
         self.follow_online()?;
 
@@ -274,6 +314,7 @@ impl Learner {
             mean_q,
             mean_target,
             grad_norm,
+            learning_rate: self.config.optimiser.learning_rate() * lr_factor,
         })
     }
 

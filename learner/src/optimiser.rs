@@ -44,6 +44,13 @@ impl Default for OptimiserConfig {
 }
 
 impl OptimiserConfig {
+    /// The configured learning rate (a [`LrSchedule`](crate::LrSchedule) scales it).
+    pub fn learning_rate(&self) -> f64 {
+        match *self {
+            Self::Sgd { learning_rate, .. } | Self::Adam { learning_rate, .. } => learning_rate,
+        }
+    }
+
     /// Checks ranges, naming the field by its key in a run config.
     pub fn validate(&self) -> Result<(), LearnerError> {
         let (lr, wd) = match *self {
@@ -147,8 +154,10 @@ impl Optimiser {
         })
     }
 
-    /// Applies one update from the current gradients.
-    pub fn step(&mut self) {
+    /// Applies one update from the current gradients, at `lr_factor` × the configured
+    /// learning rate (1: the rate as configured; a [`LrSchedule`](crate::LrSchedule) gives
+    /// the others).
+    pub fn step(&mut self, lr_factor: f64) {
         self.steps += 1;
         let t = self.steps as f64;
         tch::no_grad(|| {
@@ -177,7 +186,7 @@ impl Optimiser {
                             }
                             _ => g,
                         };
-                        let _ = p.g_sub_(&(direction * learning_rate));
+                        let _ = p.g_sub_(&(direction * (learning_rate * lr_factor)));
                     }
                     OptimiserConfig::Adam {
                         learning_rate,
@@ -202,7 +211,8 @@ impl Optimiser {
                         };
                         let m_hat = m / (1.0 - ADAM_BETA1.powf(t));
                         let v_hat = v / (1.0 - ADAM_BETA2.powf(t));
-                        let update = m_hat / (v_hat.sqrt() + ADAM_EPS) * learning_rate;
+                        let update =
+                            m_hat / (v_hat.sqrt() + ADAM_EPS) * (learning_rate * lr_factor);
                         let _ = p.g_sub_(&update);
                     }
                 }
@@ -268,6 +278,11 @@ mod tests {
     use tch::{Device, Kind};
 
     fn quadratic_step(config: OptimiserConfig, steps: usize) -> f64 {
+        quadratic_scaled(config, steps, 1.0)
+    }
+
+    /// x after `steps` steps on x² from x = 3, each at `lr_factor` × the configured rate.
+    fn quadratic_scaled(config: OptimiserConfig, steps: usize, lr_factor: f64) -> f64 {
         let vs = nn::VarStore::new(Device::Cpu);
         let x = vs.root().var("x", &[1], nn::Init::Const(3.0));
         let mut opt = Optimiser::new(&config, &vs).unwrap();
@@ -275,7 +290,7 @@ mod tests {
             opt.zero_grad();
             let loss = (&x * &x).sum(Kind::Float);
             loss.backward();
-            opt.step();
+            opt.step(lr_factor);
         }
         x.double_value(&[0])
     }
@@ -299,6 +314,23 @@ mod tests {
             weight_decay: 0.0,
         };
         assert!((quadratic_step(config, 1) - 2.99).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_factor_scales_the_step_of_either_rule() {
+        // SGD without momentum: x1 = 3 − 0.25 · 0.1 · 6.
+        let sgd = OptimiserConfig::Sgd {
+            learning_rate: 0.1,
+            momentum: 0.0,
+            weight_decay: 0.0,
+        };
+        assert!((quadratic_scaled(sgd, 1, 0.25) - 2.85).abs() < 1e-6);
+        // Adam's first step moves by the rate, so by a quarter of it here.
+        let adam = OptimiserConfig::Adam {
+            learning_rate: 0.01,
+            weight_decay: 0.0,
+        };
+        assert!((quadratic_scaled(adam, 1, 0.25) - 2.9975).abs() < 1e-6);
     }
 
     #[test]

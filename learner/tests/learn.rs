@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use fa_ddqn_experience::{GridAction, ItemInfo, Observation, SampledItem, Transition};
-use fa_ddqn_learner::{Learner, LearnerConfig, OptimiserConfig, TargetRule};
+use fa_ddqn_learner::{Learner, LearnerConfig, LrSchedule, OptimiserConfig, TargetRule};
 use fa_ddqn_models::{ActionMask, InputChannels};
 use fa_ddqn_models::{QNetConfig, QNetGeometry};
 use tch::Device;
@@ -77,6 +77,10 @@ fn item(key: u64, reward: f32, terminal: bool) -> SampledItem {
 }
 
 fn learner(seed: i64, rule: TargetRule) -> Learner {
+    learner_with(seed, rule, LrSchedule::Constant)
+}
+
+fn learner_with(seed: i64, rule: TargetRule, lr_schedule: LrSchedule) -> Learner {
     tch::manual_seed(seed);
     let config = LearnerConfig {
         target_rule: rule,
@@ -84,6 +88,7 @@ fn learner(seed: i64, rule: TargetRule) -> Learner {
             learning_rate: 1e-3,
             weight_decay: 0.0,
         },
+        lr_schedule,
         ..LearnerConfig::default()
     };
     Learner::new(
@@ -127,6 +132,43 @@ fn repeated_updates_shrink_the_td_error_of_a_terminal_success() {
         last.priorities.iter().map(|p| p.0).collect::<Vec<_>>(),
         vec![1, 2]
     );
+}
+
+#[test]
+fn a_linear_schedule_lowers_the_rate_over_the_planned_updates_and_a_restore_resumes_it() {
+    let schedule = LrSchedule::Linear {
+        decay_from: 0.5,
+        final_factor: 0.1,
+    };
+    let batch = vec![item(1, 1.0, true), item(2, 0.0, true)];
+    // Without a plan the schedule has nothing to span: refused, naming the key.
+    let err = learner_with(0, TargetRule::DoubleDqn, schedule)
+        .learn(&batch)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("`learner.lr_schedule`"), "{err}");
+    let mut planned = learner_with(0, TargetRule::DoubleDqn, schedule).with_planned_updates(8);
+    let rates: Vec<f64> = (0..10)
+        .map(|_| planned.learn(&batch).unwrap().learning_rate)
+        .collect();
+    let expected = [1.0, 1.0, 1.0, 1.0, 1.0, 0.775, 0.55, 0.325, 0.1, 0.1];
+    for (i, (rate, factor)) in rates.iter().zip(expected).enumerate() {
+        assert!((rate - 1e-3 * factor).abs() < 1e-12, "step {i}: {rate}");
+    }
+    // The rate is a function of the update count: a learner restored from update 6
+    // continues where this one was.
+    let dir = tempfile::tempdir().unwrap();
+    let mut source = learner_with(1, TargetRule::DoubleDqn, schedule).with_planned_updates(8);
+    for _ in 0..6 {
+        source.learn(&batch).unwrap();
+    }
+    source.save(dir.path()).unwrap();
+    let mut restored = learner_with(2, TargetRule::DoubleDqn, schedule).with_planned_updates(8);
+    restored.restore(dir.path()).unwrap();
+    assert!((restored.learning_rate().unwrap() - 1e-3 * 0.55).abs() < 1e-12);
+    // The constant schedule needs no plan and keeps the configured rate.
+    let mut constant = learner(0, TargetRule::DoubleDqn);
+    assert!((constant.learn(&batch).unwrap().learning_rate - 1e-3).abs() < 1e-15);
 }
 
 #[test]

@@ -438,6 +438,9 @@ impl Replay for ReplayService {
         request: Request<Streaming<pb::SampleCreditRequest>>,
     ) -> Result<Response<Self::SampleOnDemandStream>, Status> {
         self.tokens.admit(&request, Access::Write)?;
+        // The permit first: a call that never sends its first request holds one too, so
+        // `max_sample_streams` bounds those as well.
+        let permit = self.sample_stream_permit()?;
         let mut inbound = request.into_inner();
         let first = inbound
             .message()
@@ -455,7 +458,6 @@ impl Replay for ReplayService {
         let sampler = self.sampler("batch.", batch)?;
         let credits = Arc::new(Credits::new(self.limits.max_sample_in_flight));
         credits.grant(first_credits)?;
-        let permit = self.sample_stream_permit()?;
         // One batch waits for the client beside the one being sampled: credits, not this
         // channel, decide how far ahead batches are drawn.
         let (batches, rx) = mpsc::channel(1);

@@ -1143,22 +1143,64 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
         status.message()
     );
     drop(open);
-    let deadline = std::time::Instant::now() + Duration::from_secs(5);
-    let mut again = loop {
-        match client.sample_stream(endless()).await {
-            Ok(stream) => break stream.into_inner(),
-            Err(status) if std::time::Instant::now() < deadline => {
-                assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
-            Err(status) => panic!("the first stream's permit never came back: {status:?}"),
-        }
-    };
+    let mut again = stream_once_free(&mut client, endless(), "the first stream's").await;
     again.next().await.unwrap().unwrap();
     // An endless stream whose client stops reading holds the server's graceful shutdown
     // (as any open stream does): end it first.
     drop(again);
+
+    // A SampleOnDemand call takes its permit before it reads a request: one that never
+    // sends its first request holds the only one, and gives it back when it ends. (A probe
+    // that got there first holds the permit itself: then both end and the pair is tried
+    // again.)
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    let (silent, call) = loop {
+        let (silent, rx) = tokio::sync::mpsc::channel::<pb::SampleCreditRequest>(1);
+        let mut waiting = client.clone();
+        let call = tokio::spawn(async move {
+            waiting
+                .sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .await
+                .map(|_| ())
+        });
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        match client.sample_stream(endless()).await {
+            Err(status) if status.code() == Code::ResourceExhausted => break (silent, call),
+            Ok(stream) if std::time::Instant::now() < deadline => {
+                drop(stream);
+                drop(silent);
+                let _ = call.await.unwrap();
+            }
+            other => panic!("a silent SampleOnDemand call held no permit: {other:?}"),
+        }
+    };
+    drop(silent);
+    let status = call.await.unwrap().unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    let mut last = stream_once_free(&mut client, endless(), "the silent call's").await;
+    last.next().await.unwrap().unwrap();
+    drop(last);
     server.stop().await;
+}
+
+/// A `SampleStream` opened as soon as a permit is free again (RESOURCE_EXHAUSTED until
+/// then); panics naming `whose` permit after 5 s.
+async fn stream_once_free(
+    client: &mut ReplayClient<Channel>,
+    request: pb::SampleStreamRequest,
+    whose: &str,
+) -> tonic::Streaming<pb::SampleResponse> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    loop {
+        match client.sample_stream(request.clone()).await {
+            Ok(stream) => return stream.into_inner(),
+            Err(status) if std::time::Instant::now() < deadline => {
+                assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            Err(status) => panic!("{whose} permit never came back: {status:?}"),
+        }
+    }
 }
 
 /// An endless `SampleStream` whose client stopped reading does not hold shutdown: after

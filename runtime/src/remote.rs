@@ -60,6 +60,13 @@ struct OnDemand {
     ahead: u32,
 }
 
+impl OnDemand {
+    /// Whether a batch of `size` is already granted and on its way.
+    fn has_ahead(&self, size: usize) -> bool {
+        self.size == size && self.ahead > 0
+    }
+}
+
 /// A replay server reached over gRPC.
 ///
 /// Batches come from one `SampleOnDemand` stream, a credit per batch: a
@@ -242,7 +249,7 @@ impl RemoteReplay {
     /// none is on its way). A failed stream is dropped: the next call opens a new one.
     fn sample_once(&mut self, size: usize) -> Result<pb::SampleResponse, Status> {
         match &self.on_demand {
-            Some(stream) if stream.size == size && stream.ahead > 0 => {}
+            Some(stream) if stream.has_ahead(size) => {}
             Some(stream) if stream.size == size => self.grant()?,
             _ => self.open_on_demand(size)?,
         }
@@ -457,11 +464,11 @@ impl ExperienceSource for RemoteReplay {
     }
 
     fn sample(&mut self, size: usize) -> Result<Vec<SampledItem>, ExperienceError> {
-        let prefetched = self
+        if self
             .on_demand
             .as_ref()
-            .is_some_and(|stream| stream.size == size && stream.ahead > 0);
-        if prefetched {
+            .is_some_and(|stream| stream.has_ahead(size))
+        {
             match self.sample_once(size) {
                 Ok(response) => return self.items(response),
                 // A batch granted ahead that failed (the rate limiter held it past its

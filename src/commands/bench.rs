@@ -160,7 +160,7 @@ pub struct BenchClusterArgs {
     #[arg(long)]
     work_dir: Option<std::path::PathBuf>,
     /// Cluster actors run ahead of the learner (`distributed.lockstep = false`) whatever the
-    /// config says: the per-role costs behind the "actors one learner feeds" columns.
+    /// config says: the per-role costs behind the "actors one learner feeds" column.
     #[arg(long)]
     free_running: bool,
 }

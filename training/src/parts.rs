@@ -55,7 +55,8 @@ pub fn policy(config: &RunConfig, net: QNetwork) -> Policy {
     .with_ties(config.train.greedy_ties)
 }
 
-/// The learner of `config`'s system.
+/// The learner of `config`'s system, its learning-rate schedule spanning the run's planned
+/// updates ([`pace`]).
 pub fn build_learner(config: &RunConfig, device: Device) -> Result<Learner> {
     let system = config.train.system;
     Ok(Learner::new(
@@ -66,5 +67,6 @@ pub fn build_learner(config: &RunConfig, device: Device) -> Result<Learner> {
         system.action_mask(),
         config.descent_footprint(),
         device,
-    )?)
+    )?
+    .with_planned_updates(pace(config).planned()))
 }
