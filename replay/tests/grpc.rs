@@ -1150,9 +1150,10 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
     drop(again);
 
     // A SampleOnDemand call takes its permit before it reads a request: one that never
-    // sends its first request holds the only one, and gives it back when it ends. (A probe
-    // that got there first holds the permit itself: then both end and the pair is tried
-    // again.)
+    // sends its first request holds the only one, and gives it back when it ends. The
+    // permit of the stream dropped above comes back asynchronously: until it does, a new
+    // call is refused at once, so the silent call is retried until it stays open (a call
+    // still open after 200 ms got past the permit), and only then is the permit probed.
     let deadline = std::time::Instant::now() + Duration::from_secs(5);
     let (silent, call) = loop {
         let (silent, rx) = tokio::sync::mpsc::channel::<pb::SampleCreditRequest>(1);
@@ -1163,17 +1164,21 @@ async fn requests_over_the_configured_bounds_are_refused_before_allocating() {
                 .await
                 .map(|_| ())
         });
-        tokio::time::sleep(Duration::from_millis(50)).await;
-        match client.sample_stream(endless()).await {
-            Err(status) if status.code() == Code::ResourceExhausted => break (silent, call),
-            Ok(stream) if std::time::Instant::now() < deadline => {
-                drop(stream);
-                drop(silent);
-                let _ = call.await.unwrap();
-            }
-            other => panic!("a silent SampleOnDemand call held no permit: {other:?}"),
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        if !call.is_finished() {
+            break (silent, call);
         }
+        let status = call.await.unwrap().unwrap_err();
+        assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the dropped stream's permit never came back: {status:?}"
+        );
     };
+    match client.sample_stream(endless()).await {
+        Err(status) => assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}"),
+        Ok(_) => panic!("a silent SampleOnDemand call held no permit"),
+    }
     drop(silent);
     let status = call.await.unwrap().unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
