@@ -34,6 +34,15 @@ pub enum TrainingError {
         #[source]
         source: toml::de::Error,
     },
+    /// A config file's `extends` names no readable file, is not a string, closes a cycle or
+    /// makes the chain too long.
+    #[error("invalid `extends` in config file `{}`: {reason}", path.display())]
+    ConfigExtends {
+        /// The extending file.
+        path: PathBuf,
+        /// What is wrong with its `extends`.
+        reason: String,
+    },
     /// A value of the config (a key or the flag that sets it) is out of its range or
     /// disagrees with another.
     #[error("invalid config ({origin})")]

@@ -19,6 +19,7 @@ use crate::systems::System;
 
 mod distributed;
 mod eval;
+pub mod extends;
 mod siamese;
 mod train;
 
@@ -64,28 +65,28 @@ impl RunConfig {
         Self::load_with(path, |_| {})
     }
 
-    /// Reads the config at `path` (or the defaults), applies `overrides` (a command's
+    /// Reads the config at `path` (or the defaults; with the files it `extends`, see
+    /// [`extends`]), applies `overrides` (a command's
     /// flags), derives what is derived and validates the result once: a flag is checked like
     /// the key it sets.
     pub fn load_with(path: Option<&Path>, overrides: impl FnOnce(&mut Self)) -> Result<Self> {
-        let mut config: RunConfig = match path {
-            Some(path) => {
-                let text = std::fs::read_to_string(path).map_err(|source| TrainingError::Io {
-                    action: "read config file",
-                    path: path.to_owned(),
-                    source,
-                })?;
-                toml::from_str(&text).map_err(|source| TrainingError::ConfigFile {
-                    path: path.to_owned(),
-                    source,
-                })?
-            }
-            None => RunConfig::default(),
+        let (mut config, chain) = match path {
+            Some(path) => extends::read(path)?,
+            None => (RunConfig::default(), Vec::new()),
         };
         overrides(&mut config);
         config.derive_replay_shapes();
-        let origin = match path {
-            Some(path) => format!("file `{}` with the command's flags", path.display()),
+        let origin = match chain.split_first() {
+            Some((file, [])) => format!("file `{}` with the command's flags", file.display()),
+            Some((file, bases)) => format!(
+                "file `{}`, which extends `{}`, with the command's flags",
+                file.display(),
+                bases
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join("`, which extends `")
+            ),
             None => "the defaults with the command's flags".to_owned(),
         };
         let checked = |result: Result<(), Box<dyn std::error::Error + Send + Sync>>| {
