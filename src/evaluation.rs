@@ -134,20 +134,15 @@ pub fn policy_file(checkpoint: &Path) -> PathBuf {
     }
 }
 
-/// The run config a checkpoint was trained with: `explicit` (a `--config`) if given, else
-/// the first `config.toml` among the checkpoint's ancestors (`<run>/checkpoints/iter-N/` →
-/// `<run>/config.toml`; every run writes one), else the defaults. The network must be
-/// built as it was trained.
-pub fn config_for_checkpoint(checkpoint: &Path, explicit: Option<&Path>) -> Result<RunConfig> {
-    let resolved = checkpoint
+/// The resolved run config a checkpoint was trained with: the first `config.toml` among the
+/// checkpoint's ancestors (`<run>/checkpoints/iter-N/` → `<run>/config.toml`; every run
+/// writes one), if any. The network must be built as it was trained, so a command reads
+/// this one unless it is given a `--config`.
+pub fn config_file_of_checkpoint(checkpoint: &Path) -> Option<PathBuf> {
+    checkpoint
         .ancestors()
         .map(|dir| dir.join("config.toml"))
-        .find(|path| path.is_file());
-    Ok(match (explicit, resolved) {
-        (Some(path), _) => RunConfig::load(Some(path))?,
-        (None, Some(path)) => RunConfig::load(Some(&path))?,
-        (None, None) => RunConfig::load(None)?,
-    })
+        .find(|path| path.is_file())
 }
 
 /// The Siamese weights file for evaluating `checkpoint`: `[siamese].weights`, else the one

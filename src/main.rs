@@ -4,10 +4,11 @@
 mod commands;
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use fa_ddqn_training::config::{RunConfig, Setting};
 use tracing_subscriber::EnvFilter;
 
 /// FA-DDQN: Fixture-Aware Double Deep Q-Network for Slide-to-Wall grasping.
@@ -72,6 +73,39 @@ struct ConfigArgs {
     /// Run config (TOML); missing sections and keys take their defaults.
     #[arg(long, short = 'c', env = "FA_DDQN_CONFIG")]
     config: Option<PathBuf>,
+    /// Sets one key of the resolved config, after the file and before the command's own
+    /// flags (repeatable; later wins): `--set learner.optimiser.learning_rate=5e-4`,
+    /// `--set train.system=fa-dqn`. VALUE is TOML, or else a string; a table VALUE replaces
+    /// the key's whole table.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<Setting>,
+}
+
+impl ConfigArgs {
+    /// The config file (or the defaults) with the settings and then `overrides` (the
+    /// command's own flags) applied, validated once.
+    fn load_with(&self, overrides: impl FnOnce(&mut RunConfig)) -> Result<RunConfig> {
+        Ok(RunConfig::load_layered(
+            self.config.as_deref(),
+            &self.set,
+            overrides,
+        )?)
+    }
+
+    /// [`load_with`](Self::load_with) without flags of the command's own.
+    fn load(&self) -> Result<RunConfig> {
+        self.load_with(|_| {})
+    }
+
+    /// `--config` if given, else `fallback` (the run's own resolved `config.toml`) when
+    /// there is one, else the defaults; with the settings either way.
+    fn load_or(&self, fallback: Option<&Path>) -> Result<RunConfig> {
+        Ok(RunConfig::load_layered(
+            self.config.as_deref().or(fallback),
+            &self.set,
+            |_| {},
+        )?)
+    }
 }
 
 fn main() -> Result<()> {

@@ -222,6 +222,68 @@ fn a_config_with_an_unknown_key_is_refused_naming_it() {
 }
 
 #[test]
+fn set_changes_one_key_of_the_resolved_config_and_a_bad_one_is_named() {
+    let cpu = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/cpu.toml");
+    let output = fa_ddqn(&[
+        "config",
+        "--config",
+        cpu,
+        "--set",
+        "learner.optimiser.learning_rate=2e-4",
+        "--set",
+        "train.system=fa-dqn",
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let set: toml::Table = String::from_utf8_lossy(&output.stdout).parse().unwrap();
+    let output = fa_ddqn(&["config", "--config", cpu]);
+    let plain: toml::Table = String::from_utf8_lossy(&output.stdout).parse().unwrap();
+    assert_eq!(
+        set["learner"]["optimiser"]["learning_rate"].as_float(),
+        Some(2e-4)
+    );
+    assert_eq!(set["train"]["system"].as_str(), Some("fa-dqn"));
+    // Nothing else moved: the optimiser keeps its kind and momentum, the file its keys.
+    let mut expected = plain.clone();
+    expected["learner"]["optimiser"]["learning_rate"] = 2e-4.into();
+    expected["train"]["system"] = "fa-dqn".into();
+    assert_eq!(set, expected);
+    assert_ne!(set, plain);
+
+    // A run's resolved config.toml holds what was set.
+    let out = tempfile::tempdir().unwrap();
+    let output = fa_ddqn(&[
+        "render",
+        "--set",
+        "sim.grasp.push_distance_m=0.05",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let resolved = std::fs::read_to_string(out.path().join("config.toml")).unwrap();
+    assert!(resolved.contains("push_distance_m = 0.05"), "{resolved}");
+
+    // Malformed at the parser; an unknown key and a value out of range name the setting.
+    for (args, expected) in [
+        (
+            &["config", "--set", "train.iterations"][..],
+            "is not KEY=VALUE",
+        ),
+        (
+            &["config", "--set", "train.iteratons=7"][..],
+            "invalid `--set train.iteratons=7`",
+        ),
+        (
+            &["config", "--config", cpu, "--set", "learner.gamma=1.5"][..],
+            "with `--set learner.gamma=1.5`",
+        ),
+    ] {
+        let output = fa_ddqn(args);
+        assert!(!output.status.success(), "{args:?}");
+        assert!(stderr(&output).contains(expected), "{}", stderr(&output));
+    }
+}
+
+#[test]
 fn info_loads_libtorch_and_computes() {
     let output = fa_ddqn(&["info"]);
     assert!(output.status.success(), "{}", stderr(&output));

@@ -83,7 +83,7 @@ fn policy_service(
 
 /// Runs the command.
 pub fn run(args: &BenchArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.config.as_deref())?;
+    let config = args.config.load()?;
     if let Some(checkpoint) = &args.policy_service {
         return policy_service(&config, args, checkpoint);
     }
@@ -167,7 +167,7 @@ pub struct BenchClusterArgs {
 
 /// Runs `fa-ddqn bench-cluster`.
 pub fn run_cluster(args: &BenchClusterArgs) -> Result<()> {
-    let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
+    let config = args.config.load_with(|config| {
         config.apply_system(config.train.system);
         if args.free_running {
             config.distributed.lockstep = false;

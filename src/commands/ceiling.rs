@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use anyhow::{Result, ensure};
 use fa_ddqn::ceiling::{CeilingSettings, run_ceiling};
 use fa_ddqn_models::TrunkKind;
-use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::siamese::load_or_train;
 
 use crate::ConfigArgs;
@@ -49,7 +48,7 @@ pub struct CeilingArgs {
 
 /// Runs the command.
 pub fn run(args: &CeilingArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.config.as_deref())?;
+    let config = args.config.load()?;
     let mut trunks = Vec::new();
     for name in args.trunks.iter().filter(|n| n.as_str() != "none") {
         let trunk: TrunkKind = serde_plain_trunk(name)?;

@@ -2,13 +2,12 @@
 //! in), as the run directory's `config.toml` would hold it.
 
 use anyhow::{Context, Result};
-use fa_ddqn_training::config::RunConfig;
 
 use crate::ConfigArgs;
 
 /// Runs the command.
 pub fn run(args: &ConfigArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.as_deref())?;
+    let config = args.load()?;
     print!(
         "{}",
         toml::to_string(&config).context("cannot serialise the config")?

@@ -4,7 +4,6 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::curves::write_curves_and_tensorboard;
 
 use crate::ConfigArgs;
@@ -26,11 +25,9 @@ pub struct CurvesArgs {
 pub fn run(args: &CurvesArgs) -> Result<()> {
     // γ of the run's own resolved config when it has one (every run writes it).
     let resolved = args.run_dir.join("config.toml");
-    let config = match (&args.config.config, resolved.exists()) {
-        (Some(path), _) => RunConfig::load(Some(path))?,
-        (None, true) => RunConfig::load(Some(&resolved))?,
-        (None, false) => RunConfig::default(),
-    };
+    let config = args
+        .config
+        .load_or(Some(resolved.as_path()).filter(|p| p.exists()))?;
     let window = args.window.unwrap_or(config.train.curve_window);
     let png = args.run_dir.join("learning-curves.png");
     let tb = args.run_dir.join("tensorboard");

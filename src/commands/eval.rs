@@ -7,7 +7,6 @@ use fa_ddqn::evaluation::{
     EvalSet, TargetReference, csv, episodes_csv, evaluate_many, layout_markdown, markdown,
     protocol_config, steps_csv,
 };
-use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::systems::System;
 
 use crate::ConfigArgs;
@@ -56,14 +55,11 @@ pub struct EvalArgs {
 
 /// Runs the command.
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let config = protocol_config(&RunConfig::load_with(
-        args.config.config.as_deref(),
-        |config| {
-            if let Some(seed) = args.seed {
-                config.eval.seed = seed;
-            }
-        },
-    )?);
+    let config = protocol_config(&args.config.load_with(|config| {
+        if let Some(seed) = args.seed {
+            config.eval.seed = seed;
+        }
+    })?);
     let learning = args.systems.iter().filter(|s| s.learns()).count();
     ensure!(
         args.checkpoints.len() == learning,

@@ -4,7 +4,6 @@
 use anyhow::Result;
 use fa_ddqn_perception::segmentation_report;
 use fa_ddqn_sim::SceneGenerator;
-use fa_ddqn_training::config::RunConfig;
 
 use crate::ConfigArgs;
 
@@ -26,7 +25,7 @@ pub struct PerceptionReportArgs {
 
 /// Runs the command.
 pub fn run(args: &PerceptionReportArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.config.as_deref())?;
+    let config = args.config.load()?;
     let generators = if args.generators.is_empty() {
         SceneGenerator::ALL.to_vec()
     } else {

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use fa_ddqn::evaluation::{TargetReference, config_for_checkpoint};
+use fa_ddqn::evaluation::{TargetReference, config_file_of_checkpoint};
 use fa_ddqn::qmap::write_qmaps;
 use fa_ddqn::scenes::env_for;
 use fa_ddqn_training::systems::System;
@@ -39,7 +39,9 @@ pub struct QmapArgs {
 
 /// Runs the command.
 pub fn run(args: &QmapArgs) -> Result<()> {
-    let config = config_for_checkpoint(&args.checkpoint, args.config.config.as_deref())?;
+    let config = args
+        .config
+        .load_or(config_file_of_checkpoint(&args.checkpoint).as_deref())?;
     let env = env_for(&config.sim, &args.scene, args.seed)?;
     let target = match &args.target_scene {
         Some(path) => TargetReference::from_scene_file(path)?,

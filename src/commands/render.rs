@@ -75,7 +75,7 @@ impl FromStr for PixelAction {
 
 /// Runs the command.
 pub fn run(args: &RenderArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.config.as_deref())?;
+    let config = args.config.load()?;
     let sim = &config.sim;
     let mut env = env_for(sim, &args.scene, args.seed)?;
     std::fs::create_dir_all(&args.out)

@@ -17,7 +17,6 @@ use tracing::{info, warn};
 
 use super::tls::{TlsArgs, TokenArgs};
 use crate::ConfigArgs;
-use fa_ddqn_training::config::RunConfig;
 
 /// `fa-ddqn replay …`.
 #[derive(Debug, clap::Subcommand)]
@@ -341,7 +340,7 @@ impl BenchServerProcess {
 }
 
 async fn serve(args: ServeArgs) -> Result<()> {
-    let config = RunConfig::load_with(args.config.config.as_deref(), |config| {
+    let config = args.config.load_with(|config| {
         if let Some(s) = args.checkpoint_interval_s {
             config.replay.checkpoint_interval_s = s;
         }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use fa_ddqn::evaluation::config_for_checkpoint;
+use fa_ddqn::evaluation::config_file_of_checkpoint;
 use fa_ddqn::policy_service::{PolicyEngine, PolicyService, ServeSettings, serve};
 use fa_ddqn_runtime::Credentials;
 use fa_ddqn_training::systems::System;
@@ -51,7 +51,9 @@ pub struct ServePolicyArgs {
 
 /// Runs the command.
 pub fn run(args: &ServePolicyArgs) -> Result<()> {
-    let mut config = config_for_checkpoint(&args.checkpoint, args.config.config.as_deref())?;
+    let mut config = args
+        .config
+        .load_or(config_file_of_checkpoint(&args.checkpoint).as_deref())?;
     args.tokens.apply(&mut config.auth);
     args.tls.apply(&mut config.tls);
     anyhow::ensure!(args.max_sessions > 0, "--max-sessions must be at least 1");

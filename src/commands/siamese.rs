@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use fa_ddqn_training::config::RunConfig;
 use fa_ddqn_training::siamese::{WEIGHTS_FILE, train_siamese};
 
 use crate::ConfigArgs;
@@ -20,7 +19,7 @@ pub struct TrainSiameseArgs {
 
 /// Runs the command.
 pub fn run(args: &TrainSiameseArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.config.as_deref())?;
+    let config = args.config.load()?;
     let (_, report) = train_siamese(&config, &args.out)?;
     config.write_resolved(&args.out.join("config.toml"))?;
     print!("{}", report.markdown());

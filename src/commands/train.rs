@@ -47,32 +47,29 @@ impl RunArgs {
     /// The config file with the system's preset, these flags and a command's own (`more`)
     /// applied, validated once after all of them.
     pub fn load_with(&self, more: impl FnOnce(&mut RunConfig)) -> Result<RunConfig> {
-        Ok(RunConfig::load_with(
-            self.config.config.as_deref(),
-            |config| {
-                if let Some(system) = self.system {
-                    config.train.system = system;
-                }
-                config.apply_system(config.train.system);
-                if let Some(dir) = &self.run_dir {
-                    config.train.run_dir = dir.clone();
-                }
-                if let Some(n) = self.iterations {
-                    config.train.iterations = n;
-                }
-                if let Some(seed) = self.seed {
-                    config.train.seed = seed;
-                }
-                if let Some(threads) = self.threads {
-                    config.train.threads = threads;
-                }
-                if let Some(file) = &self.token_file {
-                    config.auth.token_file = Some(file.clone());
-                }
-                self.tls.apply(&mut config.tls);
-                more(config);
-            },
-        )?)
+        self.config.load_with(|config| {
+            if let Some(system) = self.system {
+                config.train.system = system;
+            }
+            config.apply_system(config.train.system);
+            if let Some(dir) = &self.run_dir {
+                config.train.run_dir = dir.clone();
+            }
+            if let Some(n) = self.iterations {
+                config.train.iterations = n;
+            }
+            if let Some(seed) = self.seed {
+                config.train.seed = seed;
+            }
+            if let Some(threads) = self.threads {
+                config.train.threads = threads;
+            }
+            if let Some(file) = &self.token_file {
+                config.auth.token_file = Some(file.clone());
+            }
+            self.tls.apply(&mut config.tls);
+            more(config);
+        })
     }
 }
 

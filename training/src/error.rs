@@ -43,6 +43,25 @@ pub enum TrainingError {
         /// What is wrong with its `extends`.
         reason: String,
     },
+    /// A `--set KEY=VALUE` names a key the config does not have or a value of the wrong type.
+    #[error("invalid `--set {setting}`")]
+    ConfigSetting {
+        /// The setting as given.
+        setting: String,
+        /// What the TOML reader found.
+        #[source]
+        source: toml::de::Error,
+    },
+    /// Settings that pass alone do not fit the file they are laid over (as a `kind` that
+    /// leaves the file's keys of another kind behind).
+    #[error("invalid config: {layers} do not fit together")]
+    ConfigLayers {
+        /// The file (or the defaults) and the settings, in order.
+        layers: String,
+        /// What the TOML reader found.
+        #[source]
+        source: toml::de::Error,
+    },
     /// A value of the config (a key or the flag that sets it) is out of its range or
     /// disagrees with another.
     #[error("invalid config ({origin})")]

@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use super::RunConfig;
+use super::settings::Setting;
 use crate::error::{Result, TrainingError};
 
 /// The top-level key that names the file a config extends.
@@ -19,24 +20,64 @@ pub const EXTENDS: &str = "extends";
 /// The most files one chain of `extends` may hold (the loaded file included).
 pub const MAX_DEPTH: usize = 8;
 
-/// Reads the config file at `path` and the files it extends. Returns the config and the
-/// chain of files read, `path` first, then its base, the base's base, and so on.
-pub(super) fn read(path: &Path) -> Result<(RunConfig, Vec<PathBuf>)> {
+/// Reads the config file at `path` (or the defaults when there is none) and the files it
+/// extends, then sets each of `settings` in order in the resolved config (every default
+/// filled in). Returns the config and the chain of files read, `path` first, then its base,
+/// the base's base, and so on.
+///
+/// When the settings do not read, the first that does not fit the files alone is named (an
+/// unknown key, a wrong type, a `kind` without its keys); when each fits alone, all the
+/// layers are.
+pub(super) fn read(path: Option<&Path>, settings: &[Setting]) -> Result<(RunConfig, Vec<PathBuf>)> {
     let mut chain = Vec::new();
-    let (table, alone) = layered(path, &mut chain)?;
-    let config =
-        match alone {
-            // A file that extends nothing is read as it always was (TOML's messages keep the
-            // line and column).
-            Some(config) => config,
-            None => toml::Value::Table(table).try_into().map_err(|source| {
+    let config = match path {
+        Some(path) => match layered(path, &mut chain)? {
+            // A file that extends nothing is read as it always was (TOML's messages keep
+            // the line and column).
+            (_, Some(config)) => config,
+            (table, None) => toml::Value::Table(table).try_into().map_err(|source| {
                 TrainingError::ConfigFile {
                     path: path.to_owned(),
                     source,
                 }
             })?,
-        };
-    Ok((config, chain))
+        },
+        None => RunConfig::default(),
+    };
+    if settings.is_empty() {
+        return Ok((config, chain));
+    }
+    let resolved = toml::Table::try_from(&config).map_err(|e| TrainingError::Internal {
+        what: "write the resolved config as a table",
+        reason: e.to_string(),
+    })?;
+    let set = |settings: &mut dyn Iterator<Item = &Setting>| {
+        let mut table = resolved.clone();
+        for setting in settings {
+            setting.apply(&mut table);
+        }
+        toml::Value::Table(table).try_into::<RunConfig>()
+    };
+    let source = match set(&mut settings.iter()) {
+        Ok(config) => return Ok((config, chain)),
+        Err(source) => source,
+    };
+    for setting in settings {
+        if let Err(source) = set(&mut std::iter::once(setting)) {
+            return Err(TrainingError::ConfigSetting {
+                setting: setting.to_string(),
+                source,
+            });
+        }
+    }
+    let file = path.map_or("the defaults".to_owned(), |p| {
+        format!("config file `{}`", p.display())
+    });
+    let layers = std::iter::once(file)
+        .chain(settings.iter().map(|s| format!("`--set {s}`")))
+        .collect::<Vec<_>>()
+        .join(", ");
+    Err(TrainingError::ConfigLayers { layers, source })
 }
 
 /// The merged table of `path` and its bases, and the file read on its own when it extends
@@ -152,7 +193,7 @@ mod tests {
             "full.toml",
             &format!("{base}phase3_at = 30\n").replace("iterations = 40", "iterations = 80"),
         );
-        let (extended, chain) = read(&child).unwrap();
+        let (extended, chain) = read(Some(&child), &[]).unwrap();
         assert_eq!(extended, RunConfig::load(Some(&full)).unwrap());
         assert_eq!(
             chain,
@@ -201,7 +242,7 @@ mod tests {
             "c.toml",
             "extends = \"b.toml\"\n[train]\nseed = 9\n",
         );
-        let (config, chain) = read(&c).unwrap();
+        let (config, chain) = read(Some(&c), &[]).unwrap();
         let names: Vec<&str> = config
             .replay
             .tables
@@ -253,7 +294,11 @@ mod tests {
                 &format!("extends = \"d{}.toml\"\n", i - 1),
             );
         }
-        read(&dir.path().join(format!("d{}.toml", MAX_DEPTH - 1))).unwrap();
+        read(
+            Some(&dir.path().join(format!("d{}.toml", MAX_DEPTH - 1))),
+            &[],
+        )
+        .unwrap();
         let err = error_of(&dir.path().join(format!("d{MAX_DEPTH}.toml")));
         assert!(
             err.contains(&format!("longer than {MAX_DEPTH} files")),
@@ -277,6 +322,130 @@ mod tests {
         assert!(err.contains("typo.toml") && err.contains("trian"), "{err}");
     }
 
+    fn settings(texts: &[&str]) -> Vec<Setting> {
+        texts.iter().map(|t| t.parse().unwrap()).collect()
+    }
+
+    fn layered_error(path: Option<&Path>, texts: &[&str]) -> String {
+        crate::report(&RunConfig::load_layered(path, &settings(texts), |_| {}).unwrap_err())
+    }
+
+    #[test]
+    fn settings_lay_over_the_files_in_order_and_the_flags_win_over_them() {
+        let dir = tempfile::tempdir().unwrap();
+        write(
+            dir.path(),
+            "base.toml",
+            "[train]\niterations = 40\nseed = 3\n[train.curriculum]\nphase2_at = 10\n",
+        );
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[train.curriculum]\nphase3_at = 30\n",
+        );
+        let set = settings(&[
+            "train.iterations=90",
+            "train.curriculum.phase2_at=12",
+            "train.iterations=91",
+            "learner.optimiser.learning_rate=2e-4",
+        ]);
+        let config = RunConfig::load_layered(Some(&child), &set, |_| {}).unwrap();
+        // The later of two settings of one key wins; a setting inside a table keeps the
+        // table's other keys, the file's and its base's.
+        assert_eq!(config.train.iterations, 91);
+        assert_eq!(config.train.curriculum.phase2_at, 12);
+        assert_eq!(config.train.curriculum.phase3_at, 30);
+        assert_eq!(config.train.seed, 3);
+        assert_eq!(config.learner.optimiser.learning_rate(), 2e-4);
+        // The command's own flags come last.
+        let flagged =
+            RunConfig::load_layered(Some(&child), &set, |c| c.train.iterations = 7).unwrap();
+        assert_eq!(flagged.train.iterations, 7);
+        // Over the defaults, and over a file that extends nothing, a setting is the key.
+        let plain = write(dir.path(), "plain.toml", "[train]\niterations = 40\n");
+        let keyed = write(
+            dir.path(),
+            "keyed.toml",
+            "[train]\niterations = 40\nseed = 5\n",
+        );
+        assert_eq!(
+            RunConfig::load_layered(Some(&plain), &settings(&["train.seed=5"]), |_| {}).unwrap(),
+            RunConfig::load(Some(&keyed)).unwrap()
+        );
+        let mut expected = RunConfig::load(None).unwrap();
+        expected.train.seed = 5;
+        assert_eq!(
+            RunConfig::load_layered(None, &settings(&["train.seed=5"]), |_| {}).unwrap(),
+            expected
+        );
+    }
+
+    #[test]
+    fn a_setting_that_does_not_fit_is_reported_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = write(dir.path(), "file.toml", "[train]\niterations = 40\n");
+        // An unknown key, a wrong type: the setting that holds it is named, not the file.
+        let err = layered_error(Some(&file), &["train.seed=1", "train.iteratons=7"]);
+        assert!(
+            err.contains("--set train.iteratons=7") && err.contains("unknown field"),
+            "{err}"
+        );
+        assert!(!err.contains("--set train.seed=1"), "{err}");
+        let err = layered_error(None, &["train.iterations=many"]);
+        assert!(
+            err.contains("--set train.iterations=many") && err.contains("string"),
+            "{err}"
+        );
+        // A kind without the keys it needs.
+        let err = layered_error(Some(&file), &["learner.lr_schedule.kind=linear"]);
+        assert!(
+            err.contains("--set learner.lr_schedule.kind=linear") && err.contains("decay_from"),
+            "{err}"
+        );
+        // ... which the file may hold: then the setting fits.
+        let linear = write(
+            dir.path(),
+            "linear.toml",
+            "[learner.lr_schedule]\nkind = \"linear\"\ndecay_from = 0.5\nfinal_factor = 0.1\n",
+        );
+        let constant = RunConfig::load_layered(
+            Some(&write(
+                dir.path(),
+                "c.toml",
+                "[learner.lr_schedule]\nkind = \"constant\"\n",
+            )),
+            &settings(&[
+                "learner.lr_schedule.kind=linear",
+                "learner.lr_schedule.decay_from=0.5",
+                "learner.lr_schedule.final_factor=0.1",
+            ]),
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(constant, RunConfig::load(Some(&linear)).unwrap());
+        // Two settings that each fit the file but not together: every layer is named.
+        let err = layered_error(
+            None,
+            &[
+                "learner.optimiser={ kind = \"adam\", learning_rate = 5e-4, weight_decay = 0.0 }",
+                "learner.optimiser.momentum=0.5",
+            ],
+        );
+        assert!(
+            err.contains("the defaults, `--set learner.optimiser={")
+                && err.contains("`--set learner.optimiser.momentum=0.5` do not fit together")
+                && err.contains("momentum"),
+            "{err}"
+        );
+        // A value out of range is the validation's, which names the settings among the
+        // config's origins.
+        let err = layered_error(Some(&file), &["learner.gamma=1.5"]);
+        assert!(
+            err.contains("learner.gamma") && err.contains("with `--set learner.gamma=1.5`"),
+            "{err}"
+        );
+    }
+
     /// Every config the repository ships loads, the experiments that extend another included.
     #[test]
     fn the_shipped_config_files_load() {
@@ -286,7 +455,7 @@ mod tests {
             for entry in std::fs::read_dir(root.join(dir)).unwrap() {
                 let path = entry.unwrap().path();
                 if path.extension().is_some_and(|e| e == "toml") {
-                    let (_, chain) = read(&path)
+                    let (_, chain) = read(Some(&path), &[])
                         .unwrap_or_else(|e| panic!("{}: {}", path.display(), crate::report(&e)));
                     RunConfig::load(Some(&path))
                         .unwrap_or_else(|e| panic!("{}: {}", path.display(), crate::report(&e)));

@@ -20,11 +20,13 @@ use crate::systems::System;
 mod distributed;
 mod eval;
 pub mod extends;
+pub mod settings;
 mod siamese;
 mod train;
 
 pub use distributed::{ApexEpsilon, Backoff, DistributedConfig, Transport, WEIGHT_CHUNK_BYTES};
 pub use eval::EvalConfig;
+pub use settings::{Setting, SettingError};
 pub use siamese::SiameseSection;
 pub use train::{DeviceChoice, SelectionConfig, SelectionKind, TrainConfig};
 
@@ -70,10 +72,17 @@ impl RunConfig {
     /// flags), derives what is derived and validates the result once: a flag is checked like
     /// the key it sets.
     pub fn load_with(path: Option<&Path>, overrides: impl FnOnce(&mut Self)) -> Result<Self> {
-        let (mut config, chain) = match path {
-            Some(path) => extends::read(path)?,
-            None => (RunConfig::default(), Vec::new()),
-        };
+        Self::load_layered(path, &[], overrides)
+    }
+
+    /// [`load_with`](Self::load_with) with `settings` (`--set KEY=VALUE`, see [`settings`])
+    /// laid over the file in order before the command's own flags, which win.
+    pub fn load_layered(
+        path: Option<&Path>,
+        settings: &[Setting],
+        overrides: impl FnOnce(&mut Self),
+    ) -> Result<Self> {
+        let (mut config, chain) = extends::read(path, settings)?;
         overrides(&mut config);
         config.derive_replay_shapes();
         let origin = match chain.split_first() {
@@ -88,6 +97,21 @@ impl RunConfig {
                     .join("`, which extends `")
             ),
             None => "the defaults with the command's flags".to_owned(),
+        };
+        let origin = match settings {
+            [] => origin,
+            _ => origin.replacen(
+                " with the command's flags",
+                &format!(
+                    " with `--set {}` and the command's flags",
+                    settings
+                        .iter()
+                        .map(ToString::to_string)
+                        .collect::<Vec<_>>()
+                        .join("`, `--set ")
+                ),
+                1,
+            ),
         };
         let checked = |result: Result<(), Box<dyn std::error::Error + Send + Sync>>| {
             result.map_err(|source| TrainingError::Config {
