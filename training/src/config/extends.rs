@@ -11,7 +11,6 @@
 use std::path::{Path, PathBuf};
 
 use super::RunConfig;
-use super::settings::Setting;
 use crate::error::{Result, TrainingError};
 
 /// The top-level key that names the file a config extends.
@@ -20,64 +19,24 @@ pub const EXTENDS: &str = "extends";
 /// The most files one chain of `extends` may hold (the loaded file included).
 pub const MAX_DEPTH: usize = 8;
 
-/// Reads the config file at `path` (or the defaults when there is none) and the files it
-/// extends, then sets each of `settings` in order in the resolved config (every default
-/// filled in). Returns the config and the chain of files read, `path` first, then its base,
-/// the base's base, and so on.
-///
-/// When the settings do not read, the first that does not fit the files alone is named (an
-/// unknown key, a wrong type, a `kind` without its keys); when each fits alone, all the
-/// layers are.
-pub(super) fn read(path: Option<&Path>, settings: &[Setting]) -> Result<(RunConfig, Vec<PathBuf>)> {
+/// Reads the config file at `path` and the files it extends. Returns the config and the
+/// chain of files read, `path` first, then its base, the base's base, and so on.
+pub(super) fn read(path: &Path) -> Result<(RunConfig, Vec<PathBuf>)> {
     let mut chain = Vec::new();
-    let config = match path {
-        Some(path) => match layered(path, &mut chain)? {
-            // A file that extends nothing is read as it always was (TOML's messages keep
-            // the line and column).
-            (_, Some(config)) => config,
-            (table, None) => toml::Value::Table(table).try_into().map_err(|source| {
+    let (table, alone) = layered(path, &mut chain)?;
+    let config =
+        match alone {
+            // A file that extends nothing is read as it always was (TOML's messages keep the
+            // line and column).
+            Some(config) => config,
+            None => toml::Value::Table(table).try_into().map_err(|source| {
                 TrainingError::ConfigFile {
                     path: path.to_owned(),
                     source,
                 }
             })?,
-        },
-        None => RunConfig::default(),
-    };
-    if settings.is_empty() {
-        return Ok((config, chain));
-    }
-    let resolved = toml::Table::try_from(&config).map_err(|e| TrainingError::Internal {
-        what: "write the resolved config as a table",
-        reason: e.to_string(),
-    })?;
-    let set = |settings: &mut dyn Iterator<Item = &Setting>| {
-        let mut table = resolved.clone();
-        for setting in settings {
-            setting.apply(&mut table);
-        }
-        toml::Value::Table(table).try_into::<RunConfig>()
-    };
-    let source = match set(&mut settings.iter()) {
-        Ok(config) => return Ok((config, chain)),
-        Err(source) => source,
-    };
-    for setting in settings {
-        if let Err(source) = set(&mut std::iter::once(setting)) {
-            return Err(TrainingError::ConfigSetting {
-                setting: setting.to_string(),
-                source,
-            });
-        }
-    }
-    let file = path.map_or("the defaults".to_owned(), |p| {
-        format!("config file `{}`", p.display())
-    });
-    let layers = std::iter::once(file)
-        .chain(settings.iter().map(|s| format!("`--set {s}`")))
-        .collect::<Vec<_>>()
-        .join(", ");
-    Err(TrainingError::ConfigLayers { layers, source })
+        };
+    Ok((config, chain))
 }
 
 /// The merged table of `path` and its bases, and the file read on its own when it extends
@@ -193,7 +152,7 @@ mod tests {
             "full.toml",
             &format!("{base}phase3_at = 30\n").replace("iterations = 40", "iterations = 80"),
         );
-        let (extended, chain) = read(Some(&child), &[]).unwrap();
+        let (extended, chain) = read(&child).unwrap();
         assert_eq!(extended, RunConfig::load(Some(&full)).unwrap());
         assert_eq!(
             chain,
@@ -242,7 +201,7 @@ mod tests {
             "c.toml",
             "extends = \"b.toml\"\n[train]\nseed = 9\n",
         );
-        let (config, chain) = read(Some(&c), &[]).unwrap();
+        let (config, chain) = read(&c).unwrap();
         let names: Vec<&str> = config
             .replay
             .tables
@@ -294,11 +253,7 @@ mod tests {
                 &format!("extends = \"d{}.toml\"\n", i - 1),
             );
         }
-        read(
-            Some(&dir.path().join(format!("d{}.toml", MAX_DEPTH - 1))),
-            &[],
-        )
-        .unwrap();
+        read(&dir.path().join(format!("d{}.toml", MAX_DEPTH - 1))).unwrap();
         let err = error_of(&dir.path().join(format!("d{MAX_DEPTH}.toml")));
         assert!(
             err.contains(&format!("longer than {MAX_DEPTH} files")),
@@ -322,7 +277,7 @@ mod tests {
         assert!(err.contains("typo.toml") && err.contains("trian"), "{err}");
     }
 
-    fn settings(texts: &[&str]) -> Vec<Setting> {
+    fn settings(texts: &[&str]) -> Vec<super::super::Setting> {
         texts.iter().map(|t| t.parse().unwrap()).collect()
     }
 
@@ -455,7 +410,7 @@ mod tests {
             for entry in std::fs::read_dir(root.join(dir)).unwrap() {
                 let path = entry.unwrap().path();
                 if path.extension().is_some_and(|e| e == "toml") {
-                    let (_, chain) = read(Some(&path), &[])
+                    let (_, chain) = read(&path)
                         .unwrap_or_else(|e| panic!("{}: {}", path.display(), crate::report(&e)));
                     RunConfig::load(Some(&path))
                         .unwrap_or_else(|e| panic!("{}: {}", path.display(), crate::report(&e)));

@@ -82,13 +82,17 @@ impl RunConfig {
         settings: &[Setting],
         overrides: impl FnOnce(&mut Self),
     ) -> Result<Self> {
-        let (mut config, chain) = extends::read(path, settings)?;
+        let (config, chain) = match path {
+            Some(path) => extends::read(path)?,
+            None => (RunConfig::default(), Vec::new()),
+        };
+        let mut config = settings::set_all(config, path, settings)?;
         overrides(&mut config);
         config.derive_replay_shapes();
-        let origin = match chain.split_first() {
-            Some((file, [])) => format!("file `{}` with the command's flags", file.display()),
+        let files = match chain.split_first() {
+            Some((file, [])) => format!("file `{}`", file.display()),
             Some((file, bases)) => format!(
-                "file `{}`, which extends `{}`, with the command's flags",
+                "file `{}`, which extends `{}`,",
                 file.display(),
                 bases
                     .iter()
@@ -96,21 +100,13 @@ impl RunConfig {
                     .collect::<Vec<_>>()
                     .join("`, which extends `")
             ),
-            None => "the defaults with the command's flags".to_owned(),
+            None => "the defaults".to_owned(),
         };
         let origin = match settings {
-            [] => origin,
-            _ => origin.replacen(
-                " with the command's flags",
-                &format!(
-                    " with `--set {}` and the command's flags",
-                    settings
-                        .iter()
-                        .map(ToString::to_string)
-                        .collect::<Vec<_>>()
-                        .join("`, `--set ")
-                ),
-                1,
+            [] => format!("{files} with the command's flags"),
+            _ => format!(
+                "{files} with {} and the command's flags",
+                settings::listed(settings)
             ),
         };
         let checked = |result: Result<(), Box<dyn std::error::Error + Send + Sync>>| {

@@ -8,7 +8,66 @@
 //! KEY changes one key and keeps the rest of its tables.
 
 use std::fmt;
+use std::path::Path;
 use std::str::FromStr;
+
+use super::RunConfig;
+use crate::error::{Result, TrainingError};
+
+/// `config` (read from `file`, or the defaults) with each of `settings` set in order in its
+/// resolved table (every default filled in).
+///
+/// When the settings do not read, the first that does not fit the file alone is named (an
+/// unknown key, a wrong type, a `kind` without its keys); when each fits alone, all the
+/// layers are.
+pub(super) fn set_all(
+    config: RunConfig,
+    file: Option<&Path>,
+    settings: &[Setting],
+) -> Result<RunConfig> {
+    if settings.is_empty() {
+        return Ok(config);
+    }
+    let resolved = toml::Table::try_from(&config).map_err(|e| TrainingError::Internal {
+        what: "write the resolved config as a table",
+        reason: e.to_string(),
+    })?;
+    let set = |settings: &mut dyn Iterator<Item = &Setting>| {
+        let mut table = resolved.clone();
+        for setting in settings {
+            setting.apply(&mut table);
+        }
+        toml::Value::Table(table).try_into::<RunConfig>()
+    };
+    let source = match set(&mut settings.iter()) {
+        Ok(config) => return Ok(config),
+        Err(source) => source,
+    };
+    for setting in settings {
+        if let Err(source) = set(&mut std::iter::once(setting)) {
+            return Err(TrainingError::ConfigSetting {
+                setting: setting.to_string(),
+                source,
+            });
+        }
+    }
+    let file = file.map_or("the defaults".to_owned(), |p| {
+        format!("config file `{}`", p.display())
+    });
+    Err(TrainingError::ConfigLayers {
+        layers: format!("{file}, {}", listed(settings)),
+        source,
+    })
+}
+
+/// The settings as they were given, `` `--set A=1`, `--set B=2` ``, for messages.
+pub(super) fn listed(settings: &[Setting]) -> String {
+    settings
+        .iter()
+        .map(|s| format!("`--set {s}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
 
 /// One `--set KEY=VALUE`: the key's path and the value it sets.
 #[derive(Debug, Clone, PartialEq)]
