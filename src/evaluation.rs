@@ -65,12 +65,13 @@ impl TargetReference {
 }
 
 impl EvalSet {
-    /// The two sets of Table I under `eval`.
+    /// The two sets of Table I under `eval`, less any of no trials or no episodes
+    /// (`--set eval.known_trials=0` scores the novel set alone).
     ///
     /// Their scenes come from the generators of the config they are evaluated with;
     /// `fa-ddqn eval` uses [`protocol_config`]'s, whose variety is `eval.generators`'.
     pub fn table(eval: &EvalConfig) -> Vec<EvalSet> {
-        vec![
+        let sets = vec![
             EvalSet {
                 name: "Known Fixture".into(),
                 scenes: SceneSource::Generator(SceneGenerator::Known),
@@ -85,7 +86,10 @@ impl EvalSet {
                 episodes: eval.novel_episodes,
                 target: TargetReference::Trained,
             },
-        ]
+        ];
+        sets.into_iter()
+            .filter(|set| set.trials > 0 && set.episodes > 0)
+            .collect()
     }
 
     /// A set of trials on a user's scene file, whose own target is the S channel's reference.
@@ -107,10 +111,12 @@ impl EvalSet {
 
 /// `config` as Table I's protocol draws its scenes: the generators' variety is
 /// `eval.generators` (the standard one unless set), whatever `[sim.generators]` trained on,
-/// so that policies trained on randomised scenes are scored on the same sets as the others.
+/// so that policies trained on randomised scenes are scored on the same sets as the others,
+/// and the novel cylinder stands where `eval.novel_fixture` says.
 pub fn protocol_config(config: &RunConfig) -> RunConfig {
     let mut protocol = config.clone();
     protocol.sim.generators.variety = config.eval.generators;
+    protocol.sim.generators.novel_fixture = config.eval.novel_fixture;
     protocol
 }
 
@@ -673,20 +679,34 @@ mod tests {
 
     #[test]
     fn the_protocol_draws_table_i_with_the_eval_generators_whatever_training_drew() {
-        use fa_ddqn_sim::GeneratorVariety;
+        use fa_ddqn_sim::{GeneratorVariety, NovelFixturePlacement};
         let mut config = RunConfig::default();
         config.sim.generators.variety = GeneratorVariety::Randomised;
+        assert_eq!(
+            config.sim.generators.novel_fixture,
+            NovelFixturePlacement::Beside
+        );
         let protocol = protocol_config(&config);
         assert_eq!(protocol.sim.generators.variety, GeneratorVariety::Standard);
+        assert_eq!(
+            protocol.sim.generators.novel_fixture,
+            NovelFixturePlacement::Anywhere
+        );
         // Nothing else changes.
         let mut back = protocol.clone();
         back.sim.generators.variety = GeneratorVariety::Randomised;
+        back.sim.generators.novel_fixture = NovelFixturePlacement::Beside;
         assert_eq!(back, config);
         config.eval.generators = GeneratorVariety::Randomised;
+        config.eval.novel_fixture = NovelFixturePlacement::Beside;
         let protocol = protocol_config(&config);
         assert_eq!(
             protocol.sim.generators.variety,
             GeneratorVariety::Randomised
+        );
+        assert_eq!(
+            protocol.sim.generators.novel_fixture,
+            NovelFixturePlacement::Beside
         );
     }
 

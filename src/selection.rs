@@ -75,9 +75,6 @@ fn validation_sets(config: &RunConfig) -> Vec<EvalSet> {
         ..config.eval.clone()
     };
     EvalSet::table(&protocol)
-        .into_iter()
-        .filter(|set| set.episodes > 0)
-        .collect()
 }
 
 /// Where [`select_policy`] writes the policy and the candidates' scores.

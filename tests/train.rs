@@ -311,6 +311,11 @@ fn ci_config_with(dir: &Path, name: &str, extra: &str) -> PathBuf {
     file
 }
 
+/// The rows of a CSV file's text, less its header.
+fn rows_of(csv: &str) -> Vec<&str> {
+    csv.lines().skip(1).collect()
+}
+
 /// configs/ci.toml with `[train.selection]` set to `selection` (TOML keys), in `dir`.
 fn ci_config_with_selection(dir: &Path, selection: &str) -> PathBuf {
     ci_config_with(
@@ -364,6 +369,36 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
     assert_eq!(
         fs::read_to_string(run.join("selection.csv")).unwrap(),
         scores
+    );
+    // `--set` changes the run's config for this selection only: from iteration 10, two
+    // candidates, written elsewhere.
+    let later = dir.path().join("from-10");
+    let set = fa_ddqn(&[
+        "select",
+        "--run-dir",
+        path(&run),
+        "--set",
+        "train.selection.from_iteration=10",
+        "--out",
+        path(&later),
+    ]);
+    assert!(
+        set.status.success(),
+        "select --set failed:\n{}",
+        stderr(&set)
+    );
+    let later_scores = fs::read_to_string(later.join("selection.csv")).unwrap();
+    // The same scores of the same candidates (which is chosen may differ).
+    let scored = |csv: &str| -> Vec<String> {
+        rows_of(csv)
+            .iter()
+            .map(|r| r.split(',').take(5).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    assert_eq!(
+        scored(&later_scores),
+        scored(&scores)[1..],
+        "{later_scores}"
     );
     // The policy is what `eval --checkpoint` takes.
     let policy_evaluates = |policy: &Path| {
@@ -667,26 +702,32 @@ fn sigint_stops_a_long_run_with_a_final_checkpoint() {
 fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
     let dir = tempfile::tempdir().unwrap();
     let checkpoint = ci_run().run.join("checkpoints/iter-00000012");
-    let run_eval = |name: &str, config: &str| {
+    let eval_args = |out: &Path, extra: &[&str]| -> Vec<String> {
+        [
+            "--system",
+            "random",
+            "--system",
+            "fa-ddqn",
+            "--checkpoint",
+            path(&checkpoint),
+            "--out",
+            path(out),
+        ]
+        .iter()
+        .chain(extra)
+        .map(|a| a.to_string())
+        .collect()
+    };
+    let run_eval_with = |name: &str, config: &str, extra: &[&str]| {
         let out = dir.path().join(name);
         let cwd = dir.path().join(format!("{name}-cwd"));
         fs::create_dir_all(&cwd).unwrap();
-        let stdout = eval_ok_with(
-            &cwd,
-            config,
-            &[
-                "--system",
-                "random",
-                "--system",
-                "fa-ddqn",
-                "--checkpoint",
-                path(&checkpoint),
-                "--out",
-                path(&out),
-            ],
-        );
+        let args = eval_args(&out, extra);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let stdout = eval_ok_with(&cwd, config, &args);
         (out, stdout)
     };
+    let run_eval = |name: &str, config: &str| run_eval_with(name, config, &[]);
     let (out, stdout) = run_eval("first", CI);
 
     let table = fs::read_to_string(out.join("table.md")).unwrap();
@@ -794,7 +835,71 @@ fn eval_prints_and_writes_table_one_for_random_and_fa_ddqn() {
         Some("standard"),
         "{resolved}"
     );
+    // The novel set's cylinder stands where `eval.novel_fixture` says (the paper's
+    // "anywhere" by default), whatever `sim.generators.novel_fixture` (beside) says.
+    assert_eq!(
+        resolved["sim"]["generators"]["novel_fixture"].as_str(),
+        Some("anywhere"),
+        "{resolved}"
+    );
     assert_eq!(fs::read_to_string(out.join("trials.csv")).unwrap(), csv);
+
+    // A set of no trials is left out of the table, and the other's episodes are the ones it
+    // has beside it.
+    let (out, stdout) = run_eval_with("novel-only", CI, &["--set", "eval.known_trials=0"]);
+    assert!(
+        !stdout.contains("Known Fixture") && stdout.contains("Novel Fixture"),
+        "{stdout}"
+    );
+    let novel_rows: String = csv
+        .lines()
+        .enumerate()
+        .filter(|(i, l)| *i == 0 || l.split(',').nth(1) == Some("Novel Fixture"))
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    assert_eq!(
+        fs::read_to_string(out.join("trials.csv")).unwrap(),
+        novel_rows
+    );
+    // The novel cylinder beside the target (the set of every Table I before round 36) is a
+    // setting away, and the resolved config records it.
+    let (out, _) = run_eval_with(
+        "novel-beside",
+        CI,
+        &[
+            "--set",
+            "eval.known_trials=0",
+            "--set",
+            "eval.novel_fixture=beside",
+        ],
+    );
+    let resolved = read_toml(&out.join("config.toml"));
+    assert_eq!(
+        resolved["sim"]["generators"]["novel_fixture"].as_str(),
+        Some("beside"),
+        "{resolved}"
+    );
+    // With both sets empty there is nothing to evaluate: refused, naming the keys.
+    let cwd = dir.path().join("empty-cwd");
+    fs::create_dir_all(&cwd).unwrap();
+    let args = eval_args(
+        &dir.path().join("empty"),
+        &[
+            "--set",
+            "eval.known_trials=0",
+            "--set",
+            "eval.novel_episodes=0",
+        ],
+    );
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let output = eval_in(&cwd, CI, &args);
+    assert!(!output.status.success());
+    assert!(
+        stderr(&output).contains("nothing to evaluate")
+            && stderr(&output).contains("eval.known_trials"),
+        "{}",
+        stderr(&output)
+    );
 }
 
 #[test]

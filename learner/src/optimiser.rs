@@ -53,23 +53,20 @@ impl OptimiserConfig {
 
     /// Checks ranges, naming the field by its key in a run config.
     pub fn validate(&self) -> Result<(), LearnerError> {
-        let (lr, wd) = match *self {
+        let weight_decay = match *self {
             Self::Sgd {
-                learning_rate,
                 momentum,
                 weight_decay,
+                ..
             } => {
                 non_negative("learner.optimiser.momentum", momentum)?;
                 less_than("learner.optimiser.momentum", momentum, 1.0)?;
-                (learning_rate, weight_decay)
+                weight_decay
             }
-            Self::Adam {
-                learning_rate,
-                weight_decay,
-            } => (learning_rate, weight_decay),
+            Self::Adam { weight_decay, .. } => weight_decay,
         };
-        positive("learner.optimiser.learning_rate", lr)?;
-        non_negative("learner.optimiser.weight_decay", wd)?;
+        positive("learner.optimiser.learning_rate", self.learning_rate())?;
+        non_negative("learner.optimiser.weight_decay", weight_decay)?;
         Ok(())
     }
 }

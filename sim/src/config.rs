@@ -347,6 +347,24 @@ impl RotationSet {
 pub struct GeneratorConfig {
     /// How widely sizes, slants, masses and frictions are drawn.
     pub variety: GeneratorVariety,
+    /// Where the `novel-fixture` generator puts its cylinder (`beside`: as the known
+    /// fixtures; Table I's set takes `eval.novel_fixture` instead).
+    pub novel_fixture: NovelFixturePlacement,
+}
+
+/// Where the `novel-fixture` generator puts its cylinder, the only fixture of its scenes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NovelFixturePlacement {
+    /// Beside the target, 0.6–6 cm away in a direction the rotations push towards, as every
+    /// known fixture is placed: one push can reach it.
+    #[default]
+    Beside,
+    /// Anywhere in the workspace where it fits, uniformly: the paper's novel-fixture
+    /// evaluation (Fig. 4: "a cylinder is always introduced as the fixture at random
+    /// positions in the workspace"). With rotations that cover less than half a turn it
+    /// can lie where no push leads.
+    Anywhere,
 }
 
 /// How widely the generators draw what the shapes of their objects leave free.

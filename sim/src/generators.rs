@@ -17,7 +17,9 @@
 //! Targets are flat and (with `standard`) wider than the gripper opening in every direction.
 //! Fixtures are placed beside the target in directions the configured rotations can push
 //! towards (for the paper's 0°–90° rotations: towards −x and +y), a small gap away, so that
-//! every scene has a successful trajectory.
+//! every scene has a successful trajectory. The novel cylinder is placed so too unless
+//! `sim.generators.novel_fixture = "anywhere"` (the paper's novel set, which Table I's
+//! protocol uses through `eval.novel_fixture`) puts it anywhere in the workspace.
 
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 use std::fmt;
@@ -25,7 +27,7 @@ use std::str::FromStr;
 
 use rand::Rng;
 
-use crate::config::{GeneratorVariety, SimConfig};
+use crate::config::{GeneratorVariety, NovelFixturePlacement, SimConfig};
 use crate::error::SceneError;
 use crate::scene::{Footprint, ObjectSpec, Placement, Role, SceneSpec, Shape, sample};
 
@@ -221,7 +223,15 @@ impl<'a> Layout<'a> {
                     color: ROUND_WALL_COLOR,
                     is_wall: false,
                 };
-                self.place_beside(&target, round_wall, "fixture", Role::Fixture, true, rng)?;
+                match self.config.generators.novel_fixture {
+                    NovelFixturePlacement::Beside => {
+                        self.place_beside(&target, round_wall, "fixture", Role::Fixture, true, rng)?
+                    }
+                    NovelFixturePlacement::Anywhere => {
+                        let pose = self.place_anywhere(&round_wall.shape, rng)?;
+                        self.push_fixture(round_wall, "fixture", Role::Fixture, true, pose, rng);
+                    }
+                }
             }
         }
         for i in 0..clutter {
@@ -313,33 +323,60 @@ impl<'a> Layout<'a> {
             let (x, y) = (center[0] + dir[0] * distance, center[1] + dir[1] * distance);
             let footprint = Footprint::of(&fixture.shape, x, y, yaw);
             if self.fits(&footprint) {
-                let mass = if anchored { 5.0 } else { 0.2 };
-                let mut spec = object(
-                    name,
-                    role,
-                    fixture.shape,
-                    x,
-                    y,
-                    yaw,
-                    mass,
-                    fixture.color,
-                    anchored,
-                );
-                if let Some(physics) = self.ranges.fixture_physics {
-                    spec.friction = sample(rng, physics.friction);
-                    if !anchored {
-                        spec.mass_kg = sample(rng, physics.mass_kg);
-                    }
-                }
-                self.push(spec, footprint);
+                self.push_fixture(fixture, name, role, anchored, (x, y, yaw), rng);
                 return Some(());
             }
         }
         None
     }
 
-    fn place_clutter(&mut self, name: &str, rng: &mut impl Rng) -> Option<()> {
+    /// Adds a fixture (or decoy) at `pose` = (x, y, yaw), which must fit.
+    fn push_fixture(
+        &mut self,
+        fixture: FixtureShape,
+        name: &str,
+        role: Role,
+        anchored: bool,
+        (x, y, yaw): (f32, f32, f32),
+        rng: &mut impl Rng,
+    ) {
+        let mass = if anchored { 5.0 } else { 0.2 };
+        let mut spec = object(
+            name,
+            role,
+            fixture.shape,
+            x,
+            y,
+            yaw,
+            mass,
+            fixture.color,
+            anchored,
+        );
+        if let Some(physics) = self.ranges.fixture_physics {
+            spec.friction = sample(rng, physics.friction);
+            if !anchored {
+                spec.mass_kg = sample(rng, physics.mass_kg);
+            }
+        }
+        let footprint = Footprint::of(&fixture.shape, x, y, yaw);
+        self.push(spec, footprint);
+    }
+
+    /// A pose (x, y, yaw) drawn uniformly over the workspace where `shape` fits beside what
+    /// is placed already, if one of a hundred draws fits.
+    fn place_anywhere(&self, shape: &Shape, rng: &mut impl Rng) -> Option<(f32, f32, f32)> {
         const ATTEMPTS: usize = 100;
+        let half = self.config.workspace.half_size();
+        (0..ATTEMPTS).find_map(|_| {
+            let x = rng.random_range(-half..half);
+            let y = rng.random_range(-half..half);
+            let yaw = rng.random_range(0.0..TAU);
+            self.fits(&Footprint::of(shape, x, y, yaw))
+                .then_some((x, y, yaw))
+        })
+    }
+
+    fn place_clutter(&mut self, name: &str, rng: &mut impl Rng) -> Option<()> {
         let shape = if rng.random_bool(0.5) {
             let side = rng.random_range(0.03..0.045);
             Shape::Box {
@@ -352,19 +389,10 @@ impl<'a> Layout<'a> {
             }
         };
         let color = CLUTTER_COLORS[rng.random_range(0..CLUTTER_COLORS.len())];
-        let half = self.config.workspace.half_size();
-        for _ in 0..ATTEMPTS {
-            let x = rng.random_range(-half..half);
-            let y = rng.random_range(-half..half);
-            let yaw = rng.random_range(0.0..TAU);
-            let footprint = Footprint::of(&shape, x, y, yaw);
-            if self.fits(&footprint) {
-                let spec = object(name, Role::Clutter, shape, x, y, yaw, 0.05, color, false);
-                self.push(spec, footprint);
-                return Some(());
-            }
-        }
-        None
+        let (x, y, yaw) = self.place_anywhere(&shape, rng)?;
+        let spec = object(name, Role::Clutter, shape, x, y, yaw, 0.05, color, false);
+        self.push(spec, Footprint::of(&shape, x, y, yaw));
+        Some(())
     }
 }
 
@@ -586,37 +614,50 @@ mod tests {
 
     /// Every number of `count` scenes of each training generator, rounded to 0.1 µm, summed.
     fn fingerprint(config: &SimConfig, count: u64) -> Vec<(&'static str, f64)> {
-        [
-            SceneGenerator::Phase1,
-            SceneGenerator::Phase2,
-            SceneGenerator::Phase3,
-        ]
-        .into_iter()
-        .map(|generator| {
-            let mut rng = ChaCha8Rng::seed_from_u64(11);
-            let mut sum = 0.0f64;
-            for _ in 0..count {
-                let scene = generator.generate(config, &mut rng).unwrap();
-                for o in &scene.objects {
-                    let size = match o.shape {
-                        Shape::Box { size } => size.to_vec(),
-                        Shape::Cylinder { radius, height } => vec![radius, height],
-                        Shape::Disk { radius, thickness } => vec![radius, thickness],
-                    };
-                    let Placement::Fixed { x, y, yaw_deg } = o.placement else {
-                        unreachable!("generators place exactly")
-                    };
-                    for v in size
-                        .into_iter()
-                        .chain([x, y, yaw_deg / 1000.0, o.mass_kg, o.friction])
-                    {
-                        sum += (f64::from(v) * 1e7).round() / 1e7;
+        fingerprint_of(
+            &[
+                SceneGenerator::Phase1,
+                SceneGenerator::Phase2,
+                SceneGenerator::Phase3,
+            ],
+            config,
+            count,
+        )
+    }
+
+    /// Every number of `count` scenes of each of `generators`, rounded to 0.1 µm, summed.
+    fn fingerprint_of(
+        generators: &[SceneGenerator],
+        config: &SimConfig,
+        count: u64,
+    ) -> Vec<(&'static str, f64)> {
+        generators
+            .iter()
+            .map(|&generator| {
+                let mut rng = ChaCha8Rng::seed_from_u64(11);
+                let mut sum = 0.0f64;
+                for _ in 0..count {
+                    let scene = generator.generate(config, &mut rng).unwrap();
+                    for o in &scene.objects {
+                        let size = match o.shape {
+                            Shape::Box { size } => size.to_vec(),
+                            Shape::Cylinder { radius, height } => vec![radius, height],
+                            Shape::Disk { radius, thickness } => vec![radius, thickness],
+                        };
+                        let Placement::Fixed { x, y, yaw_deg } = o.placement else {
+                            unreachable!("generators place exactly")
+                        };
+                        for v in
+                            size.into_iter()
+                                .chain([x, y, yaw_deg / 1000.0, o.mass_kg, o.friction])
+                        {
+                            sum += (f64::from(v) * 1e7).round() / 1e7;
+                        }
                     }
                 }
-            }
-            (generator.name(), (sum * 1e4).round() / 1e4)
-        })
-        .collect()
+                (generator.name(), (sum * 1e4).round() / 1e4)
+            })
+            .collect()
     }
 
     #[test]
@@ -632,6 +673,79 @@ mod tests {
         ("phase2", 552.0278),
         ("phase3", 354.2232),
     ];
+
+    #[test]
+    fn evaluation_scenes_beside_are_the_ones_of_every_earlier_table_i() {
+        // Recorded from the code before the novel cylinder could stand anywhere (commit
+        // 41e0543): Table I's sets until round 36, and the novel set beside the target.
+        let config = SimConfig::default();
+        let generators = [SceneGenerator::Known, SceneGenerator::NovelFixture];
+        assert_eq!(
+            fingerprint_of(&generators, &config, 40),
+            [
+                ("known", KNOWN_PINNED),
+                ("novel-fixture", NOVEL_BESIDE_PINNED)
+            ]
+        );
+    }
+    const KNOWN_PINNED: f64 = 413.6251;
+    const NOVEL_BESIDE_PINNED: f64 = 307.3743;
+
+    #[test]
+    fn the_novel_cylinder_anywhere_is_drawn_over_the_workspace() {
+        let mut config = SimConfig::default();
+        config.generators.novel_fixture = NovelFixturePlacement::Anywhere;
+        let half = config.workspace.half_size();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let (mut far, mut near) = (0, 0);
+        for _ in 0..200 {
+            let scene = SceneGenerator::NovelFixture
+                .generate(&config, &mut rng)
+                .unwrap();
+            scene.validate().unwrap();
+            let fixtures: Vec<_> = scene
+                .objects
+                .iter()
+                .filter(|o| o.role == Role::Fixture)
+                .collect();
+            assert_eq!(fixtures.len(), 1, "one fixture, the cylinder");
+            let cylinder = fixtures[0];
+            assert!(matches!(cylinder.shape, Shape::Cylinder { .. }) && cylinder.anchored);
+            let pos = |o: &ObjectSpec| match o.placement {
+                Placement::Fixed { x, y, .. } => (x, y),
+                Placement::Random { .. } => unreachable!("generators place exactly"),
+            };
+            let target = scene
+                .objects
+                .iter()
+                .find(|o| o.role == Role::Target)
+                .unwrap();
+            let ((tx, ty), (cx, cy)) = (pos(target), pos(cylinder));
+            assert!(cx.abs() < half && cy.abs() < half);
+            // Beside, the centres are at most half the target's diagonal, 6 cm and the
+            // radius (≤ 6 cm) apart: below 0.2 m.
+            let distance = (cx - tx).hypot(cy - ty);
+            far += usize::from(distance > 0.2);
+            near += usize::from(distance < 0.15);
+        }
+        assert!(far > 20 && near > 20, "far {far}, near {near} of 200");
+        // Beside (the default) it never stands that far.
+        config.generators.novel_fixture = NovelFixturePlacement::Beside;
+        for _ in 0..200 {
+            let scene = SceneGenerator::NovelFixture
+                .generate(&config, &mut rng)
+                .unwrap();
+            let at = |role| {
+                let o = scene.objects.iter().find(|o| o.role == role).unwrap();
+                let Placement::Fixed { x, y, .. } = o.placement else {
+                    unreachable!("generators place exactly")
+                };
+                (x, y)
+            };
+            let ((tx, ty), (cx, cy)) = (at(Role::Target), at(Role::Fixture));
+            assert!((cx - tx).hypot(cy - ty) < 0.2);
+        }
+    }
 
     #[test]
     fn randomised_scenes_vary_what_standard_fixes_within_their_ranges() {

@@ -42,7 +42,8 @@ mod world;
 
 pub use camera::{CameraConfig, CameraIntrinsics, CameraPose, RgbdFrame};
 pub use config::{
-    GeneratorConfig, GeneratorVariety, RotationSet, SimConfig, WorkspaceConfig, push_direction,
+    GeneratorConfig, GeneratorVariety, NovelFixturePlacement, RotationSet, SimConfig,
+    WorkspaceConfig, push_direction,
 };
 pub use env::{Env, EpisodeEnd, ObjectId, ObjectState, Refusal, StepOutcome};
 pub use error::{ActionError, SceneError, SimError};

@@ -74,6 +74,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             .map(|p| EvalSet::from_scene_file(p, args.trials, args.episodes))
             .collect::<Result<_>>()?
     };
+    ensure!(
+        !sets.is_empty(),
+        "nothing to evaluate: eval.known_trials × eval.known_episodes and eval.novel_trials × \
+         eval.novel_episodes are both 0 (`--trials` and `--episodes` apply to --scene files)"
+    );
     if let Some(path) = &args.target_scene {
         let target = TargetReference::from_scene_file(path)?;
         for set in &mut sets {

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use fa_ddqn::selection::{PolicyOut, Selection, select_policy};
-use fa_ddqn_training::config::{RunConfig, SelectionKind};
+use fa_ddqn_training::config::{RunConfig, SelectionKind, Setting};
 
 /// Flags of `fa-ddqn select`.
 #[derive(Debug, clap::Args)]
@@ -15,6 +15,10 @@ pub struct SelectArgs {
     /// A config file instead of the run's own `config.toml`.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Sets one key of the config, after the file and before the flags below (repeatable;
+    /// later wins), as every command's `--set`: `--set train.selection.min_gain_se=0`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<Setting>,
     /// Select on validation scenes (overrides `train.selection.kind`).
     #[arg(long, conflicts_with = "average")]
     validation: bool,
@@ -79,7 +83,7 @@ pub fn run(args: &SelectArgs) -> Result<()> {
         .config
         .clone()
         .unwrap_or_else(|| args.run_dir.join("config.toml"));
-    let config = RunConfig::load_with(Some(&file), |config| {
+    let config = RunConfig::load_layered(Some(&file), &args.set, |config| {
         if args.validation {
             config.train.selection.kind = SelectionKind::Validation;
         }

@@ -1,8 +1,8 @@
 //! The `[eval]` section: Table I's protocol (trials, episodes, the seed of its scenes, the
-//! generators' variety they are drawn with).
+//! generators' variety they are drawn with, where the novel set's cylinder stands).
 
 use fa_ddqn_check::{InvalidField, in_range};
-use fa_ddqn_sim::GeneratorVariety;
+use fa_ddqn_sim::{GeneratorVariety, NovelFixturePlacement};
 use serde::{Deserialize, Serialize};
 
 /// The `[eval]` section.
@@ -25,6 +25,10 @@ pub struct EvalConfig {
     /// (default `standard`: a policy trained on randomised scenes is scored on the same sets
     /// as every other). Checkpoint selection validates on the training's own variety.
     pub generators: GeneratorVariety,
+    /// Where the novel set's cylinder stands, whatever `sim.generators.novel_fixture` says
+    /// (default `anywhere`: uniformly over the workspace, the paper's Fig. 4; `beside`: a
+    /// small gap from the target like the known fixtures, Table I's set until round 36).
+    pub novel_fixture: NovelFixturePlacement,
 }
 
 impl Default for EvalConfig {
@@ -37,6 +41,7 @@ impl Default for EvalConfig {
             seed: 1000,
             epsilon: 0.0,
             generators: GeneratorVariety::Standard,
+            novel_fixture: NovelFixturePlacement::Anywhere,
         }
     }
 }
