@@ -311,11 +311,6 @@ fn ci_config_with(dir: &Path, name: &str, extra: &str) -> PathBuf {
     file
 }
 
-/// The rows of a CSV file's text, less its header.
-fn rows_of(csv: &str) -> Vec<&str> {
-    csv.lines().skip(1).collect()
-}
-
 /// configs/ci.toml with `[train.selection]` set to `selection` (TOML keys), in `dir`.
 fn ci_config_with_selection(dir: &Path, selection: &str) -> PathBuf {
     ci_config_with(
@@ -372,26 +367,29 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
     );
     // `--set` changes the run's config for this selection only: from iteration 10, two
     // candidates, written elsewhere.
+    // `select --run-dir RUN FLAGS… --out OUT`, which must succeed; its stdout.
+    let select_into = |flags: &[&str], out: &Path| {
+        let args = [
+            &["select", "--run-dir", path(&run)],
+            flags,
+            &["--out", path(out)],
+        ]
+        .concat();
+        let output = fa_ddqn(&args);
+        assert!(
+            output.status.success(),
+            "select {flags:?} failed:\n{}",
+            stderr(&output)
+        );
+        stdout(&output)
+    };
     let later = dir.path().join("from-10");
-    let set = fa_ddqn(&[
-        "select",
-        "--run-dir",
-        path(&run),
-        "--set",
-        "train.selection.from_iteration=10",
-        "--out",
-        path(&later),
-    ]);
-    assert!(
-        set.status.success(),
-        "select --set failed:\n{}",
-        stderr(&set)
-    );
+    select_into(&["--set", "train.selection.from_iteration=10"], &later);
     let later_scores = fs::read_to_string(later.join("selection.csv")).unwrap();
     // The same scores of the same candidates (which is chosen may differ).
     let scored = |csv: &str| -> Vec<String> {
-        rows_of(csv)
-            .iter()
+        csv.lines()
+            .skip(1)
             .map(|r| r.split(',').take(5).collect::<Vec<_>>().join(","))
             .collect()
     };
@@ -414,24 +412,8 @@ fn validation_selection_keeps_the_candidates_and_copies_the_best_as_the_policy()
     // selected policy, which stays as it is.
     let selected_before = fs::read(run.join("policy/policy.safetensors")).unwrap();
     let averaged_dir = run.join("policy-average");
-    let averaged = fa_ddqn(&[
-        "select",
-        "--run-dir",
-        path(&run),
-        "--average",
-        "--out",
-        path(&averaged_dir),
-    ]);
-    assert!(
-        averaged.status.success(),
-        "select --average failed:\n{}",
-        stderr(&averaged)
-    );
-    assert!(
-        stdout(&averaged).contains("the mean of 3 networks"),
-        "{}",
-        stdout(&averaged)
-    );
+    let averaged = select_into(&["--average"], &averaged_dir);
+    assert!(averaged.contains("the mean of 3 networks"), "{averaged}");
     assert_eq!(
         fs::read(run.join("policy/policy.safetensors")).unwrap(),
         selected_before,

@@ -612,6 +612,15 @@ mod tests {
         }
     }
 
+    /// The centre of the first object of `role` in a generated scene.
+    fn centre_of(scene: &SceneSpec, role: Role) -> (f32, f32) {
+        let o = scene.objects.iter().find(|o| o.role == role).unwrap();
+        let Placement::Fixed { x, y, .. } = o.placement else {
+            unreachable!("generators place exactly")
+        };
+        (x, y)
+    }
+
     /// Every number of `count` scenes of each training generator, rounded to 0.1 µm, summed.
     fn fingerprint(config: &SimConfig, count: u64) -> Vec<(&'static str, f64)> {
         fingerprint_of(
@@ -711,16 +720,8 @@ mod tests {
             assert_eq!(fixtures.len(), 1, "one fixture, the cylinder");
             let cylinder = fixtures[0];
             assert!(matches!(cylinder.shape, Shape::Cylinder { .. }) && cylinder.anchored);
-            let pos = |o: &ObjectSpec| match o.placement {
-                Placement::Fixed { x, y, .. } => (x, y),
-                Placement::Random { .. } => unreachable!("generators place exactly"),
-            };
-            let target = scene
-                .objects
-                .iter()
-                .find(|o| o.role == Role::Target)
-                .unwrap();
-            let ((tx, ty), (cx, cy)) = (pos(target), pos(cylinder));
+            let (tx, ty) = centre_of(&scene, Role::Target);
+            let (cx, cy) = centre_of(&scene, Role::Fixture);
             assert!(cx.abs() < half && cy.abs() < half);
             // Beside, the centres are at most half the target's diagonal, 6 cm and the
             // radius (≤ 6 cm) apart: below 0.2 m.
@@ -735,14 +736,8 @@ mod tests {
             let scene = SceneGenerator::NovelFixture
                 .generate(&config, &mut rng)
                 .unwrap();
-            let at = |role| {
-                let o = scene.objects.iter().find(|o| o.role == role).unwrap();
-                let Placement::Fixed { x, y, .. } = o.placement else {
-                    unreachable!("generators place exactly")
-                };
-                (x, y)
-            };
-            let ((tx, ty), (cx, cy)) = (at(Role::Target), at(Role::Fixture));
+            let (tx, ty) = centre_of(&scene, Role::Target);
+            let (cx, cy) = centre_of(&scene, Role::Fixture);
             assert!((cx - tx).hypot(cy - ty) < 0.2);
         }
     }
@@ -813,15 +808,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for _ in 0..100 {
             let scene = SceneGenerator::Phase1.generate(&config, &mut rng).unwrap();
-            let pos = |role| {
-                let o = scene.objects.iter().find(|o| o.role == role).unwrap();
-                match o.placement {
-                    Placement::Fixed { x, y, .. } => (x, y),
-                    Placement::Random { .. } => unreachable!("generators place exactly"),
-                }
-            };
-            let (tx, ty) = pos(Role::Target);
-            let (fx, fy) = pos(Role::Fixture);
+            let (tx, ty) = centre_of(&scene, Role::Target);
+            let (fx, fy) = centre_of(&scene, Role::Fixture);
             let angle = (fy - ty).atan2(fx - tx).to_degrees();
             assert!(
                 (89.9..=180.1).contains(&angle),
