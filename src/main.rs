@@ -119,8 +119,13 @@ fn main() -> Result<()> {
     ignore_file_size_signal();
     let cli = Cli::parse();
     // The replay server holds its memory in item buffers and should hand back what
-    // evictions free; every other command runs tensors.
-    if !matches!(cli.command, Command::Replay(_)) {
+    // evictions free; every other command runs tensors, `replay bench`'s client too (its
+    // learner rows are the learner's path, so they run with the learner's allocator).
+    let runs_tensors = match &cli.command {
+        Command::Replay(command) => command.runs_tensors(),
+        _ => true,
+    };
+    if runs_tensors {
         keep_tensor_memory();
     }
     match cli.command {

@@ -501,7 +501,10 @@ fn replay_bench_prints_every_path_side_by_side() {
         "gRPC priority updates (256 per call, separate process)",
         "gRPC priority updates (stream, 64 per message, separate process)",
         "gRPC priority updates (stream, 256 per message, separate process)",
-        "learner sampling path (batches of 8, prefetch, into tensors, separate process)",
+        "gRPC sample (on demand, batches of 8, 2 credits ahead, separate process)",
+        "learner sampling path (batches of 8, 1 batch ahead, into tensors, separate process)",
+        "learner sampling path (batches of 8, 2 batches ahead, into tensors, separate process)",
+        "learner sampling path + float input (batches of 8, 1 batch ahead, separate process)",
         "iceoryx2 insert",
         "memcpy",
     ] {

@@ -132,9 +132,10 @@ pub fn valid_actions(
 }
 
 /// One observation's channels as tensors of their stored types: RGB `[H, W, 3]`, S and F
-/// `[H, W]` each as bytes, heights `[H, W]` as f16. A quarter of the float input's bytes, copied
-/// once out of the replay's buffers: a learner stacks these and [`input_batch`] turns the
-/// batch into the network's input on its device (a GPU receives bytes, not floats).
+/// `[H, W]` each as bytes, heights `[H, W]` as f16. A quarter of the float input's bytes, and
+/// not copied: the tensors are views of the observation's own buffers (the replay's, or a
+/// sampled response's), which this keeps alive; a learner stacks these and [`input_batch`]
+/// turns the batch into the network's input on its device (a GPU receives bytes, not floats).
 #[derive(Debug)]
 pub struct StoredPlanes {
     /// `[H, W, 3]` u8, as stored (interleaved).
@@ -143,21 +144,55 @@ pub struct StoredPlanes {
     depth: Tensor,
     /// `[H, W]` u8 of S·255 and of F·255; `None` for [`InputChannels::RgbdOnly`].
     sf: Option<[Tensor; 2]>,
+    /// The buffers the tensors above view. Declared after them, so dropped after them; the
+    /// tensors are private and only read (stacked into a new batch by [`input_batch`]).
+    _buffers: Observation,
 }
 
 /// The stored planes of `obs` (see [`StoredPlanes`]); S and F are left out for
 /// [`InputChannels::RgbdOnly`] (the input then reads zero there).
+///
+/// # Panics
+/// If a buffer does not hold `obs.height × obs.width` values of its plane (an observation
+/// decoded by this project always does: the replay's decoders check every length).
 pub fn stored_planes(obs: &Observation, channels: InputChannels) -> StoredPlanes {
     let (h, w) = (i64::from(obs.height), i64::from(obs.width));
-    let rgb = Tensor::from_slice(&obs.rgb).reshape([h, w, 3]);
+    let rgb = view(&obs.rgb, &[h, w, 3], Kind::Uint8);
     // Little-endian f16 as stored, read as the host's f16: every platform libtorch's CPU
     // wheels ship for is little-endian.
-    let depth = Tensor::from_data_size(&obs.depth_f16, &[h, w], Kind::Half);
+    let depth = view(&obs.depth_f16, &[h, w], Kind::Half);
     // S and F apart: `input_batch` stacks them straight into the batch (one copy each).
-    let sf = (channels == InputChannels::Full).then(|| {
-        [&obs.similarity, &obs.fixture].map(|plane| Tensor::from_slice(plane).reshape([h, w]))
-    });
-    StoredPlanes { rgb, depth, sf }
+    let sf = (channels == InputChannels::Full)
+        .then(|| [&obs.similarity, &obs.fixture].map(|plane| view(plane, &[h, w], Kind::Uint8)));
+    StoredPlanes {
+        rgb,
+        depth,
+        sf,
+        _buffers: obs.clone(),
+    }
+}
+
+/// A CPU tensor of `kind` and `size` over `bytes`, without a copy (a copy where `bytes` is
+/// not aligned for `kind`: a protobuf field may start at any byte).
+#[allow(unsafe_code)] // libtorch's from_blob: a tensor over memory it does not own
+fn view(bytes: &bytes::Bytes, size: &[i64], kind: Kind) -> Tensor {
+    let values: i64 = size.iter().product();
+    let element = kind.elt_size_in_bytes();
+    assert_eq!(
+        bytes.len() as i64,
+        values * element as i64,
+        "a stored plane of {size:?} {kind:?} has {} bytes",
+        bytes.len()
+    );
+    if !(bytes.as_ptr() as usize).is_multiple_of(element) {
+        return Tensor::from_data_size(bytes, size, kind);
+    }
+    // SAFETY: `bytes` holds exactly the tensor's initialised values (checked above), aligned
+    // for `kind` (checked above), on the CPU. The memory outlives the tensor: the only
+    // caller keeps a clone of the `Bytes` (the same allocation, reference-counted) in the
+    // `StoredPlanes` that owns the tensor and drops the tensor first, and never hands the
+    // tensor out. Nothing writes through it: `input_batch` only reads it into a new tensor.
+    unsafe { Tensor::from_blob(bytes.as_ptr(), size, &[], kind, Device::Cpu) }
 }
 
 /// `[B, 6, H, W]` float input of a batch of [`stored_planes`] on `device`: RGB normalised
@@ -397,6 +432,58 @@ mod tests {
             0,
         );
         assert!(mixed.equal(&one_by_one));
+    }
+
+    #[test]
+    fn stored_planes_view_their_buffers_and_copy_a_misaligned_height_plane() {
+        let obs = observation();
+        let planes = stored_planes(&obs, InputChannels::Full);
+        // Views: the tensors read the observation's own memory.
+        assert_eq!(planes.rgb.data_ptr() as usize, obs.rgb.as_ptr() as usize);
+        let [s, f] = planes.sf.as_ref().unwrap();
+        assert_eq!(s.data_ptr() as usize, obs.similarity.as_ptr() as usize);
+        assert_eq!(f.data_ptr() as usize, obs.fixture.as_ptr() as usize);
+        let expected = state_tensor(&obs, InputChannels::Full, Device::Cpu).unsqueeze(0);
+        // The same heights at an odd address (as a protobuf field may lie): copied, and the
+        // input is the same.
+        for offset in [0, 1] {
+            let mut buffer = vec![0u8; offset];
+            buffer.extend_from_slice(&obs.depth_f16);
+            let depth_f16 = bytes::Bytes::from(buffer).slice(offset..);
+            let shifted = Observation {
+                depth_f16: depth_f16.clone(),
+                ..obs.clone()
+            };
+            let planes = stored_planes(&shifted, InputChannels::Full);
+            let viewed = std::ptr::eq(
+                planes.depth.data_ptr().cast::<u8>().cast_const(),
+                depth_f16.as_ptr(),
+            );
+            assert_eq!(
+                viewed,
+                (depth_f16.as_ptr() as usize).is_multiple_of(2),
+                "offset {offset}"
+            );
+            let input = input_batch(&[planes], Device::Cpu);
+            assert!(input.equal(&expected), "offset {offset}");
+        }
+        // The batch owns its values: it outlives the planes and the buffers they viewed.
+        let batch = {
+            let copy = obs.clone();
+            input_batch(&[stored_planes(&copy, InputChannels::Full)], Device::Cpu)
+        };
+        assert!(batch.equal(&expected));
+    }
+
+    #[test]
+    #[should_panic(expected = "a stored plane of [4, 4] Half has 30 bytes")]
+    fn a_plane_of_the_wrong_length_is_refused_before_libtorch_reads_it() {
+        let obs = observation();
+        let short = Observation {
+            depth_f16: obs.depth_f16.slice(2..),
+            ..obs.clone()
+        };
+        let _ = stored_planes(&short, InputChannels::Full);
     }
 
     #[test]

@@ -563,9 +563,9 @@ pub async fn grpc_figures(
         Some(payload_bytes(&t)),
         started.elapsed(),
     ));
-    // The same batches from one SampleOnDemand stream with one credit ahead of the client,
-    // as the learner's sampling path keeps it: a credit for the next batch goes out as each
-    // batch arrives.
+    // The same batches from one SampleOnDemand stream with two credits ahead of the
+    // client: a credit for the batch after next goes out as each batch arrives (the
+    // learner's pattern with `distributed.prefetch_batches = 2`, without its copies).
     let started = Instant::now();
     let (credits, rx) = tokio::sync::mpsc::channel(4);
     let credit = |first: bool, n: u32| pb::SampleCreditRequest {
@@ -595,7 +595,7 @@ pub async fn grpc_figures(
     drop(credits);
     figures.push(figure(
         format!(
-            "gRPC sample (on demand, batches of {}, 1 credit ahead, {placement})",
+            "gRPC sample (on demand, batches of {}, 2 credits ahead, {placement})",
             settings.batch
         ),
         sampled,

@@ -295,11 +295,13 @@ pub fn cluster_throughput(
 
 /// The learner's own sampling path against the replay server at `addr` (a separate
 /// process): `RemoteReplay` as the learner's update loop drives it (sample a batch from its
-/// `SampleOnDemand` stream, grant the next batch's credit, use this one), each item's state
-/// and next state copied out of the replay's buffers into the tensors the learner stacks ([`stored_planes`](fa_ddqn_models::stored_planes)). Two rows: that
-/// path, and the same with each batch's planes turned into the network's float input as the
-/// learner does before its forward pass ([`input_batch`](fa_ddqn_models::input_batch), here on the CPU), each over
-/// `settings.transitions` transitions. Bytes are the transitions' payload, as in the gRPC
+/// `SampleOnDemand` stream, grant the next batches' credits, use this one), each item's
+/// state and next state copied out of the replay's buffers into the tensors the learner
+/// stacks ([`stored_planes`](fa_ddqn_models::stored_planes)). Three rows: that path with
+/// one batch granted ahead (`distributed.prefetch_batches = 1`, the default) and with two,
+/// and the default with each batch's planes turned into the network's float input as the
+/// learner does before its forward pass ([`input_batch`](fa_ddqn_models::input_batch), here
+/// on the CPU), each over `settings.transitions` transitions. Bytes are the transitions' payload, as in the gRPC
 /// figures. libtorch runs on one thread, as the CPU configuration's learner does
 /// (`train.threads = 1`, deploy/config/cluster.toml): with more, its OpenMP workers spin
 /// between operations and take the cores that the client's runtime and the server need (two
@@ -315,30 +317,36 @@ pub fn learner_sampling(
     use std::time::Duration;
 
     tch::set_num_threads(1);
-    let mut replay = crate::RemoteReplay::connect(
-        runtime,
-        &format!("http://{addr}"),
-        None,
-        "",
-        fa_ddqn_replay::bench::bench_shape(settings),
-        fa_ddqn_training::config::Backoff {
-            initial: Duration::from_millis(50),
-            max: Duration::from_millis(500),
-            give_up: Some(Duration::from_secs(10)),
-        },
-        Duration::from_secs(1),
-        256 << 20,
-        fa_ddqn_replay::BearerToken::default(),
-    )?;
+    let connect = |ahead: u32| {
+        crate::RemoteReplay::connect(
+            runtime.clone(),
+            &format!("http://{addr}"),
+            None,
+            "",
+            fa_ddqn_replay::bench::bench_shape(settings),
+            fa_ddqn_training::config::Backoff {
+                initial: Duration::from_millis(50),
+                max: Duration::from_millis(500),
+                give_up: Some(Duration::from_secs(10)),
+            },
+            Duration::from_secs(1),
+            256 << 20,
+            fa_ddqn_replay::BearerToken::default(),
+        )
+        .map(|replay| replay.with_prefetch(ahead))
+    };
     let batch = settings.batch as usize;
     let batches = (settings.transitions / batch).max(1);
     let mut figures = Vec::new();
-    for normalise in [false, true] {
+    // `distributed.prefetch_batches` 1 (the default) and 2, then the default with the
+    // network's float input.
+    for (ahead, normalise) in [(1, false), (2, false), (1, true)] {
+        let mut replay = connect(ahead)?;
         let started = Instant::now();
         let mut sampled = 0;
         for i in 0..batches {
             let items = replay.sample(batch)?;
-            if i + 1 < batches || !normalise {
+            if i + (ahead as usize) < batches {
                 replay.prefetch(batch);
             }
             let (states, next): (Vec<_>, Vec<_>) = items
@@ -361,13 +369,17 @@ pub fn learner_sampling(
             }
             sampled += items.len();
         }
+        let ahead = match ahead {
+            1 => "1 batch".to_owned(),
+            n => format!("{n} batches"),
+        };
         let name = if normalise {
             format!(
-                "learner sampling path + float input (batches of {batch}, prefetch, separate process)"
+                "learner sampling path + float input (batches of {batch}, {ahead} ahead, separate process)"
             )
         } else {
             format!(
-                "learner sampling path (batches of {batch}, prefetch, into tensors, separate process)"
+                "learner sampling path (batches of {batch}, {ahead} ahead, into tensors, separate process)"
             )
         };
         figures.push(fa_ddqn_replay::bench::figure(

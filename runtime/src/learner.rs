@@ -8,9 +8,9 @@
 //! Pace: like the embedded loop, the learner does `train.updates_per_step` updates per
 //! transition inserted (cluster-wide) once the replay holds `train.learning_starts`, and stops
 //! after the updates that `train.iterations` transitions allow. Batches come over one
-//! `SampleOnDemand` stream: the next batch's credit goes out before the current one is
-//! learned (prefetching), so the server draws it meanwhile and its priorities may miss the
-//! current update's, as in Ape-X; in lockstep (`distributed.lockstep`) the credit goes out
+//! `SampleOnDemand` stream: the next batch's credit (the next `distributed.prefetch_batches`)
+//! goes out before the current one is learned (prefetching), so the server draws it
+//! meanwhile and its priorities may miss the current update's, as in Ape-X; in lockstep (`distributed.lockstep`) the credit goes out
 //! after the update, and the weights are published after every update.
 
 use std::io::Write as _;

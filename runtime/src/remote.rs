@@ -71,10 +71,10 @@ impl OnDemand {
 ///
 /// Batches come from one `SampleOnDemand` stream, a credit per batch: a
 /// [`sample`](ExperienceSource::sample) with no batch granted ahead grants one and waits for
-/// it, and [`prefetch`](ExperienceSource::prefetch) grants the next batch's credit at once, so
-/// that the server draws it while the learner learns on the current one (drawn before the
-/// current batch's priority updates, as a prefetched call would be) and no call is set up per
-/// batch.
+/// it, and [`prefetch`](ExperienceSource::prefetch) tops the credits up to the batches it
+/// keeps ahead ([`with_prefetch`](Self::with_prefetch), one by default) at once, so that the
+/// server draws them while the learner learns on the current one (drawn before the current
+/// batch's priority updates, as a prefetched call would be) and no call is set up per batch.
 pub struct RemoteReplay {
     runtime: Handle,
     endpoint: String,
@@ -92,8 +92,8 @@ pub struct RemoteReplay {
     inserts_since_refresh: u32,
     /// Read the table's maximum priority again after this many inserts.
     max_priority_refresh: u32,
-    /// Whether [`prefetch`](ExperienceSource::prefetch) samples ahead.
-    prefetching: bool,
+    /// Batches [`prefetch`](ExperienceSource::prefetch) keeps granted ahead (0: none).
+    prefetch_batches: u32,
     stats: RemoteStats,
 }
 
@@ -159,7 +159,7 @@ impl RemoteReplay {
             max_priority: 0.0,
             inserts_since_refresh: MAX_PRIORITY_REFRESH,
             max_priority_refresh: MAX_PRIORITY_REFRESH,
-            prefetching: true,
+            prefetch_batches: 1,
             stats: RemoteStats::default(),
         };
         replay.with_retries("connect", |_| async { Ok(()) })?;
@@ -170,8 +170,17 @@ impl RemoteReplay {
     /// priorities are in (no prefetch), and every insert's initial priority is the table's
     /// maximum at that moment (no cache), as the embedded loop's in-process replay gives.
     pub fn in_lockstep(mut self) -> Self {
-        self.prefetching = false;
+        self.prefetch_batches = 0;
         self.max_priority_refresh = 1;
+        self
+    }
+
+    /// Keeps `batches` granted ahead of the one the learner works on
+    /// (`distributed.prefetch_batches`; at least 1, at most what the server lets a stream
+    /// have in flight): batch `t + batches` is drawn before the priority updates of `t …
+    /// t + batches − 1` are in.
+    pub fn with_prefetch(mut self, batches: u32) -> Self {
+        self.prefetch_batches = batches.max(1);
         self
     }
 
@@ -198,7 +207,7 @@ impl RemoteReplay {
         Ok(if d.lockstep {
             replay.in_lockstep()
         } else {
-            replay
+            replay.with_prefetch(d.prefetch_batches)
         })
     }
 
@@ -228,21 +237,34 @@ impl RemoteReplay {
         Ok(())
     }
 
-    /// Grants the open stream one more batch (it must be open).
-    fn grant(&mut self) -> Result<(), Status> {
+    /// Grants the open stream `credits` more batches (it must be open).
+    fn grant(&mut self, credits: u32) -> Result<(), Status> {
         let Some(stream) = self.on_demand.as_mut() else {
             return Err(Status::internal("no sample stream open"));
         };
         let credit = pb::SampleCreditRequest {
             batch: None,
-            credits: 1,
+            credits,
         };
         if self.runtime.block_on(stream.credits.send(credit)).is_err() {
             self.on_demand = None;
             return Err(Status::unavailable("sample stream closed"));
         }
-        stream.ahead += 1;
+        stream.ahead += credits;
         Ok(())
+    }
+
+    /// Grants the open stream of batches of `size` (opened first when there is none of that
+    /// size) what it lacks of `prefetch_batches` granted ahead.
+    fn top_up(&mut self, size: usize) -> Result<(), Status> {
+        if self.on_demand.as_ref().is_none_or(|s| s.size != size) {
+            self.open_on_demand(size)?;
+        }
+        let ahead = self.on_demand.as_ref().map_or(0, |s| s.ahead);
+        match self.prefetch_batches.saturating_sub(ahead) {
+            0 => Ok(()),
+            lacking => self.grant(lacking),
+        }
     }
 
     /// One batch of `size` from the sample stream (opened, or granted a credit, first when
@@ -250,7 +272,7 @@ impl RemoteReplay {
     fn sample_once(&mut self, size: usize) -> Result<pb::SampleResponse, Status> {
         match &self.on_demand {
             Some(stream) if stream.has_ahead(size) => {}
-            Some(stream) if stream.size == size => self.grant()?,
+            Some(stream) if stream.size == size => self.grant(1)?,
             _ => self.open_on_demand(size)?,
         }
         let Some(stream) = self.on_demand.as_mut() else {
@@ -500,14 +522,13 @@ impl ExperienceSource for RemoteReplay {
     }
 
     fn prefetch(&mut self, size: usize) {
-        if !self.prefetching {
+        if self.prefetch_batches == 0 {
             return;
         }
         let granted = match &self.on_demand {
-            Some(stream) if stream.size == size => self.grant(),
             // Without a connection this does nothing; the next sample connects.
-            _ if self.client.is_none() => Ok(()),
-            _ => self.open_on_demand(size),
+            None if self.client.is_none() => Ok(()),
+            _ => self.top_up(size),
         };
         if let Err(status) = granted {
             tracing::debug!(%status, "granting the next batch failed");

@@ -1,6 +1,6 @@
 //! `RemoteReplay`'s sampling against a real replay server on 127.0.0.1: one batch drawn
-//! ahead per prefetch and no more, none in lockstep, and a batch asked for after a priority
-//! update drawn with it.
+//! ahead per prefetch and no more (two with `with_prefetch(2)`), none in lockstep, and a
+//! batch asked for after a priority update drawn with it.
 
 #![allow(clippy::unwrap_used)] // Test code: a panic is the failure report.
 
@@ -96,6 +96,16 @@ impl Server {
     }
 }
 
+/// Inserts `count` transitions at the initial priority; their keys.
+fn fill(replay: &mut RemoteReplay, count: u32) -> Vec<u64> {
+    (0..count)
+        .map(|step| {
+            let priority = replay.initial_priority().unwrap();
+            replay.insert(transition(step), priority).unwrap().unwrap()
+        })
+        .collect()
+}
+
 /// Items the server has sampled so far, once what is under way has had time to land.
 fn sampled(replay: &mut RemoteReplay) -> u64 {
     std::thread::sleep(Duration::from_millis(300));
@@ -106,11 +116,7 @@ fn sampled(replay: &mut RemoteReplay) -> u64 {
 fn a_prefetch_draws_one_batch_ahead_and_a_later_sample_sees_the_updates_before_it() {
     let server = server();
     let mut replay = server.connect();
-    let mut keys = Vec::new();
-    for step in 0..8 {
-        let priority = replay.initial_priority().unwrap();
-        keys.push(replay.insert(transition(step), priority).unwrap().unwrap());
-    }
+    let keys = fill(&mut replay, 8);
 
     assert_eq!(replay.sample(1).unwrap().len(), 1);
     assert_eq!(sampled(&mut replay), 1);
@@ -156,13 +162,54 @@ fn a_prefetch_draws_one_batch_ahead_and_a_later_sample_sees_the_updates_before_i
 fn in_lockstep_nothing_is_drawn_ahead() {
     let server = server();
     let mut replay = server.connect().in_lockstep();
-    for step in 0..4 {
-        let priority = replay.initial_priority().unwrap();
-        replay.insert(transition(step), priority).unwrap();
-    }
+    fill(&mut replay, 4);
     for round in 1..=3u64 {
         assert_eq!(replay.sample(2).unwrap().len(), 2);
         replay.prefetch(2);
         assert_eq!(sampled(&mut replay), 2 * round);
     }
+}
+
+#[test]
+fn with_two_batches_ahead_a_prefetch_keeps_exactly_two_drawn() {
+    let server = server();
+    let mut replay = server.connect().with_prefetch(2);
+    let keys = fill(&mut replay, 8);
+    assert_eq!(replay.sample(1).unwrap().len(), 1);
+    assert_eq!(sampled(&mut replay), 1);
+    // Two ahead, and only two, however often or long the client waits.
+    replay.prefetch(1);
+    assert_eq!(sampled(&mut replay), 3);
+    replay.prefetch(1);
+    assert_eq!(sampled(&mut replay), 3);
+    // Each sample takes one of them; the next prefetch draws one more.
+    assert_eq!(replay.sample(1).unwrap().len(), 1);
+    assert_eq!(sampled(&mut replay), 3);
+    replay.prefetch(1);
+    assert_eq!(sampled(&mut replay), 4);
+    // Both batches granted before an update were drawn without it, the next with it.
+    let (heavy, light) = (keys[6], keys[2]);
+    assert!(
+        replay
+            .update_priorities(&[(heavy, 1e12)])
+            .unwrap()
+            .is_empty()
+    );
+    let mut key_of_next = || replay.sample(1).unwrap()[0].info.key;
+    // The two drawn before this update are used first; the one after is heavy's.
+    key_of_next();
+    key_of_next();
+    assert_eq!(key_of_next(), heavy, "drawn after the update");
+    replay.prefetch(1);
+    assert_eq!(sampled(&mut replay), 7, "two ahead again");
+    assert!(
+        replay
+            .update_priorities(&[(heavy, 1e-6), (light, 1e12)])
+            .unwrap()
+            .is_empty()
+    );
+    let mut key_of_next = || replay.sample(1).unwrap()[0].info.key;
+    assert_eq!(key_of_next(), heavy, "drawn ahead, before the update");
+    assert_eq!(key_of_next(), heavy, "drawn ahead, before the update");
+    assert_eq!(key_of_next(), light, "drawn after");
 }

@@ -73,6 +73,15 @@ pub struct BenchArgs {
     serve_table: bool,
 }
 
+impl ReplayCommand {
+    /// Whether this command runs the learner's tensor code: `replay bench`'s client, whose
+    /// learner rows are the learner's sampling path; not a server (`serve`, and the
+    /// benchmark's separate-process table), which hands back what evictions free.
+    pub fn runs_tensors(&self) -> bool {
+        matches!(self, Self::Bench(args) if !args.serve_table)
+    }
+}
+
 impl BenchArgs {
     fn settings(&self) -> BenchSettings {
         BenchSettings {

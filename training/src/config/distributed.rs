@@ -73,6 +73,12 @@ pub struct DistributedConfig {
     pub weight_chunk_bytes: u32,
     /// How long one `Sample` call waits for the replay's rate limiter.
     pub sample_timeout_ms: u64,
+    /// Batches a free-running learner keeps granted on its sample stream while it learns
+    /// on the current one: 1 (the default) draws the next batch one update early, before
+    /// the current batch's priority updates are in; `n` draws batch `t + n` before the
+    /// updates of `t … t + n − 1`, and keeps `n` batches on their way (Reverb's samples in
+    /// flight). At most `replay.limits.max_sample_in_flight`. Lockstep prefetches nothing.
+    pub prefetch_batches: u32,
     /// First wait before reconnecting to a peer that went away; doubled per failure.
     pub reconnect_initial_ms: u64,
     /// Longest wait between reconnection attempts.
@@ -96,6 +102,7 @@ impl Default for DistributedConfig {
             lockstep: false,
             weight_chunk_bytes: 1 << 20,
             sample_timeout_ms: 2000,
+            prefetch_batches: 1,
             reconnect_initial_ms: 100,
             reconnect_max_ms: 5000,
             reconnect_give_up_s: 120,
@@ -109,6 +116,7 @@ impl DistributedConfig {
     pub fn validate(&self) -> Result<(), InvalidField> {
         at_least("distributed.publish_every", self.publish_every, 1)?;
         at_least("distributed.weight_poll_every", self.weight_poll_every, 1)?;
+        at_least("distributed.prefetch_batches", self.prefetch_batches, 1)?;
         at_least(
             "distributed.reconnect_initial_ms",
             self.reconnect_initial_ms,

@@ -187,6 +187,17 @@ impl RunConfig {
                 )?;
             }
         }
+        // The learner's credits ahead are bounded by the server it samples from.
+        let in_flight = self.replay.limits.max_sample_in_flight;
+        require(
+            self.distributed.prefetch_batches <= in_flight,
+            "distributed.prefetch_batches",
+            format!(
+                "is {}, more than the replay server grants a sample stream ahead \
+                 (replay.limits.max_sample_in_flight = {in_flight})",
+                self.distributed.prefetch_batches
+            ),
+        )?;
         // The learner samples `batch_size` items per update and does `updates_per_step`
         // updates per insert: a limiter that wants more samples per insert than that holds
         // the actors back for good once its error buffer is used up.
@@ -293,6 +304,31 @@ impl RunConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_learners_batches_ahead_are_bounded_by_what_the_server_lets_a_stream_have() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        let load = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            RunConfig::load(Some(&path))
+        };
+        let config = load("[distributed]\nprefetch_batches = 4\n").unwrap();
+        assert_eq!(config.distributed.prefetch_batches, 4);
+        let err = crate::report(&load("[distributed]\nprefetch_batches = 5\n").unwrap_err());
+        assert!(
+            err.contains(
+                "`distributed.prefetch_batches`: is 5, more than the replay server grants a \
+                 sample stream ahead (replay.limits.max_sample_in_flight = 4)"
+            ),
+            "{err}"
+        );
+        let raised =
+            "[distributed]\nprefetch_batches = 5\n[replay.limits]\nmax_sample_in_flight = 8\n";
+        assert_eq!(load(raised).unwrap().distributed.prefetch_batches, 5);
+        let err = crate::report(&load("[distributed]\nprefetch_batches = 0\n").unwrap_err());
+        assert!(err.contains("distributed.prefetch_batches"), "{err}");
+    }
 
     #[test]
     fn a_rate_limit_the_learner_cannot_meet_is_refused() {
