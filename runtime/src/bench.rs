@@ -296,13 +296,14 @@ pub fn cluster_throughput(
 /// The learner's own sampling path against the replay server at `addr` (a separate
 /// process): `RemoteReplay` as the learner's update loop drives it (sample a batch from its
 /// `SampleOnDemand` stream, grant the next batches' credits, use this one), each item's
-/// state and next state copied out of the replay's buffers into the tensors the learner
-/// stacks ([`stored_planes`](fa_ddqn_models::stored_planes)). Three rows: that path with
-/// one batch granted ahead (`distributed.prefetch_batches = 1`, the default) and with two,
-/// and the default with each batch's planes turned into the network's float input as the
-/// learner does before its forward pass ([`input_batch`](fa_ddqn_models::input_batch), here
-/// on the CPU), each over `settings.transitions` transitions. Bytes are the transitions' payload, as in the gRPC
-/// figures. libtorch runs on one thread, as the CPU configuration's learner does
+/// state and next state made into the tensors the learner stacks
+/// ([`stored_planes`](fa_ddqn_models::stored_planes): views of the response's buffers).
+/// Three rows: that path with one batch granted ahead (`distributed.prefetch_batches = 1`,
+/// the default) and with two, and the default with each batch's planes turned into the
+/// network's float input as the learner does before its forward pass
+/// ([`input_batch`](fa_ddqn_models::input_batch), here on the CPU), each over
+/// `settings.transitions` transitions on a connection of its own. Bytes are the
+/// transitions' payload, as in the gRPC figures. libtorch runs on one thread, as the CPU configuration's learner does
 /// (`train.threads = 1`, deploy/config/cluster.toml): with more, its OpenMP workers spin
 /// between operations and take the cores that the client's runtime and the server need (two
 /// thirds of this row's samples on a 2-core VM were libgomp's spin loop). Call it outside
