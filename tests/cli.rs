@@ -497,6 +497,7 @@ fn replay_bench_prints_every_path_side_by_side() {
         "gRPC insert (stream, separate process)",
         "gRPC sample (batches of 8, separate process)",
         "gRPC sample (stream, batches of 8, 2 ahead, separate process)",
+        "gRPC sample (stream, batches of 8, 2 ahead, tonic's Streaming, separate process)",
         "gRPC priority updates (64 per call, separate process)",
         "gRPC priority updates (256 per call, separate process)",
         "gRPC priority updates (stream, 64 per message, separate process)",

@@ -144,7 +144,7 @@ impl<U: Message + Default + DecodeFailure> Decoder for FailureDecoder<U> {
 }
 
 /// `SampleRequest` for `fa_ddqn_proto::replay::v1::SampleRequest`.
-fn short_name<U>() -> &'static str {
+pub(crate) fn short_name<U>() -> &'static str {
     let full = std::any::type_name::<U>();
     full.rsplit("::").next().unwrap_or(full)
 }

@@ -2,12 +2,16 @@
 //! crate (the one source of the contract), plus the encoded descriptor set for gRPC
 //! reflection.
 //!
-//! This crate holds generated types only. It must not depend on any other fa-ddqn crate:
-//! domain crates convert to and from these types at their edges, with validation.
+//! This crate holds generated types, and how they go on the wire: the codec of every
+//! generated client and server ([`codec`]) and the framing that sends and reads a message
+//! without copying its long `bytes` fields ([`shared`]). It must not depend on any other
+//! fa-ddqn crate: domain crates convert to and from these types at their edges, with
+//! validation.
 
 #![allow(missing_docs, unused_qualifications, clippy::doc_markdown)]
 
 pub mod codec;
+pub mod shared;
 
 /// The replay service and its messages (`fa_ddqn.replay.v1`).
 pub mod replay {

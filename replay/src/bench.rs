@@ -17,6 +17,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use fa_ddqn_proto::replay::v1 as pb;
+use fa_ddqn_proto::shared::{
+    SAMPLE_ON_DEMAND_PATH, SAMPLE_STREAM_PATH, SharedStreaming, shared_streaming,
+};
 use pb::replay_client::ReplayClient;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -70,6 +73,9 @@ pub const UPDATE_BATCHES: [usize; 2] = [64, 256];
 
 /// Batches the SampleStream figure lets the server sample ahead of the client.
 pub const SAMPLE_IN_FLIGHT: u32 = 2;
+
+/// The benchmark server's and its clients' message limit.
+const BENCH_MAX_MESSAGE: usize = 256 << 20;
 
 /// Where a gRPC client ran.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -472,7 +478,7 @@ fn bench_config(settings: &BenchSettings) -> ReplayConfig {
     ReplayConfig {
         tables: vec![table_config("bench-grpc", settings)],
         checkpoint_interval_s: 0,
-        max_message_bytes: 256 << 20,
+        max_message_bytes: BENCH_MAX_MESSAGE,
         ..ReplayConfig::default()
     }
 }
@@ -508,7 +514,8 @@ pub async fn grpc_figures(
     placement: Placement,
 ) -> Result<Vec<Figure>, ServeError> {
     let t = transition(settings.side, 0);
-    let mut client = bench_client(addr).await?;
+    let mut channel = bench_channel(addr).await?;
+    let mut client = client_of(channel.clone());
     let wire = t.to_proto();
     let requests = |count: usize| insert_requests(&wire, count);
     insert_stream(&mut client, requests(WARM_UP_INSERTS)).await?;
@@ -539,14 +546,38 @@ pub async fn grpc_figures(
         Some(payload_bytes(&t)),
         started.elapsed(),
     ));
-    // The same batches from one SampleStream, the server sampling ahead of the client.
+    // The same batches from one SampleStream, the server sampling ahead of the client, read
+    // as this project's clients read a stream (`SharedStreaming`), then by tonic's own.
+    let stream_request = pb::SampleStreamRequest {
+        batch: Some(sample_request(settings)),
+        batches: batches as u64,
+        max_in_flight: SAMPLE_IN_FLIGHT,
+    };
+    let started = Instant::now();
+    let mut stream: SharedStreaming<pb::SampleResponse> = shared_streaming(
+        &mut channel,
+        SAMPLE_STREAM_PATH,
+        tokio_stream::once(stream_request.clone()),
+        BENCH_MAX_MESSAGE,
+    )
+    .await
+    .map_err(status)?;
+    let mut sampled = 0;
+    while let Some(batch) = stream.message().await.map_err(status)? {
+        sampled += batch.items.len();
+    }
+    figures.push(figure(
+        format!(
+            "gRPC sample (stream, batches of {}, {SAMPLE_IN_FLIGHT} ahead, {placement})",
+            settings.batch
+        ),
+        sampled,
+        Some(payload_bytes(&t)),
+        started.elapsed(),
+    ));
     let started = Instant::now();
     let mut stream = client
-        .sample_stream(pb::SampleStreamRequest {
-            batch: Some(sample_request(settings)),
-            batches: batches as u64,
-            max_in_flight: SAMPLE_IN_FLIGHT,
-        })
+        .sample_stream(stream_request)
         .await
         .map_err(status)?
         .into_inner();
@@ -556,7 +587,7 @@ pub async fn grpc_figures(
     }
     figures.push(figure(
         format!(
-            "gRPC sample (stream, batches of {}, {SAMPLE_IN_FLIGHT} ahead, {placement})",
+            "gRPC sample (stream, batches of {}, {SAMPLE_IN_FLIGHT} ahead, tonic's Streaming, {placement})",
             settings.batch
         ),
         sampled,
@@ -575,11 +606,14 @@ pub async fn grpc_figures(
     let closed = |_| ServeError::Bench("the credit queue closed".into());
     let ahead = 2.min(batches) as u32;
     credits.send(credit(true, ahead)).await.map_err(closed)?;
-    let mut stream = client
-        .sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .map_err(status)?
-        .into_inner();
+    let mut stream: SharedStreaming<pb::SampleResponse> = shared_streaming(
+        &mut channel,
+        SAMPLE_ON_DEMAND_PATH,
+        tokio_stream::wrappers::ReceiverStream::new(rx),
+        BENCH_MAX_MESSAGE,
+    )
+    .await
+    .map_err(status)?;
     let (mut sampled, mut granted) = (0, ahead as usize);
     for _ in 0..batches {
         let batch =
@@ -730,12 +764,24 @@ where
 async fn bench_client(
     addr: std::net::SocketAddr,
 ) -> Result<ReplayClient<tonic::transport::Channel>, ServeError> {
-    let channel = crate::tls::endpoint(&format!("http://{addr}"), None)?
+    Ok(client_of(bench_channel(addr).await?))
+}
+
+/// A connection to the benchmark server at `addr`, through the endpoint every client of
+/// this project uses (its HTTP/2 windows and frame size).
+async fn bench_channel(
+    addr: std::net::SocketAddr,
+) -> Result<tonic::transport::Channel, ServeError> {
+    Ok(crate::tls::endpoint(&format!("http://{addr}"), None)?
         .connect()
-        .await?;
-    Ok(ReplayClient::new(channel)
-        .max_decoding_message_size(256 << 20)
-        .max_encoding_message_size(256 << 20))
+        .await?)
+}
+
+/// tonic's generated client on `channel`, held to the benchmark server's message limit.
+fn client_of(channel: tonic::transport::Channel) -> ReplayClient<tonic::transport::Channel> {
+    ReplayClient::new(channel)
+        .max_decoding_message_size(BENCH_MAX_MESSAGE)
+        .max_encoding_message_size(BENCH_MAX_MESSAGE)
 }
 
 /// One batch of `settings.batch` from the server's (only) table.

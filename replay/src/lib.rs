@@ -20,7 +20,8 @@
 //!   the bounds on one request.
 //! - [`Checkpointer`]: atomic, verified checkpoints.
 //! - [`ReplayService`], [`ReplayServer`]: the gRPC service, and the server that runs it with
-//!   health and reflection.
+//!   health and reflection (its two sample streams sent from the items' buffers without a
+//!   copy, `shared_sampling.rs`).
 //! - [`Tokens`], [`AuthConfig`], [`BearerToken`]: bearer-token access to the gRPC services.
 //! - [`Tls`], [`TlsConfig`], [`endpoint`], [`generate`]: TLS and mutual TLS of the gRPC
 //!   services (rustls), and certificates for them.
@@ -41,6 +42,7 @@ pub mod metrics;
 mod rate_limiter;
 mod server;
 mod service;
+mod shared_sampling;
 pub mod shm;
 mod store;
 mod sum_tree;

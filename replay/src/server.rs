@@ -17,6 +17,7 @@ use tracing::{error, info, warn};
 use crate::auth::Tokens;
 use crate::checkpoint::Checkpointer;
 use crate::service::ReplayService;
+use crate::shared_sampling::SharedSampling;
 use crate::shm::{ShmIngest, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 use crate::tls::{Tls, server_builder, tls_mode};
@@ -82,9 +83,10 @@ impl ReplayServer {
             config.max_message_bytes,
             tokens,
         );
-        let replay = ReplayGrpc::new(service)
+        let generated = ReplayGrpc::new(service.clone())
             .max_decoding_message_size(config.max_message_bytes)
             .max_encoding_message_size(config.max_message_bytes);
+        let replay = SharedSampling::new(service, generated, config.max_message_bytes);
 
         let (health, health_service) = tonic_health::server::health_reporter();
         health.set_serving::<ReplayGrpc<ReplayService>>().await;

@@ -7,10 +7,11 @@ mod common;
 use std::sync::Arc;
 use std::time::Duration;
 
-use common::{table_config, wire_transition};
+use common::{LARGE, table_config, transition_of, wire_transition};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::{
     Checkpointer, RateLimiterConfig, ReplayConfig, ReplayServer, ReplayStore, TableConfig, Tokens,
+    TransitionWire,
 };
 use pb::replay_client::ReplayClient;
 use tokio::net::TcpListener;
@@ -429,6 +430,69 @@ async fn a_sample_on_demand_stream_draws_one_batch_per_credit_after_the_updates_
         let status = stream.message().await.unwrap_err();
         assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
         assert!(status.message().contains(field), "{}", status.message());
+    }
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn large_batches_come_back_intact_from_every_sampling_method() {
+    // Planes of 20-60 KiB: the server sends them from the items' buffers, not copied into
+    // its encoder (`shared_sampling.rs`); what arrives must be what was inserted.
+    let table = TableConfig {
+        capacity: 8,
+        shape: LARGE,
+        ..TableConfig::default()
+    };
+    let server = TestServer::start(config(vec![table]), None, false).await;
+    let mut client = server.client().await;
+    let wire = |id: u32| transition_of(LARGE, id).to_proto();
+    insert_all(
+        &mut client,
+        (0..4)
+            .map(|id| pb::InsertRequest {
+                table: String::new(),
+                transition: Some(wire(id)),
+                priority: 1.0,
+            })
+            .collect(),
+    )
+    .await;
+    let request = pb::SampleRequest {
+        table: String::new(),
+        batch_size: 3,
+        timeout_ms: 1000,
+    };
+    let intact = |batch: &pb::SampleResponse| {
+        assert_eq!(batch.items.len(), 3);
+        for item in &batch.items {
+            let id = (item.info.as_ref().unwrap().key - 1) as u32;
+            assert_eq!(item.transition.as_ref().unwrap(), &wire(id), "item {id}");
+            assert!(item.probability > 0.0 && item.weight > 0.0);
+        }
+    };
+    intact(&client.sample(request.clone()).await.unwrap().into_inner());
+    let mut stream = client
+        .sample_stream(pb::SampleStreamRequest {
+            batch: Some(request.clone()),
+            batches: 2,
+            max_in_flight: 2,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut batches = 0;
+    while let Some(batch) = stream.next().await {
+        intact(&batch.unwrap());
+        batches += 1;
+    }
+    assert_eq!(batches, 2);
+    let credits = tokio_stream::iter([pb::SampleCreditRequest {
+        batch: Some(request),
+        credits: 2,
+    }]);
+    let mut stream = client.sample_on_demand(credits).await.unwrap().into_inner();
+    for _ in 0..2 {
+        intact(&stream.message().await.unwrap().unwrap());
     }
     server.stop().await;
 }

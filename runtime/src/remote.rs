@@ -15,6 +15,7 @@ use fa_ddqn_experience::{
     ExperienceError, ExperienceSource, SampledItem, Transition, TransitionShape, TransitionSink,
 };
 use fa_ddqn_proto::replay::v1 as pb;
+use fa_ddqn_proto::shared::{SAMPLE_ON_DEMAND_PATH, SharedStreaming, shared_streaming};
 use fa_ddqn_replay::{BearerToken, SampledItemWire, Tls, TransitionWire, endpoint};
 use pb::replay_client::ReplayClient;
 use tokio::runtime::Handle;
@@ -56,7 +57,8 @@ struct InsertStream {
 struct OnDemand {
     size: usize,
     credits: mpsc::Sender<pb::SampleCreditRequest>,
-    batches: Streaming<pb::SampleResponse>,
+    /// Read from the HTTP/2 frames the batches arrive in (their planes not copied).
+    batches: SharedStreaming<pb::SampleResponse>,
     ahead: u32,
 }
 
@@ -83,7 +85,7 @@ pub struct RemoteReplay {
     backoff: Backoff,
     sample_timeout: Duration,
     max_message_bytes: usize,
-    client: Option<Client>,
+    connection: Option<Connection>,
     token: BearerToken,
     tls: Option<Tls>,
     inserts: Option<InsertStream>,
@@ -97,8 +99,18 @@ pub struct RemoteReplay {
     stats: RemoteStats,
 }
 
+/// A connection that sends the run's token with every call.
+type Authorised = InterceptedService<Channel, BearerToken>;
+
 /// A replay client that sends the run's token with every call.
-type Client = ReplayClient<InterceptedService<Channel, BearerToken>>;
+type Client = ReplayClient<Authorised>;
+
+/// One connection to the server: tonic's generated client for most calls, and the same
+/// connection for the sample stream, which this project reads itself ([`SharedStreaming`]).
+struct Connection {
+    client: Client,
+    service: Authorised,
+}
 
 /// Whether a failed call may succeed when retried on a new connection.
 ///
@@ -151,7 +163,7 @@ impl RemoteReplay {
             backoff,
             sample_timeout,
             max_message_bytes,
-            client: None,
+            connection: None,
             token,
             tls,
             inserts: None,
@@ -214,7 +226,7 @@ impl RemoteReplay {
     /// Opens a `SampleOnDemand` stream of batches of `size` with one credit granted.
     fn open_on_demand(&mut self, size: usize) -> Result<(), Status> {
         self.on_demand = None;
-        let mut client = self.client()?;
+        let mut service = self.connection()?.service.clone();
         let (credits, rx) = mpsc::channel(CREDIT_QUEUE);
         // The server answers the call once it has read the first request, so that request
         // is queued before the call is made.
@@ -224,10 +236,12 @@ impl RemoteReplay {
                 credits: 1,
             })
             .map_err(|_| Status::internal("a new credit queue refused its first request"))?;
-        let batches = self
-            .runtime
-            .block_on(client.sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx)))?
-            .into_inner();
+        let batches = self.runtime.block_on(shared_streaming(
+            &mut service,
+            SAMPLE_ON_DEMAND_PATH,
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+            self.max_message_bytes,
+        ))?;
         self.on_demand = Some(OnDemand {
             size,
             credits,
@@ -346,21 +360,28 @@ impl RemoteReplay {
     }
 
     fn client(&mut self) -> Result<Client, Status> {
-        if let Some(client) = &self.client {
-            return Ok(client.clone());
+        Ok(self.connection()?.client.clone())
+    }
+
+    /// The open connection, or a new one.
+    fn connection(&mut self) -> Result<&Connection, Status> {
+        if self.connection.is_none() {
+            let endpoint = endpoint(&self.endpoint, self.tls.as_ref())
+                .map_err(|e| Status::invalid_argument(e.to_string()))?
+                .connect_timeout(Duration::from_secs(2));
+            let channel = self
+                .runtime
+                .block_on(endpoint.connect())
+                .map_err(|e| Status::unavailable(format!("cannot connect: {e}")))?;
+            let service = InterceptedService::new(channel, self.token.clone());
+            let client = ReplayClient::new(service.clone())
+                .max_decoding_message_size(self.max_message_bytes)
+                .max_encoding_message_size(self.max_message_bytes);
+            self.connection = Some(Connection { client, service });
         }
-        let endpoint = endpoint(&self.endpoint, self.tls.as_ref())
-            .map_err(|e| Status::invalid_argument(e.to_string()))?
-            .connect_timeout(Duration::from_secs(2));
-        let channel = self
-            .runtime
-            .block_on(endpoint.connect())
-            .map_err(|e| Status::unavailable(format!("cannot connect: {e}")))?;
-        let client = ReplayClient::with_interceptor(channel, self.token.clone())
-            .max_decoding_message_size(self.max_message_bytes)
-            .max_encoding_message_size(self.max_message_bytes);
-        self.client = Some(client.clone());
-        Ok(client)
+        self.connection
+            .as_ref()
+            .ok_or_else(|| Status::internal("no connection"))
     }
 
     /// Runs `call` on a client, reconnecting with backoff after transient failures until the
@@ -397,7 +418,7 @@ impl RemoteReplay {
                     return Ok((value, failures));
                 }
                 Err(status) if is_transient(&status) => {
-                    self.client = None;
+                    self.connection = None;
                     self.inserts = None;
                     self.on_demand = None;
                     if self.backoff.give_up.is_some_and(|g| began.elapsed() >= g) {
@@ -527,7 +548,7 @@ impl ExperienceSource for RemoteReplay {
         }
         let granted = match &self.on_demand {
             // Without a connection this does nothing; the next sample connects.
-            None if self.client.is_none() => Ok(()),
+            None if self.connection.is_none() => Ok(()),
             _ => self.top_up(size),
         };
         if let Err(status) = granted {

@@ -13,6 +13,14 @@ pub const SHAPE: TransitionShape = TransitionShape {
     rotations: 19,
 };
 
+/// A shape whose planes are long enough to leave a server shared rather than copied
+/// (`fa_ddqn_proto::codec::SHARE_AT`, 16 KiB): 128×160 pixels, 16 rotations.
+pub const LARGE: TransitionShape = TransitionShape {
+    height: 128,
+    width: 160,
+    rotations: 16,
+};
+
 /// A table config of `capacity` items for [`SHAPE`].
 pub fn table_config(capacity: usize) -> TableConfig {
     TableConfig {
@@ -22,8 +30,8 @@ pub fn table_config(capacity: usize) -> TableConfig {
     }
 }
 
-fn observation(seed: u32) -> Observation {
-    let n = (SHAPE.height * SHAPE.width) as usize;
+fn observation(shape: TransitionShape, seed: u32) -> Observation {
+    let n = (shape.height * shape.width) as usize;
     let rgb: Vec<u8> = (0..3 * n).map(|i| (i as u32 * 7 + seed) as u8).collect();
     let depth: Vec<f32> = (0..n)
         .map(|i| ((i as u32 + seed) % 40) as f32 * 0.002)
@@ -34,20 +42,25 @@ fn observation(seed: u32) -> Observation {
     let g: Vec<bool> = (0..n)
         .map(|i| (i as u32 + seed).is_multiple_of(2))
         .collect();
-    Observation::encode(SHAPE.height, SHAPE.width, &rgb, &depth, &s, &s, &g).unwrap()
+    Observation::encode(shape.height, shape.width, &rgb, &depth, &s, &s, &g).unwrap()
 }
 
-/// A distinct transition for each `id`.
+/// A distinct transition for each `id`, of [`SHAPE`].
 pub fn transition(id: u32) -> Transition {
+    transition_of(SHAPE, id)
+}
+
+/// A distinct transition of `shape` for each `id`.
+pub fn transition_of(shape: TransitionShape, id: u32) -> Transition {
     Transition {
-        state: observation(id),
+        state: observation(shape, id),
         action: GridAction {
-            row: id % SHAPE.height,
-            col: id % SHAPE.width,
-            rotation: id % SHAPE.rotations,
+            row: id % shape.height,
+            col: id % shape.width,
+            rotation: id % shape.rotations,
         },
         reward: if id.is_multiple_of(3) { 1.0 } else { 0.0 },
-        next_state: observation(id + 1),
+        next_state: observation(shape, id + 1),
         terminal: id.is_multiple_of(3),
         actor: format!("actor-{}", id % 2),
         episode: u64::from(id / 8),
