@@ -83,10 +83,7 @@ impl ReplayServer {
             config.max_message_bytes,
             tokens,
         );
-        let generated = ReplayGrpc::new(service.clone())
-            .max_decoding_message_size(config.max_message_bytes)
-            .max_encoding_message_size(config.max_message_bytes);
-        let replay = SharedSampling::new(service, generated, config.max_message_bytes);
+        let replay = SharedSampling::new(service, config.max_message_bytes);
 
         let (health, health_service) = tonic_health::server::health_reporter();
         health.set_serving::<ReplayGrpc<ReplayService>>().await;

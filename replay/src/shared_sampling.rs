@@ -40,13 +40,12 @@ pub(crate) struct SharedSampling {
 }
 
 impl SharedSampling {
-    /// `service` behind `generated` (which must serve the same `service`), with messages of
-    /// at most `max_message_bytes` either way, as `generated`'s own limits.
-    pub(crate) fn new(
-        service: ReplayService,
-        generated: ReplayServer<ReplayService>,
-        max_message_bytes: usize,
-    ) -> Self {
+    /// `service`, with messages of at most `max_message_bytes` either way (for the generated
+    /// server's methods too).
+    pub(crate) fn new(service: ReplayService, max_message_bytes: usize) -> Self {
+        let generated = ReplayServer::new(service.clone())
+            .max_decoding_message_size(max_message_bytes)
+            .max_encoding_message_size(max_message_bytes);
         Self {
             service,
             generated,
@@ -258,8 +257,7 @@ mod tests {
             config.max_message_bytes,
             Tokens::default(),
         );
-        let generated = ReplayServer::new(service.clone());
-        SharedSampling::new(service, generated, config.max_message_bytes)
+        SharedSampling::new(service, config.max_message_bytes)
     }
 
     async fn status_of(method: &str, compressed: bool) -> Status {
