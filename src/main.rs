@@ -1,6 +1,7 @@
 //! `fa-ddqn`: the command-line entry point. Parses flags, loads the config, and hands over to
 //! the command modules, which call the libraries.
 
+mod allocator;
 mod commands;
 
 use std::io::IsTerminal;
@@ -126,7 +127,7 @@ fn main() -> Result<()> {
         _ => true,
     };
     if runs_tensors {
-        keep_tensor_memory();
+        allocator::keep_tensor_memory();
     }
     match cli.command {
         Command::Train(args) => commands::train::run(&args),
@@ -150,29 +151,6 @@ fn main() -> Result<()> {
         Command::Info => commands::info::run(),
     }
 }
-
-/// libtorch allocates and frees tensors of megabytes at every step. Above glibc's mmap
-/// threshold (adaptive, from 128 KiB) each is a fresh mapping whose pages the kernel faults
-/// in and zeroes, then unmaps: a third of `fa-ddqn bench`'s time went to page faults. With a
-/// fixed 64 MiB threshold and up to 1 GiB of freed memory kept, they are reused from the
-/// heap instead (the README's learning figures: a learning step of the CPU configuration
-/// 1.35× faster, of `small` at 224² 2×). Set before any other thread starts.
-#[cfg(all(target_os = "linux", target_env = "gnu"))]
-#[allow(unsafe_code)] // libc's `mallopt` is a foreign function
-fn keep_tensor_memory() {
-    // SAFETY: mallopt only sets two allocator parameters, to valid values; no thread that
-    // could allocate concurrently runs yet.
-    let set = unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20) == 1
-            && libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30) == 1
-    };
-    if !set {
-        tracing::warn!("cannot set the allocator's mmap and trim thresholds (mallopt)");
-    }
-}
-
-#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-fn keep_tensor_memory() {}
 
 /// A write past the process's file-size limit (`ulimit -f`) raises SIGXFSZ, whose default
 /// action kills the process: a replay server would lose everything since its last

@@ -86,6 +86,23 @@ impl DescentFootprint {
         }
         out
     }
+
+    /// [`offsets`](Self::offsets) row by row: `(row, first column, last column)`, each row's
+    /// columns contiguous (the footprint is a rectangle, convex).
+    fn runs(&self, phi_deg: f32) -> Vec<(i64, i64, i64)> {
+        let mut runs: Vec<(i64, i64, i64)> = Vec::new();
+        // `offsets` goes row by row, columns ascending.
+        for (dr, dc) in self.offsets(phi_deg) {
+            match runs.last_mut() {
+                Some((row, _, last)) if *row == dr => {
+                    debug_assert_eq!(dc, *last + 1, "a footprint row with a gap");
+                    *last = dc;
+                }
+                _ => runs.push((dr, dc, dc)),
+            }
+        }
+        runs
+    }
 }
 
 /// Valid actions per rotation, `angles_deg.len() × pixels` row-major: the pixels of `mask`
@@ -106,29 +123,74 @@ pub fn valid_actions(
             .flat_map(|_| base.iter().copied())
             .collect();
     };
-    let (h, w) = (obs.height as i64, obs.width as i64);
-    let occupied = |r: i64, c: i64| {
-        (0..h).contains(&r) && (0..w).contains(&c) && obs.occupied((r * w + c) as usize)
-    };
+    let (h, w) = (obs.height as usize, obs.width as usize);
+    let occupied = OccupiedRows::of(obs);
     let mut valid = Vec::with_capacity(angles_deg.len() * base.len());
+    if w == 0 {
+        return valid;
+    }
     for &phi in angles_deg {
-        let offsets = footprint.offsets(phi);
+        let runs = footprint.runs(phi);
         let (s, c) = phi.to_radians().sin_cos();
-        // p − d·u(φ) in image axes.
+        // p − d·u(φ) in image axes: its row depends on the pixel's row alone, its column on
+        // the column, so each is rounded once per line.
         let (start_dr, start_dc) = (footprint.push_px * c, footprint.push_px * s);
-        valid.extend(base.iter().enumerate().map(|(i, &ok)| {
-            if !ok {
-                return false;
-            }
-            let (row, col) = (i as i64 / w, i as i64 % w);
-            let (sr, sc) = (
-                (row as f32 + start_dr).round() as i64,
-                (col as f32 + start_dc).round() as i64,
-            );
-            !offsets.iter().any(|&(dr, dc)| occupied(sr + dr, sc + dc))
-        }));
+        let start_cols: Vec<i64> = (0..w)
+            .map(|col| (col as f32 + start_dc).round() as i64)
+            .collect();
+        for (row, ok_row) in base.chunks_exact(w).enumerate() {
+            let sr = (row as f32 + start_dr).round() as i64;
+            valid.extend(ok_row.iter().zip(&start_cols).map(|(&ok, &sc)| {
+                ok && !runs.iter().any(|&(dr, first, last)| {
+                    occupied.any(sr + dr, sc + first, sc + last, h as i64)
+                })
+            }));
+        }
     }
     valid
+}
+
+/// Occupied pixels counted along each row, so that whether a run of columns holds one is
+/// two lookups: [`valid_actions`] asks it for every row of the finger's footprint (a dozen
+/// runs where the footprint has a hundred pixels; the CPU configuration's selection spent
+/// a fifth of its time on this test pixel by pixel).
+struct OccupiedRows {
+    width: i64,
+    /// `before[r · (width + 1) + c]`: occupied pixels of row `r` left of column `c`.
+    before: Vec<u32>,
+}
+
+impl OccupiedRows {
+    fn of(obs: &Observation) -> Self {
+        let (h, w) = (obs.height as usize, obs.width as usize);
+        let mut before = Vec::with_capacity(h * (w + 1));
+        for r in 0..h {
+            let mut count = 0;
+            before.push(0);
+            for c in 0..w {
+                count += u32::from(obs.occupied(r * w + c));
+                before.push(count);
+            }
+        }
+        Self {
+            width: w as i64,
+            before,
+        }
+    }
+
+    /// Whether row `row` (of `height`) holds an occupied pixel in columns `first..=last`;
+    /// what lies off the map is free.
+    fn any(&self, row: i64, first: i64, last: i64, height: i64) -> bool {
+        if !(0..height).contains(&row) {
+            return false;
+        }
+        let (from, to) = (first.max(0), (last + 1).min(self.width));
+        if from >= to {
+            return false;
+        }
+        let at = (row * (self.width + 1)) as usize;
+        self.before[at + to as usize] > self.before[at + from as usize]
+    }
 }
 
 /// One observation's channels as tensors of their stored types: RGB `[H, W, 3]`, S and F
@@ -269,11 +331,13 @@ pub fn masks_to_grid(masks: &[bool], side: usize, cell: usize) -> Vec<bool> {
 pub fn mask_to_grid(mask: &[bool], side: usize, cell: usize) -> Vec<bool> {
     let g = side / cell;
     let mut grid = vec![false; g * g];
-    for r in 0..g * cell {
-        for c in 0..g * cell {
-            if mask[r * side + c] {
-                grid[(r / cell) * g + c / cell] = true;
-            }
+    if g == 0 {
+        return grid;
+    }
+    for (r, line) in mask.chunks_exact(side).take(g * cell).enumerate() {
+        let cells = &mut grid[(r / cell) * g..][..g];
+        for (set, pixels) in cells.iter_mut().zip(line.chunks_exact(cell)) {
+            *set |= pixels.contains(&true);
         }
     }
     grid
@@ -536,6 +600,75 @@ mod tests {
             plain.iter().filter(|&&v| v).count(),
             2 * occupied.iter().filter(|&&o| o).count()
         );
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// The row runs give what testing every pixel of the footprint gives.
+        #[test]
+        fn valid_actions_are_the_footprint_tested_pixel_by_pixel(
+            side in 1u32..40,
+            seed in proptest::prelude::any::<u64>(),
+            density in 0.0f64..1.0,
+            push_px in 0.0f32..20.0,
+            along_px in 0.0f32..8.0,
+            across_px in 0.0f32..12.0,
+            angles in proptest::collection::vec(-360.0f32..360.0, 1..5),
+        ) {
+            use rand::{Rng as _, SeedableRng as _};
+            let n = (side * side) as usize;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let occupied: Vec<bool> = (0..n).map(|_| rng.random_bool(density)).collect();
+            let obs = Observation::encode(
+                side, side, &vec![0; 3 * n], &vec![0.0; n], &vec![0.0; n], &vec![0.0; n],
+                &occupied,
+            )
+            .unwrap();
+            let footprint = DescentFootprint { push_px, along_px, across_px };
+            let w = side as i64;
+            let at = |r: i64, c: i64| {
+                (0..w).contains(&r) && (0..w).contains(&c) && occupied[(r * w + c) as usize]
+            };
+            let mut expected = Vec::new();
+            for &phi in &angles {
+                let (s, c) = phi.to_radians().sin_cos();
+                for i in 0..n as i64 {
+                    let (row, col) = (i / w, i % w);
+                    let sr = (row as f32 + push_px * c).round() as i64;
+                    let sc = (col as f32 + push_px * s).round() as i64;
+                    expected.push(
+                        occupied[i as usize]
+                            && !footprint.offsets(phi).iter().any(|&(dr, dc)| at(sr + dr, sc + dc)),
+                    );
+                }
+            }
+            let valid = valid_actions(&obs, ActionMask::Occupancy, &angles, Some(&footprint));
+            proptest::prop_assert_eq!(valid, expected);
+        }
+
+        /// A grid cell is set where any of its pixels is; pixels past the last whole cell are
+        /// left out.
+        #[test]
+        fn grid_cells_are_any_of_their_pixels(
+            side in 0usize..40,
+            cell in 1usize..9,
+            seed in proptest::prelude::any::<u64>(),
+            density in 0.0f64..0.2,
+        ) {
+            use rand::{Rng as _, SeedableRng as _};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mask: Vec<bool> = (0..side * side).map(|_| rng.random_bool(density)).collect();
+            let g = side / cell;
+            let expected: Vec<bool> = (0..g * g)
+                .map(|i| {
+                    let (gr, gc) = (i / g, i % g);
+                    (0..cell).any(|dr| {
+                        (0..cell).any(|dc| mask[(gr * cell + dr) * side + gc * cell + dc])
+                    })
+                })
+                .collect();
+            proptest::prop_assert_eq!(mask_to_grid(&mask, side, cell), expected);
+        }
     }
 
     #[test]

@@ -123,6 +123,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         config.learner.batch_size,
         args.reps
     );
+    // The PyTorch reference (scripts/bench-vs-pytorch.sh) reads this line to run with the
+    // same allocator settings as this process.
+    match crate::allocator::as_glibc_tunables() {
+        Some(tunables) => println!("allocator: GLIBC_TUNABLES={tunables}"),
+        None => println!("allocator: the platform's default"),
+    }
     println!(
         "perception step (segment + match + Λ_F + Siamese S + paint) at {0}×{0}, one thread: {1:.2} ms",
         config.sim.workspace.resolution_px,
