@@ -445,6 +445,53 @@ fn replay_serve_and_inspect_round_trip_with_checkpoint_on_sigterm() {
 }
 
 #[test]
+fn replay_serve_answers_on_its_unix_socket_and_removes_it_on_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let socket = dir.path().join("replay.sock");
+    let unix = format!("unix:{}", socket.display());
+    let server = ReplayProcess::start(&["--unix-socket", socket.to_str().unwrap()]);
+    let output = fa_ddqn(&["replay", "inspect", &unix, "info"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(
+        String::from_utf8_lossy(&output.stdout).contains("table transitions"),
+        "{}",
+        String::from_utf8_lossy(&output.stdout)
+    );
+    let output = fa_ddqn(&["health", &unix]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(
+        String::from_utf8_lossy(&output.stdout).contains(&unix),
+        "the answer names the socket: {}",
+        String::from_utf8_lossy(&output.stdout)
+    );
+    // A second server on the same socket is refused while the first one answers.
+    let output = common::command()
+        .args([
+            "replay",
+            "serve",
+            "--listen",
+            "127.0.0.1:0",
+            "--unix-socket",
+        ])
+        .arg(&socket)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(err.contains("another server is listening"), "{err}");
+    assert!(server.terminate(), "SIGTERM exits 0");
+    assert!(!socket.exists(), "the socket's file goes with the server");
+    // With TLS configured, a client refuses to send to a socket in the clear.
+    let tls = dir.path().join("tls");
+    let output = fa_ddqn(&["tls", "generate", "--out", tls.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let output = fa_ddqn(&["health", &unix, "--tls-dir", tls.to_str().unwrap()]);
+    assert!(!output.status.success());
+    let err = stderr(&output);
+    assert!(err.contains("plaintext") && err.contains(&unix), "{err}");
+}
+
+#[test]
 fn replay_serve_refuses_a_corrupt_restore_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let ckpt = dir.path().join("ckpt-0000000001");
@@ -506,6 +553,12 @@ fn replay_bench_prints_every_path_side_by_side() {
         "learner sampling path (batches of 8, 1 batch ahead, into tensors, separate process)",
         "learner sampling path (batches of 8, 2 batches ahead, into tensors, separate process)",
         "learner sampling path + float input (batches of 8, 1 batch ahead, separate process)",
+        // The same server through its Unix socket.
+        "gRPC insert (stream, separate process, Unix socket)",
+        "gRPC sample (stream, batches of 8, 2 ahead, separate process, Unix socket)",
+        "gRPC sample (on demand, batches of 8, 2 credits ahead, separate process, Unix socket)",
+        "gRPC priority updates (stream, 64 per message, separate process, Unix socket)",
+        "learner sampling path (batches of 8, 1 batch ahead, into tensors, separate process, Unix socket)",
         "iceoryx2 insert",
         "memcpy",
     ] {

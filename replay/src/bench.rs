@@ -84,6 +84,8 @@ pub enum Placement {
     InProcess,
     /// A client in another process (as actors and learner are).
     SeparateProcess,
+    /// A client in another process, through the server's Unix socket.
+    SeparateProcessUnix,
 }
 
 impl fmt::Display for Placement {
@@ -91,6 +93,7 @@ impl fmt::Display for Placement {
         f.write_str(match self {
             Self::InProcess => "in-process",
             Self::SeparateProcess => "separate process",
+            Self::SeparateProcessUnix => "separate process, Unix socket",
         })
     }
 }
@@ -303,6 +306,7 @@ impl fmt::Display for LatencyReport {
             match self.placement {
                 Placement::InProcess => "task of the server's process",
                 Placement::SeparateProcess => "separate process",
+                Placement::SeparateProcessUnix => "separate process, through its Unix socket",
             }
         )?;
         writeln!(
@@ -342,7 +346,7 @@ pub async fn sample_latency(
 ) -> Result<LatencyReport, ServeError> {
     const WARM_UP_CALLS: usize = 10;
     let t = transition(settings.side, 0);
-    let mut client = bench_client(addr).await?;
+    let mut client = bench_client(&format!("http://{addr}")).await?;
     let wire = t.to_proto();
     let mut rows = Vec::new();
     let mut inserted = 0;
@@ -483,12 +487,13 @@ fn bench_config(settings: &BenchSettings) -> ReplayConfig {
     }
 }
 
-/// Serves the benchmark's table on `listener` until `shutdown` resolves: the server that
-/// [`grpc_figures`] measures, here or in another process (`fa-ddqn replay bench` starts
-/// itself as that process).
+/// Serves the benchmark's table on `listener` (and on `unix` when given) until `shutdown`
+/// resolves: the server that [`grpc_figures`] measures, here or in another process
+/// (`fa-ddqn replay bench` starts itself as that process).
 pub async fn serve_bench_table(
     settings: &BenchSettings,
     listener: tokio::net::TcpListener,
+    unix: Option<crate::dial::UnixSocket>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
     let config = bench_config(settings);
@@ -500,21 +505,21 @@ pub async fn serve_bench_table(
         tokens: Tokens::default(),
         tls: None,
     }
-    .serve(listener, shutdown)
+    .serve_also_on(listener, unix, shutdown)
     .await
 }
 
-/// Measures the gRPC paths against the benchmark server at `addr` (placed as `placement`
-/// says, for the figures' names): streamed inserts into the full table, sampled batches,
-/// and priority updates in calls of each of [`UPDATE_BATCHES`] keys, one call in flight at
-/// a time as a learner makes them.
+/// Measures the gRPC paths against the benchmark server at `url` (an address as
+/// [`dial`](crate::dial) reads it, placed as `placement` says, for the figures' names):
+/// streamed inserts into the full table, sampled batches, and priority updates in calls of
+/// each of [`UPDATE_BATCHES`] keys, one call in flight at a time as a learner makes them.
 pub async fn grpc_figures(
     settings: &BenchSettings,
-    addr: std::net::SocketAddr,
+    url: &str,
     placement: Placement,
 ) -> Result<Vec<Figure>, ServeError> {
     let t = transition(settings.side, 0);
-    let mut channel = bench_channel(addr).await?;
+    let mut channel = bench_channel(url).await?;
     let mut client = client_of(channel.clone());
     let wire = t.to_proto();
     let requests = |count: usize| insert_requests(&wire, count);
@@ -724,8 +729,8 @@ fn applied(reply: &pb::UpdatePrioritiesResponse) -> Result<usize, ServeError> {
 
 /// [`grpc_figures`] against a server started in this process.
 async fn bench_grpc_in_process(settings: &BenchSettings) -> Result<Vec<Figure>, ServeError> {
-    with_server_in_process(settings, |addr| {
-        grpc_figures(settings, addr, Placement::InProcess)
+    with_server_in_process(settings, |addr| async move {
+        grpc_figures(settings, &format!("http://{addr}"), Placement::InProcess).await
     })
     .await
 }
@@ -745,7 +750,7 @@ where
     let server = tokio::spawn({
         let settings = settings.clone();
         async move {
-            serve_bench_table(&settings, listener, async {
+            serve_bench_table(&settings, listener, None, async {
                 let _ = stopped.await;
             })
             .await
@@ -759,22 +764,16 @@ where
     result
 }
 
-/// A client of the benchmark server at `addr`, through the endpoint every client of this
+/// A client of the benchmark server at `url`, through the endpoint every client of this
 /// project uses (its HTTP/2 windows and frame size).
-async fn bench_client(
-    addr: std::net::SocketAddr,
-) -> Result<ReplayClient<tonic::transport::Channel>, ServeError> {
-    Ok(client_of(bench_channel(addr).await?))
+async fn bench_client(url: &str) -> Result<ReplayClient<tonic::transport::Channel>, ServeError> {
+    Ok(client_of(bench_channel(url).await?))
 }
 
-/// A connection to the benchmark server at `addr`, through the endpoint every client of
+/// A connection to the benchmark server at `url`, through the endpoint every client of
 /// this project uses (its HTTP/2 windows and frame size).
-async fn bench_channel(
-    addr: std::net::SocketAddr,
-) -> Result<tonic::transport::Channel, ServeError> {
-    Ok(crate::tls::endpoint(&format!("http://{addr}"), None)?
-        .connect()
-        .await?)
+async fn bench_channel(url: &str) -> Result<tonic::transport::Channel, ServeError> {
+    Ok(crate::dial::dial(url, None)?.connect().await?)
 }
 
 /// tonic's generated client on `channel`, held to the benchmark server's message limit.
@@ -879,18 +878,18 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
 }
 
 /// Runs every measurement once, in this order: sum tree, gRPC insert, sample and priority
-/// updates against a server in this process, then (when `separate` names one, started with
-/// [`serve_bench_table`] in another process) against that server, iceoryx2 insert, memcpy
-/// into a reused buffer, memcpy into a full ring.
+/// updates against a server in this process, then against each of `separate` (a server
+/// started with [`serve_bench_table`] in another process, at an address and as placed),
+/// iceoryx2 insert, memcpy into a reused buffer, memcpy into a full ring.
 pub async fn run(
     settings: &BenchSettings,
-    separate: Option<std::net::SocketAddr>,
+    separate: &[(String, Placement)],
 ) -> Result<BenchReport, ServeError> {
     let t = transition(settings.side, 0);
     let mut figures = vec![bench_sum_tree(settings.tree_ops)];
     figures.extend(bench_grpc_in_process(settings).await?);
-    if let Some(addr) = separate {
-        figures.extend(grpc_figures(settings, addr, Placement::SeparateProcess).await?);
+    for (url, placement) in separate {
+        figures.extend(grpc_figures(settings, url, *placement).await?);
     }
     let shm = {
         let (settings, t) = (settings.clone(), t.clone());

@@ -25,6 +25,8 @@
 //! - [`Tokens`], [`AuthConfig`], [`BearerToken`]: bearer-token access to the gRPC services.
 //! - [`Tls`], [`TlsConfig`], [`endpoint`], [`generate`]: TLS and mutual TLS of the gRPC
 //!   services (rustls), and certificates for them.
+//! - [`dial`], [`Dial`], [`UnixSocket`]: how clients reach a server, over TCP or a Unix
+//!   socket on the same host, and the socket a server listens on beside its port.
 //! - [`shm`]: same-host ingest over iceoryx2 shared memory.
 //! - [`metrics`]: Prometheus metrics of the tables and the `GET /metrics` endpoint that
 //!   every role serves.
@@ -36,6 +38,7 @@
 mod auth;
 pub mod bench;
 mod checkpoint;
+mod dial;
 mod error;
 mod local;
 pub mod metrics;
@@ -58,6 +61,7 @@ pub use auth::{
 pub use checkpoint::{
     CheckpointStats, CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport,
 };
+pub use dial::{Dial, UNIX_SCHEME, UnixSocket, UnixSocketError, dial, unix_socket_of};
 pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;
 pub use rate_limiter::{LimiterCounters, RateLimiterConfig};

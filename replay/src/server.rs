@@ -11,11 +11,12 @@ use std::time::Duration;
 use fa_ddqn_proto::replay::v1::replay_server::ReplayServer as ReplayGrpc;
 use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
-use tokio_stream::wrappers::TcpListenerStream;
+use tokio_stream::wrappers::{TcpListenerStream, UnixListenerStream};
 use tracing::{error, info, warn};
 
 use crate::auth::Tokens;
 use crate::checkpoint::Checkpointer;
+use crate::dial::UnixSocket;
 use crate::service::ReplayService;
 use crate::shared_sampling::SharedSampling;
 use crate::shm::{ShmIngest, service_name};
@@ -65,6 +66,18 @@ impl ReplayServer {
     pub async fn serve(
         self,
         listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), ServeError> {
+        self.serve_also_on(listener, None, shutdown).await
+    }
+
+    /// Serves on `listener` and, when given, on `unix` (a same-host learner's and actors'
+    /// faster way in: the same tables, service and tokens, in plaintext whatever TLS the TCP
+    /// port speaks) until `shutdown` completes; the socket's file goes with the server.
+    pub async fn serve_also_on(
+        self,
+        listener: TcpListener,
+        mut unix: Option<UnixSocket>,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServeError> {
         let Self {
@@ -127,9 +140,20 @@ impl ReplayServer {
             Vec::new()
         };
 
-        let mut builder = server_builder(tls.as_ref())?;
+        // One set of services, served on the TCP port (with its TLS) and on the Unix socket.
+        let router = |tls: Option<&Tls>| -> Result<_, ServeError> {
+            Ok(server_builder(tls)?
+                .add_service(health_service.clone())
+                .add_service(reflection_v1.clone())
+                .add_service(reflection_v1alpha.clone())
+                .add_service(replay.clone()))
+        };
+        let tcp_router = router(tls.as_ref())?;
+        let unix_listener = unix.as_mut().and_then(UnixSocket::take_listener);
+        let unix_router = unix_listener.as_ref().map(|_| router(None)).transpose()?;
         let tls_mode = tls_mode(tls.as_ref());
-        info!(%addr, tables = store.tables().count(), authenticated, tls = tls_mode, "replay server listening");
+        let unix_socket = unix.as_ref().map(|u| u.path().display().to_string());
+        info!(%addr, unix_socket, tables = store.tables().count(), authenticated, tls = tls_mode, "replay server listening");
         let closing_store = Arc::clone(&store);
         let closing_health = health.clone();
         // Set when shutdown has begun: from then on the open calls have `grace` to end.
@@ -144,20 +168,30 @@ impl ReplayServer {
                 }
             })
         });
-        let serving = builder
-            .add_service(health_service)
-            .add_service(reflection_v1)
-            .add_service(reflection_v1alpha)
-            .add_service(replay)
-            .serve_with_incoming_shutdown(incoming, async move {
-                shutdown.await;
-                info!("replay server shutting down");
-                closing_health
-                    .set_not_serving::<ReplayGrpc<ReplayService>>()
-                    .await;
-                closing_store.close();
-                let _ = draining.send(());
-            });
+        // The Unix socket's server stops when the TCP port's does.
+        let (stopping, stop) = tokio::sync::watch::channel(false);
+        let tcp_serving = tcp_router.serve_with_incoming_shutdown(incoming, async move {
+            shutdown.await;
+            info!("replay server shutting down");
+            closing_health
+                .set_not_serving::<ReplayGrpc<ReplayService>>()
+                .await;
+            closing_store.close();
+            let _ = stopping.send(true);
+            let _ = draining.send(());
+        });
+        let unix_serving = async move {
+            let (Some(router), Some(listener)) = (unix_router, unix_listener) else {
+                return Ok(());
+            };
+            let mut stop = stop;
+            router
+                .serve_with_incoming_shutdown(incoming_unix(listener), async move {
+                    let _ = stop.wait_for(|stopping| *stopping).await;
+                })
+                .await
+        };
+        let serving = async { tokio::try_join!(tcp_serving, unix_serving) };
         let grace_over = async move {
             match drained.await {
                 Ok(()) => tokio::time::sleep(grace).await,
@@ -166,7 +200,9 @@ impl ReplayServer {
             }
         };
         tokio::select! {
-            served = serving => served?,
+            served = serving => {
+                served?;
+            }
             () = grace_over => warn!(
                 grace_ms = config.shutdown_grace_ms,
                 "calls still open after the shutdown grace; dropping their connections"
@@ -195,6 +231,13 @@ impl ReplayServer {
         }
         Ok(())
     }
+}
+
+/// The connections of `listener`, their send buffers sized for batches.
+fn incoming_unix(
+    listener: tokio::net::UnixListener,
+) -> impl tokio_stream::Stream<Item = std::io::Result<tokio::net::UnixStream>> {
+    UnixListenerStream::new(listener).map(|stream| stream.inspect(crate::dial::size_buffer))
 }
 
 /// The wait before the next periodic checkpoint: `every` while checkpoints work (no

@@ -149,6 +149,21 @@ pub enum TlsError {
         /// The URL.
         url: String,
     },
+    /// A Unix socket cannot carry TLS (a same-host socket is guarded by its file's
+    /// permissions and the tokens).
+    #[error(
+        "`{url}` is a Unix socket, which is plaintext, but TLS is configured: dial the server's https:// address, or drop the TLS settings for this client"
+    )]
+    UnixSocketWithTls {
+        /// The address.
+        url: String,
+    },
+    /// A `unix:` address without a path.
+    #[error("`{url}` names no socket: write unix:PATH")]
+    EmptyUnixSocket {
+        /// The address.
+        url: String,
+    },
     /// A URL that is not one.
     #[error("bad URL `{url}`: {source}")]
     Url {

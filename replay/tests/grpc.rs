@@ -1434,3 +1434,112 @@ async fn calls_without_the_right_token_are_refused_and_change_nothing() {
     assert_eq!(serving.into_inner().status, 1);
     server.stop().await;
 }
+
+/// A server on its port and on a Unix socket serves one set of tables: what goes in through
+/// the socket comes out over TCP and through the socket intact, the tokens apply on both,
+/// health answers on the socket, and the socket's file goes with the server.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_unix_socket_serves_the_same_tables_with_the_same_tokens() {
+    use fa_ddqn_replay::{BearerToken, UnixSocket, dial};
+    let tokens = Tokens::new(Some("s3cret-write".into()), Some("look-only".into())).unwrap();
+    let table = TableConfig {
+        capacity: 8,
+        shape: LARGE,
+        ..TableConfig::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("replay.sock");
+    let unix = UnixSocket::bind(&path).unwrap();
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let replay_config = config(vec![table]);
+    let server = ReplayServer {
+        store: Arc::new(ReplayStore::new(&replay_config).unwrap()),
+        config: replay_config,
+        checkpointer: None,
+        tokens: tokens.clone(),
+        tls: None,
+    };
+    let (stop, stopped) = oneshot::channel::<()>();
+    let task = tokio::spawn(async move {
+        server
+            .serve_also_on(listener, Some(unix), async {
+                let _ = stopped.await;
+            })
+            .await
+            .unwrap();
+    });
+    let socket = dial(&format!("unix:{}", path.display()), None)
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let tcp = dial(&format!("http://{addr}"), None)
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+
+    let mut open = ReplayClient::with_interceptor(socket.clone(), BearerToken::default());
+    let refused = open.info(pb::InfoRequest::default()).await.unwrap_err();
+    assert_eq!(refused.code(), Code::Unauthenticated, "{refused:?}");
+    let mut writer = ReplayClient::with_interceptor(socket.clone(), tokens.client(false))
+        .max_decoding_message_size(64 << 20);
+    let wire = |id: u32| transition_of(LARGE, id).to_proto();
+    let requests = (0..3).map(|id| pb::InsertRequest {
+        table: String::new(),
+        transition: Some(wire(id)),
+        priority: 1.0,
+    });
+    let mut acks = writer
+        .insert(tokio_stream::iter(requests.collect::<Vec<_>>()))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut acked = 0;
+    while let Some(ack) = acks.next().await {
+        ack.unwrap();
+        acked += 1;
+    }
+    assert_eq!(acked, 3);
+
+    let request = pb::SampleRequest {
+        table: String::new(),
+        batch_size: 2,
+        timeout_ms: 1000,
+    };
+    let mut reader = ReplayClient::with_interceptor(tcp.clone(), tokens.client(true));
+    let info = reader.info(pb::InfoRequest::default()).await.unwrap();
+    assert_eq!(
+        info.into_inner().tables[0].size,
+        3,
+        "inserted through the socket"
+    );
+    let mut over_tcp = ReplayClient::with_interceptor(tcp, tokens.client(false))
+        .max_decoding_message_size(64 << 20);
+    for (how, client) in [("TCP", &mut over_tcp), ("the socket", &mut writer)] {
+        let batch = client.sample(request.clone()).await.unwrap().into_inner();
+        assert_eq!(batch.items.len(), 2, "{how}");
+        for item in &batch.items {
+            let id = (item.info.as_ref().unwrap().key - 1) as u32;
+            assert_eq!(
+                item.transition.as_ref().unwrap(),
+                &wire(id),
+                "{how}: item {id}"
+            );
+        }
+    }
+    let mut health = tonic_health::pb::health_client::HealthClient::new(socket);
+    let serving = health
+        .check(tonic_health::pb::HealthCheckRequest::default())
+        .await
+        .unwrap();
+    assert_eq!(serving.into_inner().status, 1);
+
+    let _ = stop.send(());
+    task.await.unwrap();
+    assert!(
+        !path.exists(),
+        "the socket's file is removed when the server stops"
+    );
+}

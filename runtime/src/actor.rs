@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use fa_ddqn_actor::{Acting, ActorDriver, Perceiver, Stepped, run_actor_loop};
 use fa_ddqn_experience::{ExperienceError, Transition, TransitionSink};
 use fa_ddqn_models::QNetwork;
-use fa_ddqn_replay::endpoint;
+use fa_ddqn_replay::dial;
 use fa_ddqn_replay::shm::ShmPublisher;
 
 use crate::credentials::Credentials;
@@ -198,7 +198,7 @@ fn open_csv(path: &Path) -> Result<fs::File> {
 /// A client of the learner's weight service (connecting when first used).
 fn weights_fetcher(config: &RunConfig, credentials: &Credentials) -> Result<WeightsFetcher> {
     let d = &config.distributed;
-    let channel = endpoint(&d.learner, credentials.tls.as_ref())
+    let channel = dial(&d.learner, credentials.tls.as_ref())
         .map_err(|source| RuntimeError::Address {
             what: "learner",
             addr: d.learner.clone(),

@@ -293,8 +293,8 @@ pub fn cluster_throughput(
     })
 }
 
-/// The learner's own sampling path against the replay server at `addr` (a separate
-/// process): `RemoteReplay` as the learner's update loop drives it (sample a batch from its
+/// The learner's own sampling path against the replay server at `url` (a separate
+/// process, over TCP or its Unix socket as `placement` names it): `RemoteReplay` as the learner's update loop drives it (sample a batch from its
 /// `SampleOnDemand` stream, grant the next batches' credits, use this one), each item's
 /// state and next state made into the tensors the learner stacks
 /// ([`stored_planes`](fa_ddqn_models::stored_planes): views of the response's buffers).
@@ -310,7 +310,8 @@ pub fn cluster_throughput(
 /// `runtime` (the client blocks on it).
 pub fn learner_sampling(
     runtime: tokio::runtime::Handle,
-    addr: std::net::SocketAddr,
+    url: &str,
+    placement: fa_ddqn_replay::bench::Placement,
     settings: &fa_ddqn_replay::bench::BenchSettings,
 ) -> Result<Vec<fa_ddqn_replay::bench::Figure>> {
     use fa_ddqn_experience::ExperienceSource as _;
@@ -321,7 +322,7 @@ pub fn learner_sampling(
     let connect = |ahead: u32| {
         crate::RemoteReplay::connect(
             runtime.clone(),
-            &format!("http://{addr}"),
+            url,
             None,
             "",
             fa_ddqn_replay::bench::bench_shape(settings),
@@ -376,11 +377,11 @@ pub fn learner_sampling(
         };
         let name = if normalise {
             format!(
-                "learner sampling path + float input (batches of {batch}, {ahead} ahead, separate process)"
+                "learner sampling path + float input (batches of {batch}, {ahead} ahead, {placement})"
             )
         } else {
             format!(
-                "learner sampling path (batches of {batch}, {ahead} ahead, into tensors, separate process)"
+                "learner sampling path (batches of {batch}, {ahead} ahead, into tensors, {placement})"
             )
         };
         figures.push(fa_ddqn_replay::bench::figure(

@@ -16,7 +16,7 @@ use fa_ddqn_experience::{
 };
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_proto::shared::{SAMPLE_ON_DEMAND_PATH, SharedStreaming, shared_streaming};
-use fa_ddqn_replay::{BearerToken, SampledItemWire, Tls, TransitionWire, endpoint};
+use fa_ddqn_replay::{BearerToken, SampledItemWire, Tls, TransitionWire, dial};
 use pb::replay_client::ReplayClient;
 use tokio::runtime::Handle;
 use tokio::sync::mpsc;
@@ -366,12 +366,12 @@ impl RemoteReplay {
     /// The open connection, or a new one.
     fn connection(&mut self) -> Result<&Connection, Status> {
         if self.connection.is_none() {
-            let endpoint = endpoint(&self.endpoint, self.tls.as_ref())
+            let server = dial(&self.endpoint, self.tls.as_ref())
                 .map_err(|e| Status::invalid_argument(e.to_string()))?
                 .connect_timeout(Duration::from_secs(2));
             let channel = self
                 .runtime
-                .block_on(endpoint.connect())
+                .block_on(server.connect())
                 .map_err(|e| Status::unavailable(format!("cannot connect: {e}")))?;
             let service = InterceptedService::new(channel, self.token.clone());
             let client = ReplayClient::new(service.clone())

@@ -61,7 +61,7 @@ fn server() -> Server {
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let served = settings.clone();
     runtime.spawn(async move {
-        serve_bench_table(&served, listener, async {
+        serve_bench_table(&served, listener, None, async {
             let _ = stopped.await;
         })
         .await

@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use fa_ddqn_replay::endpoint;
+use fa_ddqn_replay::{UNIX_SCHEME, dial};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
@@ -13,7 +13,7 @@ use tonic_health::pb::health_client::HealthClient;
 /// Flags of `fa-ddqn health`.
 #[derive(Debug, clap::Args)]
 pub struct HealthArgs {
-    /// The server, e.g. `127.0.0.1:50051` or `http://replay:50051`.
+    /// The server, e.g. `127.0.0.1:50051`, `http://replay:50051` or `unix:/run/replay.sock`.
     address: String,
     /// The service to ask about, e.g. `fa_ddqn.replay.v1.Replay` (default: the server).
     #[arg(long, default_value = "")]
@@ -25,9 +25,9 @@ pub struct HealthArgs {
     tls: super::tls::TlsArgs,
 }
 
-/// Adds `http://` to a bare `host:port`.
+/// Adds `http://` to a bare `host:port` (a URL or a `unix:` address stays as it is).
 pub fn url_of(address: &str) -> String {
-    if address.contains("://") {
+    if address.contains("://") || address.starts_with(UNIX_SCHEME) {
         address.to_string()
     } else {
         format!("http://{address}")
@@ -43,12 +43,12 @@ pub fn run(args: &HealthArgs) -> Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     let tls = args.tls.client()?;
-    let endpoint = endpoint(&url, tls.as_ref())
+    let server = dial(&url, tls.as_ref())
         .with_context(|| format!("bad server address `{}`", args.address))?;
-    // The URL as dialled: `https://` with TLS.
-    let url = endpoint.uri().to_string().trim_end_matches('/').to_owned();
+    // The address as dialled: `https://` with TLS.
+    let url = server.address();
     let status = runtime.block_on(async {
-        let channel = endpoint
+        let channel = server
             .connect_timeout(timeout)
             .timeout(timeout)
             .connect()

@@ -2,14 +2,14 @@
 
 use std::future::Future;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use fa_ddqn_proto::replay::v1 as pb;
 use fa_ddqn_replay::bench::{BenchSettings, Placement};
 use fa_ddqn_replay::{
-    CheckpointError, Checkpointer, ReplayServer, ReplayStore, client_token, endpoint,
+    CheckpointError, Checkpointer, ReplayServer, ReplayStore, UnixSocket, client_token, dial,
 };
 use fa_ddqn_runtime::Credentials;
 use pb::replay_client::ReplayClient;
@@ -71,6 +71,9 @@ pub struct BenchArgs {
     /// closes (the child process of the separate-process figures).
     #[arg(long, hide = true)]
     serve_table: bool,
+    /// Internal: the benchmark table's server also listens on this Unix socket.
+    #[arg(long, hide = true, requires = "serve_table")]
+    serve_unix_socket: Option<PathBuf>,
 }
 
 impl ReplayCommand {
@@ -125,6 +128,11 @@ pub struct ServeArgs {
     /// Serve Prometheus metrics at `http://ADDR/metrics`.
     #[arg(long, env = "FA_DDQN_REPLAY_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
+    /// Also listen on this Unix socket, for a learner and actors on this host
+    /// (`distributed.replay = "unix:PATH"`): the same service and tokens, plaintext, much
+    /// less per byte than loopback TCP. The file is removed when the server stops.
+    #[arg(long, env = "FA_DDQN_REPLAY_UNIX_SOCKET")]
+    unix_socket: Option<PathBuf>,
     #[command(flatten)]
     tokens: TokenArgs,
     #[command(flatten)]
@@ -134,7 +142,7 @@ pub struct ServeArgs {
 /// Flags of `fa-ddqn replay inspect`.
 #[derive(Debug, clap::Args)]
 pub struct InspectArgs {
-    /// The server, e.g. `127.0.0.1:50051` or `http://replay:50051`.
+    /// The server, e.g. `127.0.0.1:50051`, `http://replay:50051` or `unix:/run/replay.sock`.
     addr: String,
     /// The table (default: the server's first table).
     #[arg(long, default_value = "")]
@@ -188,9 +196,10 @@ pub fn run(command: ReplayCommand) -> Result<()> {
     match command {
         ReplayCommand::Serve(args) => runtime.block_on(serve(args)),
         ReplayCommand::Inspect(args) => runtime.block_on(inspect(args)),
-        ReplayCommand::Bench(args) if args.serve_table => {
-            runtime.block_on(serve_bench_table(&args.settings()))
-        }
+        ReplayCommand::Bench(args) if args.serve_table => runtime.block_on(serve_bench_table(
+            &args.settings(),
+            args.serve_unix_socket.as_deref(),
+        )),
         ReplayCommand::Bench(args) if args.latency => {
             let settings = args.settings();
             let report = if args.in_process_only {
@@ -226,19 +235,34 @@ pub fn run(command: ReplayCommand) -> Result<()> {
             } else {
                 Some(BenchServerProcess::start(&args)?)
             };
-            let mut report = runtime.block_on(fa_ddqn_replay::bench::run(
-                &settings,
-                child.as_ref().map(|c| c.addr),
-            ))?;
+            // The separate-process server over TCP, then over its Unix socket.
+            let separate: Vec<(String, Placement)> = child
+                .as_ref()
+                .map(|c| {
+                    vec![
+                        (format!("http://{}", c.addr), Placement::SeparateProcess),
+                        (c.unix_url(), Placement::SeparateProcessUnix),
+                    ]
+                })
+                .unwrap_or_default();
+            let mut report = runtime.block_on(fa_ddqn_replay::bench::run(&settings, &separate))?;
             if let Some(child) = child {
                 // The learner's own path against the same separate-process server, after
                 // the gRPC figures; printed beside them, before the shared-memory rows.
-                let learner: Vec<_> = fa_ddqn_runtime::bench::learner_sampling(
-                    runtime.handle().clone(),
-                    child.addr,
-                    &settings,
-                )
-                .context("measuring the learner's sampling path")?;
+                let mut learner = Vec::new();
+                for (url, placement) in &separate {
+                    learner.extend(
+                        fa_ddqn_runtime::bench::learner_sampling(
+                            runtime.handle().clone(),
+                            url,
+                            *placement,
+                            &settings,
+                        )
+                        .with_context(|| {
+                            format!("measuring the learner's sampling path ({placement})")
+                        })?,
+                    );
+                }
                 let at = report
                     .figures
                     .iter()
@@ -256,11 +280,13 @@ pub fn run(command: ReplayCommand) -> Result<()> {
 /// The child of `replay bench`'s separate-process figures: serves the benchmark's table on
 /// a free loopback port, prints `bench replay server listening on ADDR`, and stops when its
 /// stdin closes (so it goes with its parent, however that ends).
-async fn serve_bench_table(settings: &BenchSettings) -> Result<()> {
+async fn serve_bench_table(settings: &BenchSettings, unix_socket: Option<&Path>) -> Result<()> {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .context("cannot listen on 127.0.0.1")?;
     let addr = listener.local_addr().context("no local address")?;
+    // Bound before the line below, which tells the parent that both are.
+    let unix = unix_socket.map(UnixSocket::bind).transpose()?;
     println!("{BENCH_SERVER_LINE}{addr}");
     let stdin_closed = async {
         let _ = tokio::task::spawn_blocking(|| {
@@ -268,17 +294,23 @@ async fn serve_bench_table(settings: &BenchSettings) -> Result<()> {
         })
         .await;
     };
-    fa_ddqn_replay::bench::serve_bench_table(settings, listener, stdin_closed)
+    fa_ddqn_replay::bench::serve_bench_table(settings, listener, unix, stdin_closed)
         .await
         .context("the benchmark's replay server failed")
 }
 
 const BENCH_SERVER_LINE: &str = "bench replay server listening on ";
 
-/// `fa-ddqn replay bench --serve-table` as a child process.
+/// The benchmark server's Unix socket, in [`BenchServerProcess`]'s directory.
+const BENCH_SOCKET: &str = "replay.sock";
+
+/// `fa-ddqn replay bench --serve-table` as a child process, listening on a loopback port
+/// and on a Unix socket in a directory of its own.
 struct BenchServerProcess {
     child: std::process::Child,
     addr: SocketAddr,
+    /// Holds the socket's directory (removed with it).
+    socket_dir: tempfile::TempDir,
 }
 
 impl BenchServerProcess {
@@ -286,9 +318,15 @@ impl BenchServerProcess {
         use std::io::BufRead as _;
         use std::process::{Command, Stdio};
         let exe = std::env::current_exe().context("cannot find this executable")?;
+        let socket_dir = tempfile::Builder::new()
+            .prefix("fa-ddqn-bench-")
+            .tempdir()
+            .context("cannot make a directory for the benchmark's Unix socket")?;
         let mut child = Command::new(&exe)
             .args(["replay", "bench", "--serve-table", "--side"])
             .arg(args.side.to_string())
+            .arg("--serve-unix-socket")
+            .arg(socket_dir.path().join(BENCH_SOCKET))
             .args(if args.latency {
                 vec![
                     "--latency".to_owned(),
@@ -321,7 +359,11 @@ impl BenchServerProcess {
                 .and_then(|a| a.parse::<SocketAddr>().ok())
         });
         match addr {
-            Some(addr) => Ok(Self { child, addr }),
+            Some(addr) => Ok(Self {
+                child,
+                addr,
+                socket_dir,
+            }),
             None => {
                 let _ = child.kill();
                 let status = child.wait();
@@ -332,6 +374,15 @@ impl BenchServerProcess {
                 )
             }
         }
+    }
+
+    /// The child's Unix socket as a client dials it.
+    fn unix_url(&self) -> String {
+        format!(
+            "{}{}",
+            fa_ddqn_replay::UNIX_SCHEME,
+            self.socket_dir.path().join(BENCH_SOCKET).display()
+        )
     }
 
     /// Closes the child's stdin and waits for it to exit.
@@ -398,6 +449,18 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .await
         .with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr().context("no local address")?;
+    let unix = args
+        .unix_socket
+        .as_deref()
+        .map(UnixSocket::bind)
+        .transpose()?;
+    if let Some(socket) = &unix {
+        println!(
+            "replay server also listening on {}{}",
+            fa_ddqn_replay::UNIX_SCHEME,
+            socket.path().display()
+        );
+    }
     let shutdown = shutdown_signal()?;
     // One machine-readable line, printed last, for scripts and tests that start the server
     // on port 0: once it appears, every listener is bound and signals are handled.
@@ -409,7 +472,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         tokens,
         tls,
     };
-    let served = handle.serve(listener, shutdown).await;
+    let served = handle.serve_also_on(listener, unix, shutdown).await;
     let _ = stop_metrics.send(());
     if let Some(task) = metrics {
         let _ = task.await;
@@ -471,7 +534,7 @@ async fn inspect(args: InspectArgs) -> Result<()> {
     let url = super::health::url_of(&args.addr);
     let token = client_token(true, args.token_file.as_deref()).context("invalid token")?;
     let tls = args.tls.client()?;
-    let channel = endpoint(&url, tls.as_ref())
+    let channel = dial(&url, tls.as_ref())
         .with_context(|| format!("bad replay server address `{url}`"))?
         .connect()
         .await

@@ -50,7 +50,9 @@ impl ApexEpsilon {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DistributedConfig {
-    /// The replay server, as actors and the learner dial it.
+    /// The replay server, as actors and the learner dial it: `http://HOST:PORT` (`https://`
+    /// with TLS) or `unix:PATH`, the socket of a server on this host (`replay serve
+    /// --unix-socket PATH`).
     pub replay: String,
     /// The learner's weight service, as actors dial it.
     pub learner: String,
