@@ -388,6 +388,20 @@ impl ReplayProcess {
     }
 }
 
+/// `fa-ddqn replay serve` on an ephemeral port with `args`, which it must refuse: its stderr.
+fn replay_serve_refusal(args: &[&str]) -> String {
+    let output = common::command()
+        .args(["replay", "serve", "--listen", "127.0.0.1:0"])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        !output.status.success(),
+        "replay serve {args:?} was not refused"
+    );
+    stderr(&output)
+}
+
 #[test]
 fn replay_serve_and_inspect_round_trip_with_checkpoint_on_sigterm() {
     let dir = tempfile::tempdir().unwrap();
@@ -465,19 +479,7 @@ fn replay_serve_answers_on_its_unix_socket_and_removes_it_on_sigterm() {
         String::from_utf8_lossy(&output.stdout)
     );
     // A second server on the same socket is refused while the first one answers.
-    let output = common::command()
-        .args([
-            "replay",
-            "serve",
-            "--listen",
-            "127.0.0.1:0",
-            "--unix-socket",
-        ])
-        .arg(&socket)
-        .output()
-        .unwrap();
-    assert!(!output.status.success());
-    let err = stderr(&output);
+    let err = replay_serve_refusal(&["--unix-socket", socket.to_str().unwrap()]);
     assert!(err.contains("another server is listening"), "{err}");
     assert!(server.terminate(), "SIGTERM exits 0");
     assert!(!socket.exists(), "the socket's file goes with the server");
@@ -497,19 +499,7 @@ fn replay_serve_refuses_a_corrupt_restore_naming_the_file() {
     let ckpt = dir.path().join("ckpt-0000000001");
     std::fs::create_dir_all(&ckpt).unwrap();
     std::fs::write(ckpt.join("MANIFEST.json"), "{ not json").unwrap();
-    let output = common::command()
-        .args([
-            "replay",
-            "serve",
-            "--listen",
-            "127.0.0.1:0",
-            "--restore",
-            dir.path().to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(!output.status.success());
-    let err = stderr(&output);
+    let err = replay_serve_refusal(&["--restore", dir.path().to_str().unwrap()]);
     assert!(
         err.contains("MANIFEST.json") && err.contains("corrupt"),
         "{err}"

@@ -9,7 +9,7 @@ use fa_ddqn_models::argmax_valid;
 use fa_ddqn_models::weights::{self, ARCHITECTURE_KEY, WeightsFile};
 use fa_ddqn_models::{
     ActionMask, DescentFootprint, InputChannels, StoredPlanes, action_mask, input_batch,
-    mask_to_grid, masks_to_grid, stored_planes, valid_actions,
+    mask_to_grid, stored_planes, valid_cells,
 };
 use fa_ddqn_models::{QNetConfig, QNetGeometry, QNetwork};
 use serde::{Deserialize, Serialize};
@@ -219,14 +219,16 @@ impl Learner {
             let t = &item.transition;
             let key = item.info.key;
             let a = &t.action;
-            if t.state.height as usize != side || t.state.width as usize != side {
-                return Err(LearnerError::Transition {
-                    key,
-                    message: format!(
-                        "state is {}x{}, the network expects {side}x{side}",
-                        t.state.height, t.state.width
-                    ),
-                });
+            for (what, obs) in [("state", &t.state), ("next state", &t.next_state)] {
+                if obs.height as usize != side || obs.width as usize != side {
+                    return Err(LearnerError::Transition {
+                        key,
+                        message: format!(
+                            "{what} is {}x{}, the network expects {side}x{side}",
+                            obs.height, obs.width
+                        ),
+                    });
+                }
             }
             if a.row as usize >= side || a.col as usize >= side || a.rotation as usize >= rotations
             {
@@ -322,7 +324,6 @@ impl Learner {
     fn bootstrap_values(&self, batch: &[SampledItem]) -> Result<Vec<f64>, LearnerError> {
         let device = self.online.device();
         let cell = self.online.config().qmap_downsample;
-        let side = self.online.geometry().heightmap;
         let grid = self.online.qmap_side() as i64;
         let live: Vec<&SampledItem> = batch.iter().filter(|i| !i.transition.terminal).collect();
         let mut values = vec![0.0; batch.len()];
@@ -337,13 +338,13 @@ impl Learner {
         let valid: Vec<u8> = live
             .iter()
             .flat_map(|i| {
-                let pixels = valid_actions(
+                valid_cells(
                     &i.transition.next_state,
                     self.mask,
                     angles,
                     self.footprint.as_ref(),
-                );
-                masks_to_grid(&pixels, side, cell)
+                    cell,
+                )
             })
             .map(u8::from)
             .collect();

@@ -227,6 +227,14 @@ fn bad_transitions_are_refused_with_their_key() {
         err.contains("transition 7") && err.contains("16x16"),
         "{err}"
     );
+    // A next state of another size (a non-terminal transition bootstraps from it).
+    let mut wrong_next = item(6, 1.0, false);
+    Arc::get_mut(&mut wrong_next.transition).unwrap().next_state = observation(16, 200);
+    let err = learner.learn(&[wrong_next]).unwrap_err().to_string();
+    assert!(
+        err.contains("transition 6") && err.contains("next state is 16x16"),
+        "{err}"
+    );
     let mut bad_action = item(8, 1.0, true);
     Arc::get_mut(&mut bad_action.transition)
         .unwrap()

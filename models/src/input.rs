@@ -123,31 +123,101 @@ pub fn valid_actions(
             .flat_map(|_| base.iter().copied())
             .collect();
     };
-    let (h, w) = (obs.height as usize, obs.width as usize);
+    let w = obs.width as usize;
     let occupied = OccupiedRows::of(obs);
     let mut valid = Vec::with_capacity(angles_deg.len() * base.len());
     if w == 0 {
         return valid;
     }
     for &phi in angles_deg {
-        let runs = footprint.runs(phi);
-        let (s, c) = phi.to_radians().sin_cos();
-        // p − d·u(φ) in image axes: its row depends on the pixel's row alone, its column on
-        // the column, so each is rounded once per line.
-        let (start_dr, start_dc) = (footprint.push_px * c, footprint.push_px * s);
-        let start_cols: Vec<i64> = (0..w)
-            .map(|col| (col as f32 + start_dc).round() as i64)
-            .collect();
+        let descent = Descent::new(footprint, phi, &occupied, obs);
         for (row, ok_row) in base.chunks_exact(w).enumerate() {
-            let sr = (row as f32 + start_dr).round() as i64;
-            valid.extend(ok_row.iter().zip(&start_cols).map(|(&ok, &sc)| {
-                ok && !runs.iter().any(|&(dr, first, last)| {
-                    occupied.any(sr + dr, sc + first, sc + last, h as i64)
-                })
+            valid.extend(
+                ok_row
+                    .iter()
+                    .enumerate()
+                    .map(|(col, &ok)| ok && descent.clear(row, col)),
+            );
+        }
+    }
+    valid
+}
+
+/// [`masks_to_grid`] of [`valid_actions`] on a square `obs`, without the pixels in between:
+/// a cell is valid as soon as one of its pixels is, so most cells stop at their first pixel
+/// (what the learner asks of every next state).
+pub fn valid_cells(
+    obs: &Observation,
+    mask: ActionMask,
+    angles_deg: &[f32],
+    footprint: Option<&DescentFootprint>,
+    cell: usize,
+) -> Vec<bool> {
+    let base = action_mask(obs, mask);
+    let side = obs.width as usize;
+    let Some(footprint) = footprint else {
+        let grid = mask_to_grid(&base, side, cell);
+        return angles_deg
+            .iter()
+            .flat_map(|_| grid.iter().copied())
+            .collect();
+    };
+    let g = side / cell;
+    let occupied = OccupiedRows::of(obs);
+    let mut valid = Vec::with_capacity(angles_deg.len() * g * g);
+    for &phi in angles_deg {
+        let descent = Descent::new(footprint, phi, &occupied, obs);
+        for i in 0..g * g {
+            let (r0, c0) = ((i / g) * cell, (i % g) * cell);
+            valid.push((r0..r0 + cell).any(|row| {
+                (c0..c0 + cell).any(|col| base[row * side + col] && descent.clear(row, col))
             }));
         }
     }
     valid
+}
+
+/// The finger's descent at one rotation: whether it comes down clear of every object when
+/// the push ends at a pixel. Its start `p − d·u(φ)` has a row that depends on the pixel's
+/// row alone and a column on the column, so each is rounded once per line.
+struct Descent<'a> {
+    runs: Vec<(i64, i64, i64)>,
+    start_rows: Vec<i64>,
+    start_cols: Vec<i64>,
+    occupied: &'a OccupiedRows,
+    height: i64,
+}
+
+impl<'a> Descent<'a> {
+    fn new(
+        footprint: &DescentFootprint,
+        phi_deg: f32,
+        occupied: &'a OccupiedRows,
+        obs: &Observation,
+    ) -> Self {
+        let (s, c) = phi_deg.to_radians().sin_cos();
+        // p − d·u(φ) in image axes.
+        let (start_dr, start_dc) = (footprint.push_px * c, footprint.push_px * s);
+        let starts = |n: u32, d: f32| -> Vec<i64> {
+            (0..n).map(|i| (i as f32 + d).round() as i64).collect()
+        };
+        Self {
+            runs: footprint.runs(phi_deg),
+            start_rows: starts(obs.height, start_dr),
+            start_cols: starts(obs.width, start_dc),
+            occupied,
+            height: i64::from(obs.height),
+        }
+    }
+
+    /// Whether the finger lands on no occupied pixel for a push ending at `(row, col)`.
+    fn clear(&self, row: usize, col: usize) -> bool {
+        let (sr, sc) = (self.start_rows[row], self.start_cols[col]);
+        !self.runs.iter().any(|&(dr, first, last)| {
+            self.occupied
+                .any(sr + dr, sc + first, sc + last, self.height)
+        })
+    }
 }
 
 /// Occupied pixels counted along each row, so that whether a run of columns holds one is
@@ -644,6 +714,40 @@ mod tests {
             }
             let valid = valid_actions(&obs, ActionMask::Occupancy, &angles, Some(&footprint));
             proptest::prop_assert_eq!(valid, expected);
+        }
+
+        /// The cells straight from the observation are the pixels' grid.
+        #[test]
+        fn valid_cells_are_the_grid_of_the_valid_pixels(
+            side in 1u32..40,
+            cell in 1usize..9,
+            seed in proptest::prelude::any::<u64>(),
+            density in 0.0f64..1.0,
+            push_px in 0.0f32..20.0,
+            along_px in 0.0f32..8.0,
+            across_px in 0.0f32..12.0,
+            angles in proptest::collection::vec(-360.0f32..360.0, 1..5),
+            footprinted in proptest::prelude::any::<bool>(),
+            target in proptest::prelude::any::<bool>(),
+        ) {
+            use rand::{Rng as _, SeedableRng as _};
+            let n = (side * side) as usize;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let occupied: Vec<bool> = (0..n).map(|_| rng.random_bool(density)).collect();
+            let similarity: Vec<f32> = (0..n).map(|_| rng.random_range(0.0..1.0)).collect();
+            let obs = Observation::encode(
+                side, side, &vec![0; 3 * n], &vec![0.0; n], &similarity, &vec![0.0; n],
+                &occupied,
+            )
+            .unwrap();
+            let footprint = DescentFootprint { push_px, along_px, across_px };
+            let footprint = footprinted.then_some(&footprint);
+            let mask = if target { ActionMask::TargetObject } else { ActionMask::Occupancy };
+            let pixels = valid_actions(&obs, mask, &angles, footprint);
+            proptest::prop_assert_eq!(
+                valid_cells(&obs, mask, &angles, footprint, cell),
+                masks_to_grid(&pixels, side as usize, cell)
+            );
         }
 
         /// A grid cell is set where any of its pixels is; pixels past the last whole cell are
