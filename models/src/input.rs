@@ -672,11 +672,10 @@ mod tests {
         );
     }
 
-    proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
-        /// The row runs give what testing every pixel of the footprint gives.
-        #[test]
-        fn valid_actions_are_the_footprint_tested_pixel_by_pixel(
+    proptest::prop_compose! {
+        /// A random square scene: occupancy at a random density (and random similarities),
+        /// a finger's footprint, and one to four push directions.
+        fn scene()(
             side in 1u32..40,
             seed in proptest::prelude::any::<u64>(),
             density in 0.0f64..1.0,
@@ -684,28 +683,39 @@ mod tests {
             along_px in 0.0f32..8.0,
             across_px in 0.0f32..12.0,
             angles in proptest::collection::vec(-360.0f32..360.0, 1..5),
-        ) {
+        ) -> (Observation, Vec<bool>, DescentFootprint, Vec<f32>) {
             use rand::{Rng as _, SeedableRng as _};
             let n = (side * side) as usize;
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let occupied: Vec<bool> = (0..n).map(|_| rng.random_bool(density)).collect();
+            let similarity: Vec<f32> = (0..n).map(|_| rng.random_range(0.0..1.0)).collect();
             let obs = Observation::encode(
-                side, side, &vec![0; 3 * n], &vec![0.0; n], &vec![0.0; n], &vec![0.0; n],
+                side, side, &vec![0; 3 * n], &vec![0.0; n], &similarity, &vec![0.0; n],
                 &occupied,
             )
             .unwrap();
-            let footprint = DescentFootprint { push_px, along_px, across_px };
-            let w = side as i64;
+            (obs, occupied, DescentFootprint { push_px, along_px, across_px }, angles)
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// The row runs give what testing every pixel of the footprint gives.
+        #[test]
+        fn valid_actions_are_the_footprint_tested_pixel_by_pixel(
+            (obs, occupied, footprint, angles) in scene(),
+        ) {
+            let w = i64::from(obs.width);
             let at = |r: i64, c: i64| {
                 (0..w).contains(&r) && (0..w).contains(&c) && occupied[(r * w + c) as usize]
             };
             let mut expected = Vec::new();
             for &phi in &angles {
                 let (s, c) = phi.to_radians().sin_cos();
-                for i in 0..n as i64 {
+                for i in 0..w * w {
                     let (row, col) = (i / w, i % w);
-                    let sr = (row as f32 + push_px * c).round() as i64;
-                    let sc = (col as f32 + push_px * s).round() as i64;
+                    let sr = (row as f32 + footprint.push_px * c).round() as i64;
+                    let sc = (col as f32 + footprint.push_px * s).round() as i64;
                     expected.push(
                         occupied[i as usize]
                             && !footprint.offsets(phi).iter().any(|&(dr, dc)| at(sr + dr, sc + dc)),
@@ -719,34 +729,17 @@ mod tests {
         /// The cells straight from the observation are the pixels' grid.
         #[test]
         fn valid_cells_are_the_grid_of_the_valid_pixels(
-            side in 1u32..40,
+            (obs, _, footprint, angles) in scene(),
             cell in 1usize..9,
-            seed in proptest::prelude::any::<u64>(),
-            density in 0.0f64..1.0,
-            push_px in 0.0f32..20.0,
-            along_px in 0.0f32..8.0,
-            across_px in 0.0f32..12.0,
-            angles in proptest::collection::vec(-360.0f32..360.0, 1..5),
             footprinted in proptest::prelude::any::<bool>(),
             target in proptest::prelude::any::<bool>(),
         ) {
-            use rand::{Rng as _, SeedableRng as _};
-            let n = (side * side) as usize;
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let occupied: Vec<bool> = (0..n).map(|_| rng.random_bool(density)).collect();
-            let similarity: Vec<f32> = (0..n).map(|_| rng.random_range(0.0..1.0)).collect();
-            let obs = Observation::encode(
-                side, side, &vec![0; 3 * n], &vec![0.0; n], &similarity, &vec![0.0; n],
-                &occupied,
-            )
-            .unwrap();
-            let footprint = DescentFootprint { push_px, along_px, across_px };
             let footprint = footprinted.then_some(&footprint);
             let mask = if target { ActionMask::TargetObject } else { ActionMask::Occupancy };
             let pixels = valid_actions(&obs, mask, &angles, footprint);
             proptest::prop_assert_eq!(
                 valid_cells(&obs, mask, &angles, footprint, cell),
-                masks_to_grid(&pixels, side as usize, cell)
+                masks_to_grid(&pixels, obs.width as usize, cell)
             );
         }
 
