@@ -185,7 +185,6 @@ struct Descent<'a> {
     start_rows: Vec<i64>,
     start_cols: Vec<i64>,
     occupied: &'a OccupiedRows,
-    height: i64,
 }
 
 impl<'a> Descent<'a> {
@@ -206,17 +205,16 @@ impl<'a> Descent<'a> {
             start_rows: starts(obs.height, start_dr),
             start_cols: starts(obs.width, start_dc),
             occupied,
-            height: i64::from(obs.height),
         }
     }
 
     /// Whether the finger lands on no occupied pixel for a push ending at `(row, col)`.
     fn clear(&self, row: usize, col: usize) -> bool {
         let (sr, sc) = (self.start_rows[row], self.start_cols[col]);
-        !self.runs.iter().any(|&(dr, first, last)| {
-            self.occupied
-                .any(sr + dr, sc + first, sc + last, self.height)
-        })
+        !self
+            .runs
+            .iter()
+            .any(|&(dr, first, last)| self.occupied.any(sr + dr, sc + first, sc + last))
     }
 }
 
@@ -226,6 +224,7 @@ impl<'a> Descent<'a> {
 /// a fifth of its time on this test pixel by pixel).
 struct OccupiedRows {
     width: i64,
+    height: i64,
     /// `before[r · (width + 1) + c]`: occupied pixels of row `r` left of column `c`.
     before: Vec<u32>,
 }
@@ -244,14 +243,15 @@ impl OccupiedRows {
         }
         Self {
             width: w as i64,
+            height: h as i64,
             before,
         }
     }
 
-    /// Whether row `row` (of `height`) holds an occupied pixel in columns `first..=last`;
-    /// what lies off the map is free.
-    fn any(&self, row: i64, first: i64, last: i64, height: i64) -> bool {
-        if !(0..height).contains(&row) {
+    /// Whether row `row` holds an occupied pixel in columns `first..=last`; what lies off
+    /// the map is free.
+    fn any(&self, row: i64, first: i64, last: i64) -> bool {
+        if !(0..self.height).contains(&row) {
             return false;
         }
         let (from, to) = (first.max(0), (last + 1).min(self.width));
