@@ -68,6 +68,11 @@ pub fn dial(url: &str, tls: Option<&Tls>) -> Result<Dial, TlsError> {
     })
 }
 
+/// The address a client dials for the socket at `path`: `unix:PATH`.
+pub fn unix_address(path: &Path) -> String {
+    format!("{UNIX_SCHEME}{}", path.display())
+}
+
 /// The socket's path of a `unix:` address; `None` for anything else.
 pub fn unix_socket_of(url: &str) -> Option<PathBuf> {
     let rest = url.strip_prefix(UNIX_SCHEME)?;
@@ -92,7 +97,7 @@ impl Dial {
     /// The address as dialled, for messages: the URL (`https://` with TLS), or `unix:PATH`.
     pub fn address(&self) -> String {
         match &self.socket {
-            Some(path) => format!("{UNIX_SCHEME}{}", path.display()),
+            Some(path) => unix_address(path),
             None => self
                 .endpoint
                 .uri()

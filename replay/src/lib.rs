@@ -61,7 +61,9 @@ pub use auth::{
 pub use checkpoint::{
     CheckpointStats, CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport,
 };
-pub use dial::{Dial, UNIX_SCHEME, UnixSocket, UnixSocketError, dial, unix_socket_of};
+pub use dial::{
+    Dial, UNIX_SCHEME, UnixSocket, UnixSocketError, dial, unix_address, unix_socket_of,
+};
 pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;
 pub use rate_limiter::{LimiterCounters, RateLimiterConfig};

@@ -378,11 +378,7 @@ impl BenchServerProcess {
 
     /// The child's Unix socket as a client dials it.
     fn unix_url(&self) -> String {
-        format!(
-            "{}{}",
-            fa_ddqn_replay::UNIX_SCHEME,
-            self.socket_dir.path().join(BENCH_SOCKET).display()
-        )
+        fa_ddqn_replay::unix_address(&self.socket_dir.path().join(BENCH_SOCKET))
     }
 
     /// Closes the child's stdin and waits for it to exit.
@@ -456,9 +452,8 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .transpose()?;
     if let Some(socket) = &unix {
         println!(
-            "replay server also listening on {}{}",
-            fa_ddqn_replay::UNIX_SCHEME,
-            socket.path().display()
+            "replay server also listening on {}",
+            fa_ddqn_replay::unix_address(socket.path())
         );
     }
     let shutdown = shutdown_signal()?;
