@@ -3,8 +3,7 @@
 use fa_ddqn_experience::GridAction;
 use fa_ddqn_models::argmax_valid;
 use fa_ddqn_models::{
-    ActionMask, DescentFootprint, InputChannels, input_batch, masks_to_grid, stored_planes,
-    valid_actions,
+    ActionMask, ActionValidity, DescentFootprint, InputChannels, input_batch, stored_planes,
 };
 use fa_ddqn_models::{ModelError, QNetwork};
 use rand::Rng;
@@ -186,58 +185,84 @@ impl Policy {
             Chooser::Network(net) => (Some(net), net.rotations()),
             Chooser::Random { angles_deg } => (None, angles_deg.len()),
         };
-        // valid[r · pixels + p]: pixel p at rotation r.
-        let valid = self.valid_pixels_without(perceived, rotations, refused);
+        let validity = self.validity(perceived);
         let explore = net.is_none() || rng.random_bool(epsilon.clamp(0.0, 1.0));
-        if explore || !valid.contains(&true) {
-            let (rotation, pixel) = if !valid.contains(&true) {
-                (rng.random_range(0..rotations), rng.random_range(0..pixels))
-            } else if net.is_none() {
-                // Random baseline: a pixel of the mask, then a rotation, uniformly.
-                let all: Vec<u32> = (0..pixels as u32).collect();
-                random_at_pixels(&all, &valid, pixels, rotations, rng)
-            } else {
-                match self.exploration {
-                    Exploration::UniformValid => {
-                        let choices: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
-                        let i = choices[rng.random_range(0..choices.len())];
-                        (i / pixels, i % pixels)
-                    }
-                    Exploration::PerObject => {
-                        let usable: Vec<&[u32]> = perceived
-                            .objects
-                            .iter()
-                            .map(|o| o.pixels.as_slice())
-                            .filter(|px| {
-                                px.iter().any(|&p| {
-                                    (0..rotations).any(|r| valid[r * pixels + p as usize])
-                                })
-                            })
-                            .collect();
-                        if usable.is_empty() {
-                            let all: Vec<u32> = (0..pixels as u32).collect();
-                            random_at_pixels(&all, &valid, pixels, rotations, rng)
-                        } else {
-                            let object = usable[rng.random_range(0..usable.len())];
-                            random_at_pixels(object, &valid, pixels, rotations, rng)
-                        }
+        // A greedy step needs the valid Q-map cells, and then the pixels of the cell it
+        // takes; an exploring one every valid pixel.
+        let cells = match net {
+            Some(net) if !explore => Some(self.valid_cells_without(&validity, net, refused)),
+            _ => None,
+        };
+        if let Some(cells) = cells.filter(|cells| cells.contains(&true)) {
+            return self.greedy(perceived, &validity, &cells, maps, rng);
+        }
+        // valid[r · pixels + p]: pixel p at rotation r.
+        let valid = self.valid_pixels_without(&validity, side, refused);
+        let any_valid = valid.contains(&true);
+        if !explore && any_valid {
+            return Err(ActorError::unable(
+                "policy",
+                "no valid cell although pixels are valid",
+            ));
+        }
+        let (rotation, pixel) = if !any_valid {
+            (rng.random_range(0..rotations), rng.random_range(0..pixels))
+        } else if net.is_none() {
+            // Random baseline: a pixel of the mask, then a rotation, uniformly.
+            let all: Vec<u32> = (0..pixels as u32).collect();
+            random_at_pixels(&all, &valid, pixels, rotations, rng)
+        } else {
+            match self.exploration {
+                Exploration::UniformValid => {
+                    let choices: Vec<usize> = (0..valid.len()).filter(|&i| valid[i]).collect();
+                    let i = choices[rng.random_range(0..choices.len())];
+                    (i / pixels, i % pixels)
+                }
+                Exploration::PerObject => {
+                    let usable: Vec<&[u32]> = perceived
+                        .objects
+                        .iter()
+                        .map(|o| o.pixels.as_slice())
+                        .filter(|px| {
+                            px.iter()
+                                .any(|&p| (0..rotations).any(|r| valid[r * pixels + p as usize]))
+                        })
+                        .collect();
+                    if usable.is_empty() {
+                        let all: Vec<u32> = (0..pixels as u32).collect();
+                        random_at_pixels(&all, &valid, pixels, rotations, rng)
+                    } else {
+                        let object = usable[rng.random_range(0..usable.len())];
+                        random_at_pixels(object, &valid, pixels, rotations, rng)
                     }
                 }
-            };
-            return Ok(Choice {
-                action: grid_action(pixel, side, rotation),
-                explored: true,
-                q: None,
-            });
-        }
-        let Some(net) = net else {
+            }
+        };
+        Ok(Choice {
+            action: grid_action(pixel, side, rotation),
+            explored: true,
+            q: None,
+        })
+    }
+
+    /// The greedy choice among the valid Q-map `cells` (`valid[r · A² + cell]`, at least
+    /// one set) of `perceived`, with its `maps` or computing them: the best cell, a tied one
+    /// at random under [`GreedyTies::Random`], and there the valid pixel nearest the cell's
+    /// centre.
+    fn greedy(
+        &self,
+        perceived: &Perceived,
+        validity: &ActionValidity,
+        cells: &[bool],
+        maps: Option<&Tensor>,
+        rng: &mut impl Rng,
+    ) -> Result<Choice, ActorError> {
+        let Some(net) = self.network() else {
             return Err(ActorError::unable(
                 "policy",
                 "a greedy choice needs a network",
             ));
         };
-        let cell = net.config().qmap_downsample;
-        let grid = net.qmap_side();
         let computed;
         let maps = match maps {
             Some(maps) => maps,
@@ -248,11 +273,11 @@ impl Policy {
                 &computed
             }
         };
-        let grid_valid = valid_grid(&valid, side, net);
+        let grid_valid = valid_grid(cells, net);
         let Some((mut rotation, mut best_cell, q)) = best_valid_cell(&grid_valid, net, maps) else {
             return Err(ActorError::unable(
                 "policy",
-                "no valid cell although pixels are valid",
+                "the Q-maps have no best value among the valid cells",
             ));
         };
         if self.ties == GreedyTies::Random {
@@ -261,13 +286,28 @@ impl Policy {
                 (rotation, best_cell) = tied[rng.random_range(0..tied.len())];
             }
         }
-        let rotation_valid = &valid[rotation * pixels..(rotation + 1) * pixels];
-        let pixel = pixel_in_cell(best_cell, grid, cell, side, rotation_valid);
+        let side = perceived.stored.width as usize;
+        let pixel = self.pixel_of_cell(validity, net, rotation, best_cell, side);
         Ok(Choice {
             action: grid_action(pixel, side, rotation),
             explored: false,
             q: Some(q),
         })
+    }
+
+    /// The valid pixel nearest the centre of Q-map cell `cell` of `net` at `rotation`.
+    fn pixel_of_cell(
+        &self,
+        validity: &ActionValidity,
+        net: &QNetwork,
+        rotation: usize,
+        cell: usize,
+        side: usize,
+    ) -> usize {
+        let size = net.config().qmap_downsample;
+        let phi = net.geometry().angles_deg[rotation];
+        let inside = validity.cell_pixels(phi, size, cell);
+        pixel_in_cell(cell, net.qmap_side(), size, side, &inside)
     }
 
     /// The value in `maps` (`[R, A, A]`, this policy's network) of the Q-map cell that holds
@@ -287,9 +327,10 @@ impl Policy {
     /// action.
     pub fn best_value(&self, perceived: &Perceived, maps: &Tensor) -> Option<f32> {
         let net = self.network()?;
-        let valid = self.valid_pixels(perceived, net.rotations());
-        let side = perceived.stored.width as usize;
-        best_valid_cell(&valid_grid(&valid, side, net), net, maps).map(|(_, _, value)| value)
+        let cells = self
+            .validity(perceived)
+            .cells(&net.geometry().angles_deg, net.config().qmap_downsample);
+        best_valid_cell(&valid_grid(&cells, net), net, maps).map(|(_, _, value)| value)
     }
 
     /// The `count` best actions of `perceived` by their value in `maps` (`[R, A, A]` of this
@@ -308,11 +349,9 @@ impl Policy {
             return Vec::new();
         };
         let side = perceived.stored.width as usize;
-        let pixels = side * side;
-        let valid = self.valid_pixels_without(perceived, net.rotations(), excluded);
-        let (grid, cell) = (net.qmap_side(), net.config().qmap_downsample);
-        let cells = grid * grid;
-        let grid_valid = masks_to_grid(&valid, side, cell);
+        let validity = self.validity(perceived);
+        let grid_valid = self.valid_cells_without(&validity, net, excluded);
+        let cells = net.qmap_side().pow(2);
         let values = Vec::<f32>::try_from(maps.flatten(0, -1)).unwrap_or_default();
         let mut order: Vec<usize> = (0..grid_valid.len().min(values.len()))
             .filter(|&i| grid_valid[i])
@@ -329,23 +368,35 @@ impl Policy {
             .take(count)
             .map(|i| {
                 let (rotation, flat) = (i / cells, i % cells);
-                let rotation_valid = &valid[rotation * pixels..(rotation + 1) * pixels];
-                let pixel = pixel_in_cell(flat, grid, cell, side, rotation_valid);
+                let pixel = self.pixel_of_cell(&validity, net, rotation, flat, side);
                 (grid_action(pixel, side, rotation), values[i])
             })
             .collect()
     }
 
-    /// [`Policy::valid_pixels`] less the Q-map cells (at their rotations) of `excluded`.
+    /// What decides which of `perceived`'s actions this policy may take.
+    fn validity(&self, perceived: &Perceived) -> ActionValidity {
+        ActionValidity::new(&perceived.stored, self.mask, self.footprint.as_ref())
+    }
+
+    /// The angles of the rotations this policy chooses among.
+    fn angles_deg(&self) -> &[f32] {
+        match &self.chooser {
+            Chooser::Network(net) => &net.geometry().angles_deg,
+            Chooser::Random { angles_deg } => angles_deg,
+        }
+    }
+
+    /// Valid pixels per rotation, `valid[r · pixels + p]`, less the Q-map cells (at their
+    /// rotations) of `excluded`.
     fn valid_pixels_without(
         &self,
-        perceived: &Perceived,
-        rotations: usize,
+        validity: &ActionValidity,
+        side: usize,
         excluded: &[GridAction],
     ) -> Vec<bool> {
-        let side = perceived.stored.width as usize;
         let pixels = side * side;
-        let mut valid = self.valid_pixels(perceived, rotations);
+        let mut valid = validity.pixels(self.angles_deg());
         let cell = self.network().map_or(1, |n| n.config().qmap_downsample);
         for a in excluded {
             let (r0, c0) = (
@@ -364,30 +415,34 @@ impl Policy {
         valid
     }
 
-    /// Valid pixels per rotation, `valid[r · pixels + p]`.
-    fn valid_pixels(&self, perceived: &Perceived, rotations: usize) -> Vec<bool> {
-        let angles: Vec<f32> = match &self.chooser {
-            Chooser::Network(net) => net.geometry().angles_deg.clone(),
-            Chooser::Random { angles_deg } => angles_deg.clone(),
-        };
-        debug_assert_eq!(angles.len(), rotations);
-        valid_actions(
-            &perceived.stored,
-            self.mask,
-            &angles,
-            self.footprint.as_ref(),
-        )
+    /// Valid Q-map cells of `net` per rotation, `valid[r · A² + cell]`, less the cells (at
+    /// their rotations) of `excluded`.
+    fn valid_cells_without(
+        &self,
+        validity: &ActionValidity,
+        net: &QNetwork,
+        excluded: &[GridAction],
+    ) -> Vec<bool> {
+        let (grid, cell) = (net.qmap_side(), net.config().qmap_downsample);
+        let mut valid = validity.cells(&net.geometry().angles_deg, cell);
+        for a in excluded {
+            let (row, col) = (a.row as usize / cell, a.col as usize / cell);
+            if row < grid && col < grid {
+                let at = a.rotation as usize * grid * grid + row * grid + col;
+                if let Some(v) = valid.get_mut(at) {
+                    *v = false;
+                }
+            }
+        }
+        valid
     }
 }
 
-/// The Q-map cells of `net` (`[R, A, A]`, `Kind::Bool`) that hold a valid pixel
-/// (`valid[r · side² + p]`).
-fn valid_grid(valid: &[bool], side: usize, net: &QNetwork) -> Tensor {
+/// The Q-map cells of `net` (`[R, A, A]`, `Kind::Bool`) from their validity
+/// (`valid[r · A² + cell]`).
+fn valid_grid(valid: &[bool], net: &QNetwork) -> Tensor {
     let (rotations, grid) = (net.rotations() as i64, net.qmap_side() as i64);
-    let cells: Vec<u8> = masks_to_grid(valid, side, net.config().qmap_downsample)
-        .into_iter()
-        .map(u8::from)
-        .collect();
+    let cells: Vec<u8> = valid.iter().map(|&v| u8::from(v)).collect();
     Tensor::from_slice(&cells)
         .reshape([rotations, grid, grid])
         .to_kind(Kind::Bool)
@@ -459,20 +514,18 @@ fn grid_action(pixel: usize, side: usize, rotation: usize) -> GridAction {
     }
 }
 
-/// The valid pixel of Q-map cell `cell` nearest the cell's centre.
-fn pixel_in_cell(cell: usize, grid: usize, size: usize, side: usize, valid: &[bool]) -> usize {
+/// The pixel of Q-map cell `cell` (of a `grid`² grid of `size`² pixel cells on a `side`²
+/// image) nearest the cell's centre among those `inside` sets (the cell's own `size`²
+/// pixels, row-major); the cell's first pixel if none is.
+fn pixel_in_cell(cell: usize, grid: usize, size: usize, side: usize, inside: &[bool]) -> usize {
     let (r0, c0) = ((cell / grid) * size, (cell % grid) * size);
     let centre = (size as f32 - 1.0) / 2.0;
     let mut best = (f32::INFINITY, r0 * side + c0);
-    for dr in 0..size {
-        for dc in 0..size {
-            let pixel = (r0 + dr) * side + c0 + dc;
-            if valid[pixel] {
-                let d = (dr as f32 - centre).powi(2) + (dc as f32 - centre).powi(2);
-                if d < best.0 {
-                    best = (d, pixel);
-                }
-            }
+    for (i, _) in inside.iter().enumerate().filter(|(_, v)| **v) {
+        let (dr, dc) = (i / size, i % size);
+        let d = (dr as f32 - centre).powi(2) + (dc as f32 - centre).powi(2);
+        if d < best.0 {
+            best = (d, (r0 + dr) * side + c0 + dc);
         }
     }
     best.1
@@ -510,9 +563,13 @@ mod tests {
     #[test]
     fn the_chosen_pixel_is_valid_and_nearest_the_cell_centre() {
         let side = 8;
-        let mut valid = vec![false; side * side];
-        valid[4 * side + 7] = true; // cell (1, 1) of a 2×2 grid of 4×4 cells
-        valid[6 * side + 5] = true;
-        assert_eq!(pixel_in_cell(3, 2, 4, side, &valid), 6 * side + 5);
+        // Cell (1, 1) of a 2×2 grid of 4×4 cells: its pixels (0, 3) and (2, 1), image
+        // pixels (4, 7) and (6, 5).
+        let mut inside = vec![false; 16];
+        inside[3] = true;
+        inside[2 * 4 + 1] = true;
+        assert_eq!(pixel_in_cell(3, 2, 4, side, &inside), 6 * side + 5);
+        inside[2 * 4 + 1] = false;
+        assert_eq!(pixel_in_cell(3, 2, 4, side, &inside), 4 * side + 7);
     }
 }

@@ -116,31 +116,7 @@ pub fn valid_actions(
     angles_deg: &[f32],
     footprint: Option<&DescentFootprint>,
 ) -> Vec<bool> {
-    let base = action_mask(obs, mask);
-    let Some(footprint) = footprint else {
-        return angles_deg
-            .iter()
-            .flat_map(|_| base.iter().copied())
-            .collect();
-    };
-    let w = obs.width as usize;
-    let occupied = OccupiedRows::of(obs);
-    let mut valid = Vec::with_capacity(angles_deg.len() * base.len());
-    if w == 0 {
-        return valid;
-    }
-    for &phi in angles_deg {
-        let descent = Descent::new(footprint, phi, &occupied, obs);
-        for (row, ok_row) in base.chunks_exact(w).enumerate() {
-            valid.extend(
-                ok_row
-                    .iter()
-                    .enumerate()
-                    .map(|(col, &ok)| ok && descent.clear(row, col)),
-            );
-        }
-    }
-    valid
+    ActionValidity::new(obs, mask, footprint).pixels(angles_deg)
 }
 
 /// [`masks_to_grid`] of [`valid_actions`] on a square `obs`, without the pixels in between:
@@ -153,28 +129,108 @@ pub fn valid_cells(
     footprint: Option<&DescentFootprint>,
     cell: usize,
 ) -> Vec<bool> {
-    let base = action_mask(obs, mask);
-    let side = obs.width as usize;
-    let Some(footprint) = footprint else {
-        let grid = mask_to_grid(&base, side, cell);
-        return angles_deg
-            .iter()
-            .flat_map(|_| grid.iter().copied())
-            .collect();
-    };
-    let g = side / cell;
-    let occupied = OccupiedRows::of(obs);
-    let mut valid = Vec::with_capacity(angles_deg.len() * g * g);
-    for &phi in angles_deg {
-        let descent = Descent::new(footprint, phi, &occupied, obs);
-        for i in 0..g * g {
-            let (r0, c0) = ((i / g) * cell, (i % g) * cell);
-            valid.push((r0..r0 + cell).any(|row| {
-                (c0..c0 + cell).any(|col| base[row * side + col] && descent.clear(row, col))
-            }));
+    ActionValidity::new(obs, mask, footprint).cells(angles_deg, cell)
+}
+
+/// Which actions of one observation are valid ([`valid_actions`]' definition), worked out
+/// once per observation (its action mask, and with a footprint its occupied pixels counted
+/// along rows) and asked at the resolution a caller needs: every pixel, the Q-map's cells,
+/// or the pixels of one cell (a greedy policy needs the cells and then the pixels of the
+/// cell it picked, not all 16 rotations' pixels).
+#[derive(Debug)]
+pub struct ActionValidity {
+    /// The action mask, row-major.
+    base: Vec<bool>,
+    width: usize,
+    /// The footprint and the occupancy it must stay clear of.
+    descent: Option<(DescentFootprint, OccupiedRows)>,
+}
+
+impl ActionValidity {
+    /// The validity of `obs`'s actions under `mask` and, with one, `footprint`.
+    pub fn new(obs: &Observation, mask: ActionMask, footprint: Option<&DescentFootprint>) -> Self {
+        Self {
+            base: action_mask(obs, mask),
+            width: obs.width as usize,
+            descent: footprint.map(|f| (*f, OccupiedRows::of(obs))),
         }
     }
-    valid
+
+    /// [`valid_actions`]: per rotation, every pixel.
+    pub fn pixels(&self, angles_deg: &[f32]) -> Vec<bool> {
+        let Some((footprint, occupied)) = &self.descent else {
+            return angles_deg
+                .iter()
+                .flat_map(|_| self.base.iter().copied())
+                .collect();
+        };
+        let w = self.width;
+        let mut valid = Vec::with_capacity(angles_deg.len() * self.base.len());
+        if w == 0 {
+            return valid;
+        }
+        for &phi in angles_deg {
+            let descent = Descent::new(footprint, phi, occupied);
+            for (row, ok_row) in self.base.chunks_exact(w).enumerate() {
+                valid.extend(
+                    ok_row
+                        .iter()
+                        .enumerate()
+                        .map(|(col, &ok)| ok && descent.clear(row, col)),
+                );
+            }
+        }
+        valid
+    }
+
+    /// [`valid_cells`]: per rotation, the Q-map cells of `cell`×`cell` pixels (square
+    /// observations) that hold a valid pixel, row-major.
+    pub fn cells(&self, angles_deg: &[f32], cell: usize) -> Vec<bool> {
+        let side = self.width;
+        let Some((footprint, occupied)) = &self.descent else {
+            let grid = mask_to_grid(&self.base, side, cell);
+            return angles_deg
+                .iter()
+                .flat_map(|_| grid.iter().copied())
+                .collect();
+        };
+        let g = side.checked_div(cell).unwrap_or(0);
+        let mut valid = Vec::with_capacity(angles_deg.len() * g * g);
+        for &phi in angles_deg {
+            let descent = Descent::new(footprint, phi, occupied);
+            for i in 0..g * g {
+                let (r0, c0) = ((i / g) * cell, (i % g) * cell);
+                valid.push((r0..r0 + cell).any(|row| {
+                    (c0..c0 + cell)
+                        .any(|col| self.base[row * side + col] && descent.clear(row, col))
+                }));
+            }
+        }
+        valid
+    }
+
+    /// The pixels of Q-map cell `index` (row-major on the grid of `cell`×`cell` pixel cells
+    /// of a square observation) at rotation `phi_deg`: `cell`² values, row-major within the
+    /// cell, the same as those pixels of [`ActionValidity::pixels`]. An index off the grid
+    /// gives no valid pixel.
+    pub fn cell_pixels(&self, phi_deg: f32, cell: usize, index: usize) -> Vec<bool> {
+        let side = self.width;
+        let g = side.checked_div(cell).unwrap_or(0);
+        if index >= g * g {
+            return vec![false; cell * cell];
+        }
+        let (r0, c0) = ((index / g) * cell, (index % g) * cell);
+        let descent = self
+            .descent
+            .as_ref()
+            .map(|(footprint, occupied)| Descent::new(footprint, phi_deg, occupied));
+        (r0..r0 + cell)
+            .flat_map(|row| (c0..c0 + cell).map(move |col| (row, col)))
+            .map(|(row, col)| {
+                self.base[row * side + col] && descent.as_ref().is_none_or(|d| d.clear(row, col))
+            })
+            .collect()
+    }
 }
 
 /// The finger's descent at one rotation: whether it comes down clear of every object when
@@ -188,22 +244,17 @@ struct Descent<'a> {
 }
 
 impl<'a> Descent<'a> {
-    fn new(
-        footprint: &DescentFootprint,
-        phi_deg: f32,
-        occupied: &'a OccupiedRows,
-        obs: &Observation,
-    ) -> Self {
+    fn new(footprint: &DescentFootprint, phi_deg: f32, occupied: &'a OccupiedRows) -> Self {
         let (s, c) = phi_deg.to_radians().sin_cos();
         // p − d·u(φ) in image axes.
         let (start_dr, start_dc) = (footprint.push_px * c, footprint.push_px * s);
-        let starts = |n: u32, d: f32| -> Vec<i64> {
+        let starts = |n: i64, d: f32| -> Vec<i64> {
             (0..n).map(|i| (i as f32 + d).round() as i64).collect()
         };
         Self {
             runs: footprint.runs(phi_deg),
-            start_rows: starts(obs.height, start_dr),
-            start_cols: starts(obs.width, start_dc),
+            start_rows: starts(occupied.height, start_dr),
+            start_cols: starts(occupied.width, start_dc),
             occupied,
         }
     }
@@ -222,6 +273,7 @@ impl<'a> Descent<'a> {
 /// two lookups: [`valid_actions`] asks it for every row of the finger's footprint (a dozen
 /// runs where the footprint has a hundred pixels; the CPU configuration's selection spent
 /// a fifth of its time on this test pixel by pixel).
+#[derive(Debug)]
 struct OccupiedRows {
     width: i64,
     height: i64,
@@ -741,6 +793,34 @@ mod tests {
                 valid_cells(&obs, mask, &angles, footprint, cell),
                 masks_to_grid(&pixels, obs.width as usize, cell)
             );
+        }
+
+        /// One cell's pixels at one rotation are those pixels of every rotation's pixels,
+        /// for every cell of the grid (and none valid off it).
+        #[test]
+        fn a_cells_pixels_are_those_of_the_valid_pixels(
+            (obs, _, footprint, angles) in scene(),
+            cell in 1usize..9,
+            footprinted in proptest::prelude::any::<bool>(),
+            target in proptest::prelude::any::<bool>(),
+        ) {
+            let footprint = footprinted.then_some(&footprint);
+            let mask = if target { ActionMask::TargetObject } else { ActionMask::Occupancy };
+            let validity = ActionValidity::new(&obs, mask, footprint);
+            let pixels = validity.pixels(&angles);
+            let side = obs.width as usize;
+            let g = side / cell;
+            for (rotation, &phi) in angles.iter().enumerate() {
+                let of_rotation = &pixels[rotation * side * side..][..side * side];
+                for index in 0..g * g {
+                    let (r0, c0) = ((index / g) * cell, (index % g) * cell);
+                    let expected: Vec<bool> = (r0..r0 + cell)
+                        .flat_map(|r| of_rotation[r * side + c0..][..cell].iter().copied())
+                        .collect();
+                    proptest::prop_assert_eq!(validity.cell_pixels(phi, cell, index), expected);
+                }
+                proptest::prop_assert!(!validity.cell_pixels(phi, cell, g * g).contains(&true));
+            }
         }
 
         /// A grid cell is set where any of its pixels is; pixels past the last whole cell are

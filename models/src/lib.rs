@@ -17,9 +17,9 @@ pub mod weights;
 
 pub use error::ModelError;
 pub use input::{
-    ActionMask, DEPTH_SCALE_M, DescentFootprint, InputChannels, StoredPlanes, action_mask,
-    input_batch, mask_tensor, mask_to_grid, masks_to_grid, state_tensor, stored_planes,
-    valid_actions, valid_cells,
+    ActionMask, ActionValidity, DEPTH_SCALE_M, DescentFootprint, InputChannels, StoredPlanes,
+    action_mask, input_batch, mask_tensor, mask_to_grid, masks_to_grid, state_tensor,
+    stored_planes, valid_actions, valid_cells,
 };
 pub use layers::TrunkKind;
 pub use qnet::{
