@@ -105,6 +105,18 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str, iterations: u64) {
     // and the replay's final checkpoint.
     let resolved = fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(resolved.contains("[distributed]"), "{resolved}");
+    // Over gRPC the learner and the actor dialled the replay's Unix socket in the run
+    // directory (`distributed.cluster_unix_socket`), which the replay removed as it
+    // stopped; shared memory's service is named after the replay's TCP port, so that
+    // cluster dials the port.
+    let socket = run.join("replay.sock");
+    let dialled = if transport == "grpc" {
+        format!("replay = \"unix:{}\"", socket.display())
+    } else {
+        "replay = \"http://127.0.0.1:".to_owned()
+    };
+    assert!(resolved.contains(&dialled), "{dialled} in\n{resolved}");
+    assert!(!socket.exists(), "the socket outlived the replay");
     let checkpoint = run
         .join("checkpoints")
         .join(format!("iter-{:08}", iterations - 1));

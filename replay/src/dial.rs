@@ -21,6 +21,10 @@ use crate::tls::{Tls, TlsError, endpoint};
 /// read as `/abs/path`).
 pub const UNIX_SCHEME: &str = "unix:";
 
+/// The longest path a Unix socket may have, in bytes: `sun_path` holds 108 with the
+/// terminating NUL.
+pub const UNIX_SOCKET_PATH_MAX: usize = 107;
+
 /// Bytes a Unix socket buffers for sending (`SO_SNDBUF`, which bounds what is in flight on
 /// an `AF_UNIX` stream): the default of 208 KiB holds a 30th of a sampled batch, and a
 /// sender waits on its reader every few hundred kilobytes. The kernel caps it at
@@ -175,6 +179,18 @@ pub enum UnixSocketError {
         /// The path.
         path: PathBuf,
     },
+    /// The path is longer than a socket's address holds.
+    #[error(
+        "cannot listen on `{path}`: {len} bytes, and a socket's path holds at most {max} \
+         (pick a shorter one, or a relative one)",
+        max = UNIX_SOCKET_PATH_MAX
+    )]
+    TooLong {
+        /// The path.
+        path: PathBuf,
+        /// Its length in bytes.
+        len: usize,
+    },
     /// The operating system refused.
     #[error("cannot listen on `{path}`: {source}")]
     Io {
@@ -195,6 +211,13 @@ impl UnixSocket {
             path: path.to_owned(),
             source,
         };
+        let len = path.as_os_str().len();
+        if len > UNIX_SOCKET_PATH_MAX {
+            return Err(UnixSocketError::TooLong {
+                path: path.to_owned(),
+                len,
+            });
+        }
         match std::fs::symlink_metadata(path) {
             Ok(meta) if !meta.file_type().is_socket() => {
                 return Err(UnixSocketError::NotASocket {
@@ -307,5 +330,13 @@ mod tests {
         assert_eq!(replaced.path(), dir.path().join("dead.sock"));
         drop(live);
         assert!(!path.exists(), "the socket's file goes with it");
+
+        let long = dir.path().join("s".repeat(UNIX_SOCKET_PATH_MAX));
+        let e = UnixSocket::bind(&long).unwrap_err();
+        assert!(
+            matches!(e, UnixSocketError::TooLong { len, .. } if len > UNIX_SOCKET_PATH_MAX),
+            "{e}"
+        );
+        assert!(e.to_string().contains("holds at most 107"), "{e}");
     }
 }

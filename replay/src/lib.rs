@@ -62,7 +62,8 @@ pub use checkpoint::{
     CheckpointStats, CheckpointSummary, Checkpointer, FORMAT_VERSION, RestoreReport,
 };
 pub use dial::{
-    Dial, UNIX_SCHEME, UnixSocket, UnixSocketError, dial, unix_address, unix_socket_of,
+    Dial, UNIX_SCHEME, UNIX_SOCKET_PATH_MAX, UnixSocket, UnixSocketError, dial, unix_address,
+    unix_socket_of,
 };
 pub use error::{CheckpointError, ConfigError, ReplayError};
 pub use local::LocalReplay;

@@ -1,7 +1,9 @@
 //! `fa-ddqn train --actors N`: the replay server, the learner and N actors as separate
 //! processes on loopback, started and stopped together. The run directory gains
-//! `logs/<role>.log` (each process's output) and `replay/` (the replay's checkpoints);
-//! the rest is the learner's and the actors' (see their modules).
+//! `logs/<role>.log` (each process's output), `replay/` (the replay's checkpoints) and,
+//! while it runs, `replay.sock` (the replay's Unix socket, which the learner and actors
+//! dial: `distributed.cluster_unix_socket`); the rest is the learner's and the actors' (see
+//! their modules).
 //!
 //! The learner ends the run when its updates are done; the actors and then the replay are
 //! sent SIGTERM (actors flush, the replay writes a final checkpoint) and waited for. A role
@@ -180,6 +182,8 @@ struct Resolved {
     config: RunConfig,
     config_path: PathBuf,
     replay_port: u16,
+    /// The replay's Unix socket, which the learner and actors dial, when it has one.
+    replay_socket: Option<PathBuf>,
 }
 
 /// Prepares the run directory and resolves what the roles must agree on: the thread count
@@ -199,11 +203,15 @@ fn resolve(config: &RunConfig, settings: &ClusterSettings) -> Result<Resolved> {
     }
     let replay_port = free_loopback_port()?;
     let learner_port = free_loopback_port()?;
+    let replay_socket = replay_socket(&config);
     let d = &mut config.distributed;
     if let Some(apex) = &mut d.apex_epsilon {
         apex.actors = settings.actors;
     }
-    d.replay = format!("http://127.0.0.1:{replay_port}");
+    d.replay = match &replay_socket {
+        Some(path) => fa_ddqn_replay::unix_address(path),
+        None => format!("http://127.0.0.1:{replay_port}"),
+    };
     d.learner = format!("http://127.0.0.1:{learner_port}");
     d.learner_listen = SocketAddr::from(([127, 0, 0, 1], learner_port));
     let config_path = run_dir.join("config.toml");
@@ -212,7 +220,30 @@ fn resolve(config: &RunConfig, settings: &ClusterSettings) -> Result<Resolved> {
         config,
         config_path,
         replay_port,
+        replay_socket,
     })
+}
+
+/// Where the cluster's replay serves a Unix socket for its learner and actors
+/// (`distributed.cluster_unix_socket`): `<run_dir>/replay.sock`, unless the roles speak TLS
+/// (a socket carries none), actors push through shared memory (its service is named after
+/// the TCP port) or the path is too long for a socket.
+fn replay_socket(config: &RunConfig) -> Option<PathBuf> {
+    let d = &config.distributed;
+    if !d.cluster_unix_socket || d.transport != Transport::Grpc || config.tls.enabled() {
+        return None;
+    }
+    let path = config.train.run_dir.join("replay.sock");
+    if path.as_os_str().len() > fa_ddqn_replay::UNIX_SOCKET_PATH_MAX {
+        tracing::warn!(
+            path = %path.display(),
+            max = fa_ddqn_replay::UNIX_SOCKET_PATH_MAX,
+            "the run directory's path is too long for the replay's Unix socket: the roles \
+             dial its TCP port"
+        );
+        return None;
+    }
+    Some(path)
 }
 
 /// How the watch over the roles ended.
@@ -254,6 +285,9 @@ impl Roles {
             "--checkpoint-dir".into(),
             replay_dir.display().to_string(),
         ]);
+        if let Some(socket) = &resolved.replay_socket {
+            replay_args.extend(["--unix-socket".into(), socket.display().to_string()]);
+        }
         if settings.resume && replay_dir.exists() {
             replay_args.extend(["--restore".into(), replay_dir.display().to_string()]);
         }

@@ -90,6 +90,12 @@ pub struct DistributedConfig {
     /// Ape-X's constant per-actor ε (unset: every actor follows `train.epsilon` at the
     /// cluster's step count).
     pub apex_epsilon: Option<ApexEpsilon>,
+    /// A local cluster (`train --actors N`, every role on this host) serves its replay on a
+    /// Unix socket in the run directory as well (`<run_dir>/replay.sock`) and has its
+    /// learner and actors dial that; false, with TLS, with the shared-memory transport or
+    /// where the path is too long for a socket, they dial its loopback TCP port. Timing
+    /// only: the bytes are the same.
+    pub cluster_unix_socket: bool,
 }
 
 impl Default for DistributedConfig {
@@ -109,6 +115,7 @@ impl Default for DistributedConfig {
             reconnect_max_ms: 5000,
             reconnect_give_up_s: 120,
             apex_epsilon: None,
+            cluster_unix_socket: true,
         }
     }
 }
@@ -144,16 +151,53 @@ impl DistributedConfig {
             non_negative("distributed.apex_epsilon.alpha", e.alpha)?;
             at_least("distributed.apex_epsilon.actors", e.actors, 1)?;
         }
-        for (field, addr) in [
-            ("distributed.replay", &self.replay),
-            ("distributed.learner", &self.learner),
-        ] {
-            require(
-                addr.starts_with("http://") || addr.starts_with("https://"),
-                field,
-                format!("must be a URL such as http://127.0.0.1:50051, got `{addr}`"),
-            )?;
+        let url = |addr: &str| addr.starts_with("http://") || addr.starts_with("https://");
+        match fa_ddqn_replay::unix_socket_of(&self.replay) {
+            Some(path) => {
+                require(
+                    !path.as_os_str().is_empty(),
+                    "distributed.replay",
+                    format!(
+                        "names no socket: `{}` needs its path, as in unix:/run/fa-ddqn/replay.sock",
+                        self.replay
+                    ),
+                )?;
+                require(
+                    self.transport == Transport::Grpc,
+                    "distributed.replay",
+                    format!(
+                        "the shared-memory transport names its service after the replay's TCP \
+                         port, and `{}` has none: dial the replay at http://HOST:PORT with \
+                         `transport = \"shm\"`",
+                        self.replay
+                    ),
+                )?;
+            }
+            None => require(
+                url(&self.replay),
+                "distributed.replay",
+                format!(
+                    "must be a URL such as http://127.0.0.1:50051 or a socket as unix:PATH, got `{}`",
+                    self.replay
+                ),
+            )?,
         }
+        require(
+            url(&self.learner),
+            "distributed.learner",
+            if fa_ddqn_replay::unix_socket_of(&self.learner).is_some() {
+                format!(
+                    "the learner's weight service listens on TCP only \
+                     (distributed.learner_listen): dial it as http://HOST:PORT, got `{}`",
+                    self.learner
+                )
+            } else {
+                format!(
+                    "must be a URL such as http://127.0.0.1:50061, got `{}`",
+                    self.learner
+                )
+            },
+        )?;
         Ok(())
     }
 
@@ -230,9 +274,39 @@ mod tests {
         c.replay = "127.0.0.1:50051".into();
         assert_eq!(
             c.validate().unwrap_err().to_string(),
-            "`distributed.replay`: must be a URL such as http://127.0.0.1:50051, got \
-             `127.0.0.1:50051`"
+            "`distributed.replay`: must be a URL such as http://127.0.0.1:50051 or a socket as \
+             unix:PATH, got `127.0.0.1:50051`"
         );
+        c.replay = "unix:/run/fa-ddqn/replay.sock".into();
+        c.validate().unwrap();
+        c.replay = "unix:".into();
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("needs its path"),
+            "{:?}",
+            c.validate()
+        );
+        c.replay = "unix:/run/fa-ddqn/replay.sock".into();
+        c.transport = Transport::Shm;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("shared-memory transport names its service after the replay's TCP port"),
+            "{:?}",
+            c.validate()
+        );
+        c.transport = Transport::Grpc;
+        c.learner = "unix:/run/fa-ddqn/learner.sock".into();
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "`distributed.learner`: the learner's weight service listens on TCP only \
+             (distributed.learner_listen): dial it as http://HOST:PORT, got \
+             `unix:/run/fa-ddqn/learner.sock`"
+        );
+        c.learner = DistributedConfig::default().learner;
         c.replay = DistributedConfig::default().replay;
         c.reconnect_max_ms = 50;
         assert_eq!(

@@ -187,6 +187,16 @@ impl RunConfig {
                 )?;
             }
         }
+        require(
+            !(self.tls.enabled()
+                && fa_ddqn_replay::unix_socket_of(&self.distributed.replay).is_some()),
+            "distributed.replay",
+            format!(
+                "is the Unix socket `{}`, which carries no TLS, but [tls] is configured: dial \
+                 the replay at https://HOST:PORT, or leave TLS out on this host",
+                self.distributed.replay
+            ),
+        )?;
         // The learner's credits ahead are bounded by the server it samples from.
         let in_flight = self.replay.limits.max_sample_in_flight;
         require(
@@ -328,6 +338,28 @@ mod tests {
         assert_eq!(load(raised).unwrap().distributed.prefetch_batches, 5);
         let err = crate::report(&load("[distributed]\nprefetch_batches = 0\n").unwrap_err());
         assert!(err.contains("distributed.prefetch_batches"), "{err}");
+    }
+
+    #[test]
+    fn a_replay_socket_is_taken_without_tls_and_refused_with_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        let socket = "[distributed]\nreplay = \"unix:/run/fa-ddqn/replay.sock\"\n";
+        std::fs::write(&path, socket).unwrap();
+        let config = RunConfig::load(Some(&path)).unwrap();
+        assert_eq!(config.distributed.replay, "unix:/run/fa-ddqn/replay.sock");
+        let with_tls = format!(
+            "{socket}[tls]\ncert_file = \"a.pem\"\nkey_file = \"a.key\"\nca_file = \"ca.pem\"\n"
+        );
+        std::fs::write(&path, with_tls).unwrap();
+        let err = crate::report(&RunConfig::load(Some(&path)).unwrap_err());
+        assert!(
+            err.contains(
+                "`distributed.replay`: is the Unix socket `unix:/run/fa-ddqn/replay.sock`, which \
+                 carries no TLS, but [tls] is configured"
+            ),
+            "{err}"
+        );
     }
 
     #[test]
