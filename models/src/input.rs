@@ -778,9 +778,11 @@ mod tests {
             proptest::prop_assert_eq!(valid, expected);
         }
 
-        /// The cells straight from the observation are the pixels' grid.
+        /// The cells straight from the observation are the pixels' grid, and one cell's
+        /// pixels at one rotation are those pixels of every rotation's pixels, for every cell
+        /// of the grid (and none valid off it).
         #[test]
-        fn valid_cells_are_the_grid_of_the_valid_pixels(
+        fn cells_and_a_cells_pixels_are_those_of_the_valid_pixels(
             (obs, _, footprint, angles) in scene(),
             cell in 1usize..9,
             footprinted in proptest::prelude::any::<bool>(),
@@ -789,26 +791,12 @@ mod tests {
             let footprint = footprinted.then_some(&footprint);
             let mask = if target { ActionMask::TargetObject } else { ActionMask::Occupancy };
             let pixels = valid_actions(&obs, mask, &angles, footprint);
+            let side = obs.width as usize;
             proptest::prop_assert_eq!(
                 valid_cells(&obs, mask, &angles, footprint, cell),
-                masks_to_grid(&pixels, obs.width as usize, cell)
+                masks_to_grid(&pixels, side, cell)
             );
-        }
-
-        /// One cell's pixels at one rotation are those pixels of every rotation's pixels,
-        /// for every cell of the grid (and none valid off it).
-        #[test]
-        fn a_cells_pixels_are_those_of_the_valid_pixels(
-            (obs, _, footprint, angles) in scene(),
-            cell in 1usize..9,
-            footprinted in proptest::prelude::any::<bool>(),
-            target in proptest::prelude::any::<bool>(),
-        ) {
-            let footprint = footprinted.then_some(&footprint);
-            let mask = if target { ActionMask::TargetObject } else { ActionMask::Occupancy };
             let validity = ActionValidity::new(&obs, mask, footprint);
-            let pixels = validity.pixels(&angles);
-            let side = obs.width as usize;
             let g = side / cell;
             for (rotation, &phi) in angles.iter().enumerate() {
                 let of_rotation = &pixels[rotation * side * side..][..side * side];
