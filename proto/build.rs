@@ -12,6 +12,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
     let protos = [
         "fa_ddqn/replay/v1/replay.proto",
+        "fa_ddqn/replay/v1/encoded.proto",
         "fa_ddqn/replay/v1/checkpoint.proto",
         "fa_ddqn/learner/v1/weights.proto",
         "fa_ddqn/policy/v1/policy.proto",

@@ -33,6 +33,7 @@ macro_rules! decode_failure {
 
 decode_failure!(Code::InvalidArgument =>
     replay::InsertRequest,
+    replay::EncodedInsertRequest,
     replay::SampleRequest,
     replay::SampleStreamRequest,
     replay::SampleCreditRequest,
@@ -53,6 +54,7 @@ decode_failure!(Code::InvalidArgument =>
 decode_failure!(Code::Internal =>
     replay::InsertResponse,
     replay::SampleResponse,
+    replay::EncodedSampleResponse,
     replay::UpdatePrioritiesResponse,
     replay::InfoResponse,
     replay::ListItemsResponse,

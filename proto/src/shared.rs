@@ -26,6 +26,8 @@ use tonic::{Code, Status};
 
 use crate::codec::{Codec, DecodeFailure, short_name};
 
+/// The path of the replay's `Insert` (`replay.proto`).
+pub const INSERT_PATH: &str = "/fa_ddqn.replay.v1.Replay/Insert";
 /// The path of the replay's unary `Sample` (`replay.proto`).
 pub const SAMPLE_PATH: &str = "/fa_ddqn.replay.v1.Replay/Sample";
 /// The path of the replay's `SampleStream`, for [`shared_streaming`].
@@ -427,9 +429,10 @@ mod tests {
     }
 
     #[test]
-    fn the_sampling_paths_are_the_generated_services() {
+    fn the_intercepted_paths_are_the_generated_services() {
         let service = crate::replay::v1::replay_server::SERVICE_NAME;
         for (path, method) in [
+            (INSERT_PATH, "Insert"),
             (SAMPLE_PATH, "Sample"),
             (SAMPLE_STREAM_PATH, "SampleStream"),
             (SAMPLE_ON_DEMAND_PATH, "SampleOnDemand"),
@@ -464,6 +467,48 @@ mod tests {
             .map(Bytes::len)
             .sum();
         assert_eq!(shared, 3 * 2 * 7 * 224 * 224);
+    }
+
+    /// `batch` with its items' transitions encoded, as a table keeps them.
+    fn encoded(batch: &replay::SampleResponse) -> replay::EncodedSampleResponse {
+        replay::EncodedSampleResponse {
+            items: batch
+                .items
+                .iter()
+                .map(|item| replay::EncodedSampledItem {
+                    info: item.info,
+                    transition: item
+                        .transition
+                        .as_ref()
+                        .map(|t| Bytes::from(t.encode_to_vec()))
+                        .unwrap_or_default(),
+                    probability: item.probability,
+                    weight: item.weight,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn an_encoded_batch_is_the_batchs_bytes_with_one_shared_chunk_per_transition() {
+        let message = batch(224, 3);
+        let wire = encoded(&message);
+        assert_eq!(wire.encode_to_vec(), message.encode_to_vec());
+        let chunks = shared_frame(&wire, usize::MAX).unwrap();
+        assert_eq!(chunks.concat(), framed(&message));
+        for item in &wire.items {
+            let t = &item.transition;
+            assert!(
+                chunks
+                    .iter()
+                    .any(|c| c.as_ptr() == t.as_ptr() && c.len() == t.len()),
+                "the transition's {} bytes are a chunk of their own",
+                t.len()
+            );
+        }
+        // Three transitions shared; the items' bookkeeping between them copied: 2 chunks per
+        // item and the one before the first.
+        assert_eq!(chunks.len(), 2 * 3 + 1);
     }
 
     #[test]
@@ -605,6 +650,46 @@ mod tests {
             "{}",
             error.message()
         );
+    }
+
+    proptest! {
+        /// Whatever a transition holds (scalars at proto3's defaults too), its encoded item
+        /// writes what the item does, once its observations have a size.
+        #[test]
+        fn an_encoded_item_is_the_items_bytes(
+            side in 1u32..12,
+            reward in prop_oneof![Just(0.0f32), -1.0f32..1.0],
+            terminal: bool,
+            actor in "[a-z]{0,4}",
+            episode in prop_oneof![Just(0u64), any::<u64>()],
+            step in prop_oneof![Just(0u32), any::<u32>()],
+            probability in 0.0f64..=1.0,
+            weight in 0.0f64..=1.0,
+            info in proptest::option::of((any::<u64>(), 0.0f64..10.0, any::<u32>())),
+        ) {
+            let item = replay::SampledItem {
+                info: info.map(|(key, priority, times_sampled)| replay::ItemInfo {
+                    key,
+                    priority,
+                    times_sampled,
+                    ..Default::default()
+                }),
+                transition: Some(replay::Transition {
+                    state: Some(observation(side, 1)),
+                    action: Some(replay::Action { row: side / 2, col: 0, rotation: step % 3 }),
+                    reward,
+                    next_state: Some(observation(side, 2)),
+                    terminal,
+                    actor,
+                    episode,
+                    step,
+                }),
+                probability,
+                weight,
+            };
+            let message = replay::SampleResponse { items: vec![item] };
+            prop_assert_eq!(encoded(&message).encode_to_vec(), message.encode_to_vec());
+        }
     }
 
     proptest! {

@@ -20,8 +20,8 @@
 //!   the bounds on one request.
 //! - [`Checkpointer`]: atomic, verified checkpoints.
 //! - [`ReplayService`], [`ReplayServer`]: the gRPC service, and the server that runs it with
-//!   health and reflection (its two sample streams sent from the items' buffers without a
-//!   copy, `shared_sampling.rs`).
+//!   health and reflection (a transition kept in the buffer it arrived in, and sampled
+//!   batches sent from those buffers without a copy, `shared_buffers.rs`).
 //! - [`Tokens`], [`AuthConfig`], [`BearerToken`]: bearer-token access to the gRPC services.
 //! - [`Tls`], [`TlsConfig`], [`endpoint`], [`generate`]: TLS and mutual TLS of the gRPC
 //!   services (rustls), and certificates for them.
@@ -45,7 +45,7 @@ pub mod metrics;
 mod rate_limiter;
 mod server;
 mod service;
-mod shared_sampling;
+mod shared_buffers;
 pub mod shm;
 mod store;
 mod sum_tree;

@@ -18,7 +18,7 @@ use crate::auth::Tokens;
 use crate::checkpoint::Checkpointer;
 use crate::dial::UnixSocket;
 use crate::service::ReplayService;
-use crate::shared_sampling::SharedSampling;
+use crate::shared_buffers::SharedBuffers;
 use crate::shm::{ShmIngest, service_name};
 use crate::store::{ReplayConfig, ReplayStore};
 use crate::tls::{Tls, server_builder, tls_mode};
@@ -96,7 +96,7 @@ impl ReplayServer {
             config.max_message_bytes,
             tokens,
         );
-        let replay = SharedSampling::new(service, config.max_message_bytes);
+        let replay = SharedBuffers::new(service, config.max_message_bytes);
 
         let (health, health_service) = tonic_health::server::health_reporter();
         health.set_serving::<ReplayGrpc<ReplayService>>().await;

@@ -6,6 +6,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
+use bytes::Bytes;
 use fa_ddqn_proto::replay::v1 as pb;
 use pb::replay_server::Replay;
 use tokio::sync::mpsc;
@@ -20,7 +21,10 @@ use crate::error::ReplayError;
 use crate::store::{ReplayStore, RequestLimits};
 use crate::table::{ItemOrder, Table};
 use crate::transition::TransitionWire;
-use fa_ddqn_experience::Transition;
+use crate::wire::item_info_to_proto;
+use fa_ddqn_check::InvalidField;
+use fa_ddqn_experience::{SampledItem, Transition, TransitionShape};
+use prost::Message;
 
 /// Acks buffered per insert stream before the server stops reading from it (backpressure).
 const INSERT_ACK_BUFFER: usize = 64;
@@ -78,22 +82,264 @@ struct Sampler {
 
 impl Sampler {
     /// One batch (waiting for the rate limiter up to the request's timeout), on the wire.
-    fn batch(&self) -> Result<pb::SampleResponse, ReplayError> {
-        let batch = self.table.sample(self.batch_size, self.timeout)?;
+    fn batch<B: BatchWire>(&self) -> Result<B, ReplayError> {
+        Ok(B::of(
+            self.table.sample_encoded(self.batch_size, self.timeout)?,
+        ))
+    }
+}
+
+/// The acknowledgements of an insert stream.
+pub(crate) type Acks = Pin<Box<dyn Stream<Item = Result<pb::InsertResponse, Status>> + Send>>;
+
+/// An insert request in one of its wire forms: `pb::InsertRequest` for tonic's generated
+/// server, `pb::EncodedInsertRequest` (the transition as the bytes it arrived in) for the
+/// server's own path (`crate::shared_buffers`), which keeps those bytes as the item's encoding
+/// instead of encoding the transition again.
+pub(crate) trait InsertWire: Send + 'static {
+    /// The table named.
+    fn table(&self) -> &str;
+
+    /// The transition validated against `shape`, with its encoding when the request holds it
+    /// (the transition's planes then slices of it), and the initial priority.
+    fn into_transition(
+        self,
+        shape: &TransitionShape,
+    ) -> Result<(Transition, Option<Bytes>, f64), InvalidField>;
+}
+
+impl InsertWire for pb::InsertRequest {
+    fn table(&self) -> &str {
+        &self.table
+    }
+
+    fn into_transition(
+        self,
+        shape: &TransitionShape,
+    ) -> Result<(Transition, Option<Bytes>, f64), InvalidField> {
+        let transition = Transition::from_proto("transition", self.transition, shape)?;
+        Ok((transition, None, self.priority))
+    }
+}
+
+impl InsertWire for pb::EncodedInsertRequest {
+    fn table(&self) -> &str {
+        &self.table
+    }
+
+    /// The bytes are kept only when they are as long as the transition's canonical encoding:
+    /// any other encoding of it (a default written out, a field twice, an unknown field) is
+    /// longer, so these are the canonical fields, perhaps in another order, and every reader
+    /// decodes them to the same transition. Otherwise the table encodes it again.
+    fn into_transition(
+        self,
+        shape: &TransitionShape,
+    ) -> Result<(Transition, Option<Bytes>, f64), InvalidField> {
+        let raw = self.transition;
+        let decoded = if raw.is_empty() {
+            None
+        } else {
+            let wire = pb::Transition::decode(raw.clone())
+                .map_err(|e| InvalidField::new("transition", format!("does not decode: {e}")))?;
+            Some(wire)
+        };
+        let transition = Transition::from_proto("transition", decoded, shape)?;
+        let canonical = transition.to_proto().encoded_len() == raw.len();
+        Ok((transition, canonical.then_some(raw), self.priority))
+    }
+}
+
+/// A stream of sampled batches in the wire form `B`.
+pub(crate) type Batches<B> = Pin<Box<dyn Stream<Item = Result<B, Status>> + Send>>;
+
+/// A sampled batch in one of its wire forms, which write the same bytes: `pb::SampleResponse`
+/// for tonic's generated server, `pb::EncodedSampleResponse` (each transition the table's
+/// encoding of it, one buffer to share) for the server's own sampling paths
+/// (`crate::shared_buffers`).
+pub(crate) trait BatchWire: Send + 'static {
+    /// The batch the table drew, each item with its transition's encoding.
+    fn of(batch: Vec<(SampledItem, Bytes)>) -> Self;
+}
+
+impl BatchWire for pb::SampleResponse {
+    fn of(batch: Vec<(SampledItem, Bytes)>) -> Self {
         let items = batch
             .into_iter()
-            .map(|item| pb::SampledItem {
-                info: Some(crate::wire::item_info_to_proto(&item.info)),
+            .map(|(item, _)| pb::SampledItem {
+                info: Some(item_info_to_proto(&item.info)),
                 transition: Some(item.transition.to_proto()),
                 probability: item.probability,
                 weight: item.weight,
             })
             .collect();
-        Ok(pb::SampleResponse { items })
+        Self { items }
+    }
+}
+
+impl BatchWire for pb::EncodedSampleResponse {
+    fn of(batch: Vec<(SampledItem, Bytes)>) -> Self {
+        let items = batch
+            .into_iter()
+            .map(|(item, encoded)| pb::EncodedSampledItem {
+                info: Some(item_info_to_proto(&item.info)),
+                transition: encoded,
+                probability: item.probability,
+                weight: item.weight,
+            })
+            .collect();
+        Self { items }
     }
 }
 
 impl ReplayService {
+    /// `Insert`, its requests in the wire form `R`.
+    pub(crate) async fn insert_as<R: InsertWire>(
+        &self,
+        request: Request<Streaming<R>>,
+    ) -> Result<Response<Acks>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
+        let mut inbound = request.into_inner();
+        let (acks, rx) = mpsc::channel(INSERT_ACK_BUFFER);
+        let store = Arc::clone(&self.store);
+        let timeout = self.insert_timeout;
+        tokio::spawn(async move {
+            let mut sequence = 0u64;
+            while let Some(message) = inbound.next().await {
+                let request = match message {
+                    Ok(request) => request,
+                    Err(status) => {
+                        // A message that cannot be decoded (malformed, over the size limit)
+                        // or a peer that went away: what was acked stays stored, and the
+                        // client, if still there, learns why the stream ended.
+                        debug!(%status, inserted = sequence, "insert stream ended");
+                        let _ = acks
+                            .send(Err(oversize_as_resource_exhausted("insert", status)))
+                            .await;
+                        break;
+                    }
+                };
+                let store = Arc::clone(&store);
+                let result = blocking(move || {
+                    let table = store.table(request.table())?;
+                    let (transition, encoded, priority) =
+                        request.into_transition(&table.config().shape)?;
+                    table.insert_encoded(transition, encoded, priority, timeout)
+                })
+                .await;
+                let failed = result.is_err();
+                let ack = result.map(|key| pb::InsertResponse { key, sequence });
+                if let Err(status) = &ack {
+                    warn!(sequence, %status, "insert refused");
+                }
+                if acks.send(ack).await.is_err() || failed {
+                    break;
+                }
+                sequence += 1;
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    /// `Sample`, its batch as `B`.
+    pub(crate) async fn sample_as<B: BatchWire>(
+        &self,
+        request: Request<pb::SampleRequest>,
+    ) -> Result<Response<B>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
+        let sampler = self.sampler("", &request.into_inner())?;
+        Ok(Response::new(blocking(move || sampler.batch::<B>()).await?))
+    }
+
+    /// `SampleStream`, its batches as `B`.
+    pub(crate) async fn sample_stream_as<B: BatchWire>(
+        &self,
+        request: Request<pb::SampleStreamRequest>,
+    ) -> Result<Response<Batches<B>>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
+        let request = request.into_inner();
+        let sampler = self.sampler("batch.", &request.batch.unwrap_or_default())?;
+        let in_flight = match request.max_in_flight {
+            0 => DEFAULT_SAMPLE_IN_FLIGHT,
+            n => n,
+        };
+        within(
+            "max_in_flight",
+            u64::from(in_flight),
+            u64::from(self.limits.max_sample_in_flight),
+            "limits.max_sample_in_flight",
+        )?;
+        let permit = self.sample_stream_permit()?;
+        // The channel holds what is ready ahead of the client; the thread samples the next
+        // batch meanwhile, and stops when the client has gone (the receiver is dropped).
+        let (batches, rx) = mpsc::channel(in_flight as usize);
+        let wanted = request.batches;
+        send_batches(sampler, batches, permit, move |sent| {
+            wanted == 0 || sent < wanted
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    /// `SampleOnDemand`, its batches as `B`.
+    pub(crate) async fn sample_on_demand_as<B: BatchWire>(
+        &self,
+        request: Request<Streaming<pb::SampleCreditRequest>>,
+    ) -> Result<Response<Batches<B>>, Status> {
+        self.tokens.admit(&request, Access::Write)?;
+        // The permit first: a call that never sends its first request holds one too, so
+        // `max_sample_streams` bounds those as well.
+        let permit = self.sample_stream_permit()?;
+        let mut inbound = request.into_inner();
+        let first = inbound
+            .message()
+            .await
+            .map_err(|status| oversize_as_resource_exhausted("SampleOnDemand", status))?
+            .ok_or_else(|| {
+                Status::invalid_argument(
+                    "the stream ended before its first request (which names the batches)",
+                )
+            })?;
+        let first_credits = credits_of(&first, true)?;
+        let batch = first.batch.as_ref().ok_or_else(|| {
+            Status::invalid_argument("field `batch`: missing in the stream's first request")
+        })?;
+        let sampler = self.sampler("batch.", batch)?;
+        let credits = Arc::new(Credits::new(self.limits.max_sample_in_flight));
+        credits.grant(first_credits)?;
+        // One batch waits for the client beside the one being sampled: credits, not this
+        // channel, decide how far ahead batches are drawn.
+        let (batches, rx) = mpsc::channel(1);
+        let errors = batches.clone();
+        let reader = credits.closer();
+        tokio::spawn(async move {
+            loop {
+                match inbound.message().await {
+                    Ok(Some(request)) => {
+                        if let Err(status) =
+                            credits_of(&request, false).and_then(|n| reader.0.grant(n))
+                        {
+                            debug!(%status, "sample credits refused");
+                            let _ = errors.send(Err(status)).await;
+                            break;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(status) => {
+                        debug!(%status, "sample credit stream failed");
+                        let _ = errors
+                            .send(Err(oversize_as_resource_exhausted(
+                                "SampleOnDemand",
+                                status,
+                            )))
+                            .await;
+                        break;
+                    }
+                }
+            }
+        });
+        send_batches(sampler, batches, permit, move |_| credits.take());
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
     /// One of the `limits.max_sample_streams` permits for a sample stream of either kind.
     fn sample_stream_permit(&self) -> Result<tokio::sync::OwnedSemaphorePermit, Status> {
         Arc::clone(&self.sample_streams)
@@ -175,9 +421,9 @@ impl ReplayService {
 /// A stream's sampling thread: draws a batch whenever `next(batches sent so far)` says so and
 /// sends it, holding `permit` (one of `limits.max_sample_streams`); it stops when `next` says
 /// no, when the client has gone (the receiver is dropped), or after sending a batch that failed.
-fn send_batches(
+fn send_batches<B: BatchWire>(
     sampler: Sampler,
-    batches: mpsc::Sender<Result<pb::SampleResponse, Status>>,
+    batches: mpsc::Sender<Result<B, Status>>,
     permit: tokio::sync::OwnedSemaphorePermit,
     mut next: impl FnMut(u64) -> bool + Send + 'static,
 ) {
@@ -185,7 +431,7 @@ fn send_batches(
         let _permit = permit;
         let mut sent = 0u64;
         while next(sent) {
-            let batch = sampler.batch().map_err(Status::from);
+            let batch = sampler.batch::<B>().map_err(Status::from);
             let failed = batch.is_err();
             if let Err(status) = &batch {
                 debug!(sent, %status, "sample stream ended");
@@ -338,159 +584,38 @@ async fn blocking<T: Send + 'static>(
 
 #[tonic::async_trait]
 impl Replay for ReplayService {
-    type InsertStream = Pin<Box<dyn Stream<Item = Result<pb::InsertResponse, Status>> + Send>>;
+    type InsertStream = Acks;
 
     async fn insert(
         &self,
         request: Request<Streaming<pb::InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
-        self.tokens.admit(&request, Access::Write)?;
-        let mut inbound = request.into_inner();
-        let (acks, rx) = mpsc::channel(INSERT_ACK_BUFFER);
-        let store = Arc::clone(&self.store);
-        let timeout = self.insert_timeout;
-        tokio::spawn(async move {
-            let mut sequence = 0u64;
-            while let Some(message) = inbound.next().await {
-                let request = match message {
-                    Ok(request) => request,
-                    Err(status) => {
-                        // A message that cannot be decoded (malformed, over the size limit)
-                        // or a peer that went away: what was acked stays stored, and the
-                        // client, if still there, learns why the stream ended.
-                        debug!(%status, inserted = sequence, "insert stream ended");
-                        let _ = acks
-                            .send(Err(oversize_as_resource_exhausted("insert", status)))
-                            .await;
-                        break;
-                    }
-                };
-                let store = Arc::clone(&store);
-                let result = blocking(move || {
-                    let table = store.table(&request.table)?;
-                    let transition = Transition::from_proto(
-                        "transition",
-                        request.transition,
-                        &table.config().shape,
-                    )?;
-                    table.insert(transition, request.priority, timeout)
-                })
-                .await;
-                let failed = result.is_err();
-                let ack = result.map(|key| pb::InsertResponse { key, sequence });
-                if let Err(status) = &ack {
-                    warn!(sequence, %status, "insert refused");
-                }
-                if acks.send(ack).await.is_err() || failed {
-                    break;
-                }
-                sequence += 1;
-            }
-        });
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+        self.insert_as(request).await
     }
 
     async fn sample(
         &self,
         request: Request<pb::SampleRequest>,
     ) -> Result<Response<pb::SampleResponse>, Status> {
-        self.tokens.admit(&request, Access::Write)?;
-        let sampler = self.sampler("", &request.into_inner())?;
-        Ok(Response::new(blocking(move || sampler.batch()).await?))
+        self.sample_as(request).await
     }
 
-    type SampleStreamStream =
-        Pin<Box<dyn Stream<Item = Result<pb::SampleResponse, Status>> + Send>>;
+    type SampleStreamStream = Batches<pb::SampleResponse>;
 
     async fn sample_stream(
         &self,
         request: Request<pb::SampleStreamRequest>,
     ) -> Result<Response<Self::SampleStreamStream>, Status> {
-        self.tokens.admit(&request, Access::Write)?;
-        let request = request.into_inner();
-        let sampler = self.sampler("batch.", &request.batch.unwrap_or_default())?;
-        let in_flight = match request.max_in_flight {
-            0 => DEFAULT_SAMPLE_IN_FLIGHT,
-            n => n,
-        };
-        within(
-            "max_in_flight",
-            u64::from(in_flight),
-            u64::from(self.limits.max_sample_in_flight),
-            "limits.max_sample_in_flight",
-        )?;
-        let permit = self.sample_stream_permit()?;
-        // The channel holds what is ready ahead of the client; the thread samples the next
-        // batch meanwhile, and stops when the client has gone (the receiver is dropped).
-        let (batches, rx) = mpsc::channel(in_flight as usize);
-        let wanted = request.batches;
-        send_batches(sampler, batches, permit, move |sent| {
-            wanted == 0 || sent < wanted
-        });
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+        self.sample_stream_as(request).await
     }
 
-    type SampleOnDemandStream =
-        Pin<Box<dyn Stream<Item = Result<pb::SampleResponse, Status>> + Send>>;
+    type SampleOnDemandStream = Batches<pb::SampleResponse>;
 
     async fn sample_on_demand(
         &self,
         request: Request<Streaming<pb::SampleCreditRequest>>,
     ) -> Result<Response<Self::SampleOnDemandStream>, Status> {
-        self.tokens.admit(&request, Access::Write)?;
-        // The permit first: a call that never sends its first request holds one too, so
-        // `max_sample_streams` bounds those as well.
-        let permit = self.sample_stream_permit()?;
-        let mut inbound = request.into_inner();
-        let first = inbound
-            .message()
-            .await
-            .map_err(|status| oversize_as_resource_exhausted("SampleOnDemand", status))?
-            .ok_or_else(|| {
-                Status::invalid_argument(
-                    "the stream ended before its first request (which names the batches)",
-                )
-            })?;
-        let first_credits = credits_of(&first, true)?;
-        let batch = first.batch.as_ref().ok_or_else(|| {
-            Status::invalid_argument("field `batch`: missing in the stream's first request")
-        })?;
-        let sampler = self.sampler("batch.", batch)?;
-        let credits = Arc::new(Credits::new(self.limits.max_sample_in_flight));
-        credits.grant(first_credits)?;
-        // One batch waits for the client beside the one being sampled: credits, not this
-        // channel, decide how far ahead batches are drawn.
-        let (batches, rx) = mpsc::channel(1);
-        let errors = batches.clone();
-        let reader = credits.closer();
-        tokio::spawn(async move {
-            loop {
-                match inbound.message().await {
-                    Ok(Some(request)) => {
-                        if let Err(status) =
-                            credits_of(&request, false).and_then(|n| reader.0.grant(n))
-                        {
-                            debug!(%status, "sample credits refused");
-                            let _ = errors.send(Err(status)).await;
-                            break;
-                        }
-                    }
-                    Ok(None) => break,
-                    Err(status) => {
-                        debug!(%status, "sample credit stream failed");
-                        let _ = errors
-                            .send(Err(oversize_as_resource_exhausted(
-                                "SampleOnDemand",
-                                status,
-                            )))
-                            .await;
-                        break;
-                    }
-                }
-            }
-        });
-        send_batches(sampler, batches, permit, move |_| credits.take());
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+        self.sample_on_demand_as(request).await
     }
 
     async fn update_priorities(
@@ -587,7 +712,7 @@ impl Replay for ReplayService {
         let items = table
             .list(order, limit)
             .iter()
-            .map(crate::wire::item_info_to_proto)
+            .map(item_info_to_proto)
             .collect();
         Ok(Response::new(pb::ListItemsResponse { items }))
     }
@@ -630,7 +755,7 @@ impl Replay for ReplayService {
         let request = request.into_inner();
         let (info, transition) = self.store.table(&request.table)?.get(request.key)?;
         Ok(Response::new(pb::GetItemResponse {
-            info: Some(crate::wire::item_info_to_proto(&info)),
+            info: Some(item_info_to_proto(&info)),
             transition: Some(transition.to_proto()),
         }))
     }

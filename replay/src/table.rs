@@ -4,12 +4,15 @@
 //! counted in the table's info.
 //!
 //! All methods take `&self`; one mutex guards the state and a condition variable wakes
-//! blocked callers. Sampled transitions are shared (`Arc`), not copied.
+//! blocked callers. Sampled transitions are shared (`Arc`), not copied. Each item keeps its
+//! transition's wire encoding too, in the buffer its planes are slices of, for a server to send
+//! as it is (`sample_encoded`).
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use bytes::Bytes;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -20,6 +23,7 @@ use fa_ddqn_experience::{ItemInfo, SampledItem, Transition, TransitionShape};
 use crate::error::{ConfigError, ReplayError};
 use crate::rate_limiter::{LimiterCounters, RateLimiter, RateLimiterConfig};
 use crate::sum_tree::SumTree;
+use crate::transition::with_encoding;
 
 /// Settings of one table (`[[replay.tables]]` in a config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -181,6 +185,8 @@ struct Item {
     info: ItemInfo,
     slot: usize,
     transition: Arc<Transition>,
+    /// `transition` on the wire: the buffer its planes are slices of ([`with_encoding`]).
+    encoded: Bytes,
 }
 
 struct State {
@@ -324,6 +330,18 @@ impl Table {
         priority: f64,
         timeout: Duration,
     ) -> Result<u64, ReplayError> {
+        self.insert_encoded(transition, None, priority, timeout)
+    }
+
+    /// [`Table::insert`] with the transition's wire encoding when the caller has it: the
+    /// buffer its planes are slices of, kept as it is (otherwise the table encodes it).
+    pub(crate) fn insert_encoded(
+        &self,
+        transition: Transition,
+        encoded: Option<Bytes>,
+        priority: f64,
+        timeout: Duration,
+    ) -> Result<u64, ReplayError> {
         non_negative("priority", priority)?;
         let bytes = transition.memory_bytes();
         if bytes > self.config.max_bytes {
@@ -333,6 +351,11 @@ impl Table {
                 max_bytes: self.config.max_bytes,
             });
         }
+        // Before the lock: the one copy of the planes into their wire encoding, if needed.
+        let (transition, encoded) = match encoded {
+            Some(encoded) => (transition, encoded),
+            None => with_encoding(transition),
+        };
         let state = self.lock();
         let mut state = self.wait_until(state, timeout, "insert", |s| s.limiter.can_insert())?;
         while state.items.len() >= self.config.capacity
@@ -367,6 +390,7 @@ impl Table {
                 info,
                 slot,
                 transition: Arc::new(transition),
+                encoded,
             },
         );
         drop(state);
@@ -393,6 +417,16 @@ impl Table {
         batch_size: usize,
         timeout: Duration,
     ) -> Result<Vec<SampledItem>, ReplayError> {
+        let batch = self.sample_encoded(batch_size, timeout)?;
+        Ok(batch.into_iter().map(|(item, _)| item).collect())
+    }
+
+    /// [`Table::sample`], each item with its transition's wire encoding (shared, not copied).
+    pub(crate) fn sample_encoded(
+        &self,
+        batch_size: usize,
+        timeout: Duration,
+    ) -> Result<Vec<(SampledItem, Bytes)>, ReplayError> {
         at_least("batch_size", batch_size, 1)?;
         let n = batch_size as u64;
         let state = self.lock();
@@ -439,12 +473,13 @@ impl Table {
                 break;
             };
             item.info.times_sampled += 1;
-            batch.push(SampledItem {
+            let sampled = SampledItem {
                 info: item.info,
                 transition: Arc::clone(&item.transition),
                 probability,
                 weight,
-            });
+            };
+            batch.push((sampled, item.encoded.clone()));
             let max = self.config.max_times_sampled;
             if max > 0 && item.info.times_sampled >= max {
                 // Out of the draw for the rest of the batch, removed after it.
@@ -592,12 +627,23 @@ impl Table {
     /// Replaces the contents with a snapshot: items, priorities, keys and counters come back
     /// exactly. Items beyond the capacity are dropped oldest first (and counted evicted).
     pub fn restore(&self, snapshot: TableSnapshot) {
+        let skip = snapshot.items.len().saturating_sub(self.config.capacity);
+        // Before the lock, one item at a time (each old buffer freed as its item is encoded).
+        let items: Vec<_> = snapshot
+            .items
+            .into_iter()
+            .skip(skip)
+            .map(|(info, transition)| {
+                let owned = Arc::try_unwrap(transition).unwrap_or_else(|shared| (*shared).clone());
+                let (transition, encoded) = with_encoding(owned);
+                (info, Arc::new(transition), encoded)
+            })
+            .collect();
         let mut state = self.lock();
         let closed = state.closed;
         *state = Self::empty_state(&self.config);
         state.closed = closed;
-        let skip = snapshot.items.len().saturating_sub(self.config.capacity);
-        for (info, transition) in snapshot.items.into_iter().skip(skip) {
+        for (info, transition, encoded) in items {
             let Some(slot) = state.free_slots.pop() else {
                 break;
             };
@@ -615,6 +661,7 @@ impl Table {
                     info,
                     slot,
                     transition,
+                    encoded,
                 },
             );
         }

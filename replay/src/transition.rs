@@ -2,9 +2,11 @@
 //! the generated protobuf types, with validation at this edge. A received transition's
 //! buffers are taken without copying.
 
+use bytes::Bytes;
 use fa_ddqn_check::InvalidField;
 use fa_ddqn_experience::{GridAction, Observation, Transition, TransitionShape};
 use fa_ddqn_proto::replay::v1 as pb;
+use prost::Message;
 
 /// Conversions of a [`Transition`] from and to its wire type.
 pub trait TransitionWire: Sized {
@@ -189,10 +191,41 @@ impl TransitionWire for Transition {
     }
 }
 
+/// `transition` and its wire encoding (`pb::Transition`), the transition's planes re-pointed
+/// into the encoding so that one buffer holds both: a table keeps the encoding beside the item
+/// at no extra memory and sends it as it is (`EncodedSampledItem`, one chunk per item). Costs
+/// one copy of the planes.
+pub(crate) fn with_encoding(mut transition: Transition) -> (Transition, Bytes) {
+    let encoded = Bytes::from(transition.to_proto().encode_to_vec());
+    // prost decodes what it encoded, its `bytes` fields as slices of `encoded`; should it
+    // not, the planes stay where they were (correct, only not sharing the buffer).
+    if let Ok(wire) = pb::Transition::decode(encoded.clone()) {
+        repoint(&mut transition.state, wire.state);
+        repoint(&mut transition.next_state, wire.next_state);
+    }
+    (transition, encoded)
+}
+
+/// Each plane of `o` replaced by the same plane decoded from its encoding.
+fn repoint(o: &mut Observation, wire: Option<pb::Observation>) {
+    let Some(w) = wire else { return };
+    for (plane, decoded) in [
+        (&mut o.rgb, w.rgb),
+        (&mut o.depth_f16, w.depth_f16),
+        (&mut o.similarity, w.similarity),
+        (&mut o.fixture, w.fixture),
+        (&mut o.occupancy, w.occupancy),
+    ] {
+        if plane.len() == decoded.len() {
+            debug_assert_eq!(*plane, decoded);
+            *plane = decoded;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bytes::Bytes;
     use fa_ddqn_experience::{GridAction, Observation, Transition};
 
     pub(crate) fn observation(h: u32, w: u32, seed: u8) -> Observation {
@@ -228,6 +261,31 @@ mod tests {
         width: 6,
         rotations: 19,
     };
+
+    #[test]
+    fn a_transition_with_its_encoding_is_unchanged_and_its_planes_slices_of_the_encoding() {
+        let original = Transition::from_proto("t", Some(transition(8, 6)), &SHAPE).unwrap();
+        let (t, encoded) = with_encoding(original.clone());
+        assert_eq!(t, original);
+        assert_eq!(encoded, t.to_proto().encode_to_vec());
+        let range = encoded.as_ptr_range();
+        for o in [&t.state, &t.next_state] {
+            for plane in [
+                &o.rgb,
+                &o.depth_f16,
+                &o.similarity,
+                &o.fixture,
+                &o.occupancy,
+            ] {
+                let inside = plane.as_ptr_range();
+                assert!(
+                    range.start <= inside.start && inside.end <= range.end,
+                    "a plane of {} bytes lies in the encoding",
+                    plane.len()
+                );
+            }
+        }
+    }
 
     #[test]
     fn encodes_and_round_trips_through_the_wire_type() {

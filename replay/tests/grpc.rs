@@ -434,10 +434,118 @@ async fn a_sample_on_demand_stream_draws_one_batch_per_credit_after_the_updates_
     server.stop().await;
 }
 
+/// The fields of an encoded message in reverse order: as long as the message's encoding, and
+/// a different one (`prost` writes them in field order).
+fn fields_reversed(encoded: &[u8]) -> Vec<u8> {
+    use prost::encoding::{WireType, decode_key, decode_varint};
+    let mut rest = encoded;
+    let mut fields = Vec::new();
+    while !rest.is_empty() {
+        let before = rest;
+        let (_, wire_type) = decode_key(&mut rest).unwrap();
+        let payload = match wire_type {
+            WireType::Varint => {
+                decode_varint(&mut rest).unwrap();
+                0
+            }
+            WireType::ThirtyTwoBit => 4,
+            WireType::SixtyFourBit => 8,
+            WireType::LengthDelimited => decode_varint(&mut rest).unwrap() as usize,
+            other => panic!("no {other:?} field in a transition"),
+        };
+        rest = &rest[payload..];
+        fields.push(&before[..before.len() - rest.len()]);
+    }
+    fields.reverse();
+    fields.concat()
+}
+
+#[tokio::test]
+async fn an_inserted_transitions_bytes_are_kept_when_canonical_and_encoded_again_when_not() {
+    use fa_ddqn_proto::codec::Codec;
+    use fa_ddqn_proto::shared::{INSERT_PATH, SAMPLE_PATH};
+    use prost::Message;
+    use tonic::codegen::http::uri::PathAndQuery;
+
+    let server = TestServer::start(config(vec![table_config(8)]), None, false).await;
+    let channel = Channel::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    let canonical = wire_transition(1).encode_to_vec();
+    let reordered = fields_reversed(&canonical);
+    assert_ne!(reordered, canonical);
+    assert_eq!(
+        pb::Transition::decode(&reordered[..]).unwrap(),
+        wire_transition(1)
+    );
+    // An unknown field (111, varint 1) after the transition's own: longer than canonical.
+    let mut unknown = canonical.clone();
+    unknown.extend_from_slice(&[0xf8, 0x06, 0x01]);
+    let requests = [reordered.clone(), unknown, vec![0xff, 0xff]]
+        .into_iter()
+        .map(|bytes| pb::EncodedInsertRequest {
+            table: String::new(),
+            transition: bytes.into(),
+            priority: 1.0,
+        });
+    grpc.ready().await.unwrap();
+    let codec = Codec::<pb::EncodedInsertRequest, pb::InsertResponse>::default();
+    let path = PathAndQuery::from_static(INSERT_PATH);
+    let mut acks = grpc
+        .streaming(
+            tonic::Request::new(tokio_stream::iter(requests)),
+            path,
+            codec,
+        )
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(acks.message().await.unwrap().unwrap().key, 1);
+    assert_eq!(acks.message().await.unwrap().unwrap().key, 2);
+    let refused = acks.message().await.unwrap_err();
+    assert_eq!(refused.code(), Code::InvalidArgument, "{refused:?}");
+    assert!(
+        refused.message().contains("`transition`") && refused.message().contains("decode"),
+        "{}",
+        refused.message()
+    );
+    assert_eq!(table_info(&mut server.client().await).await.size, 2);
+    // Each item's transition as the server sends it: the bytes that arrived, where they were
+    // as long as canonical; the canonical encoding where they were not.
+    let mut seen = std::collections::BTreeMap::new();
+    for _ in 0..50 {
+        grpc.ready().await.unwrap();
+        let request = pb::SampleRequest {
+            table: String::new(),
+            batch_size: 2,
+            timeout_ms: 1000,
+        };
+        let codec = Codec::<pb::SampleRequest, pb::EncodedSampleResponse>::default();
+        let path = PathAndQuery::from_static(SAMPLE_PATH);
+        let batch = grpc
+            .unary(tonic::Request::new(request), path, codec)
+            .await
+            .unwrap()
+            .into_inner();
+        for item in batch.items {
+            seen.insert(item.info.unwrap().key, item.transition.to_vec());
+        }
+        if seen.len() == 2 {
+            break;
+        }
+    }
+    assert_eq!(seen.get(&1), Some(&reordered));
+    assert_eq!(seen.get(&2), Some(&canonical));
+    server.stop().await;
+}
+
 #[tokio::test]
 async fn large_batches_come_back_intact_from_every_sampling_method() {
     // Planes of 20-60 KiB: the server sends them from the items' buffers, not copied into
-    // its encoder (`shared_sampling.rs`); what arrives must be what was inserted.
+    // its encoder (`shared_buffers.rs`); what arrives must be what was inserted.
     let table = TableConfig {
         capacity: 8,
         shape: LARGE,

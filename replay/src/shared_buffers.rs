@@ -1,13 +1,21 @@
-//! The `Replay` service on the wire: tonic's generated server for every method but the three
-//! that sample (`Sample`, `SampleStream`, `SampleOnDemand`), whose batches are written to the
-//! connection from the table's item buffers.
+//! The `Replay` service on the wire: tonic's generated server for every method but `Insert`
+//! and the three that sample (`Sample`, `SampleStream`, `SampleOnDemand`), which keep a
+//! transition in one buffer from its arrival to the responses that carry it.
 //!
 //! tonic's encoder copies each message into its buffer before HTTP/2 sends it: for a sampled
 //! batch (8 × 0.7 MB at 224²) that copy was about a quarter of the server process's time in
-//! round 38's profile (README, The replay server). Here the three sampling methods go to the same handlers
-//! ([`ReplayService`]'s `Replay` methods: validation, tokens, permits and credits unchanged),
-//! and each batch they yield leaves as [`shared_frame`]'s chunks: the planes are the items'
-//! own `Bytes`, which h2 writes without copying. Clients see the same bytes as before.
+//! round 38's profile (README, The replay server). Here those methods go to the same handlers
+//! ([`ReplayService`]'s: validation, tokens, permits and credits unchanged) with messages of
+//! `encoded.proto`, which are the same bytes with a `Transition` as its encoding:
+//! - `Insert` decodes `pb::EncodedInsertRequest` (tonic's server machinery, limits and
+//!   errors as the generated server's): the table keeps the transition's bytes as they
+//!   arrived, as its encoding, and the planes as slices of them.
+//! - each sampled batch leaves as [`shared_frame`]'s chunks of a `pb::EncodedSampleResponse`:
+//!   each item's transition is one chunk sharing the table's buffer, which h2 writes without
+//!   copying, and the items' bookkeeping is copied between them (a batch of 8 is 17 DATA
+//!   frames; one per plane was about 130, and slower, round 41).
+//!
+//! Clients see the same bytes as before.
 
 use std::collections::VecDeque;
 use std::convert::Infallible;
@@ -17,9 +25,11 @@ use std::task::{Context, Poll, ready};
 use bytes::Bytes;
 use fa_ddqn_proto::codec::{Codec, DecodeFailure};
 use fa_ddqn_proto::replay::v1 as pb;
-use fa_ddqn_proto::shared::{SAMPLE_ON_DEMAND_PATH, SAMPLE_PATH, SAMPLE_STREAM_PATH, shared_frame};
+use fa_ddqn_proto::shared::{
+    INSERT_PATH, SAMPLE_ON_DEMAND_PATH, SAMPLE_PATH, SAMPLE_STREAM_PATH, shared_frame,
+};
 use http_body::Frame;
-use pb::replay_server::{Replay, ReplayServer, SERVICE_NAME};
+use pb::replay_server::{ReplayServer, SERVICE_NAME};
 use prost::Message;
 use tokio_stream::Stream;
 use tonic::body::Body;
@@ -29,17 +39,18 @@ use tonic::codegen::{BoxFuture, Service};
 use tonic::server::NamedService;
 use tonic::{Request, Response, Status};
 
-use crate::service::ReplayService;
+use crate::service::{Acks, ReplayService};
 
-/// The generated server with the three sampling methods answered by [`SharedBatches`].
+/// The generated server with `Insert` answered by [`EncodedInsert`] and the three sampling
+/// methods by [`SharedBatches`].
 #[derive(Clone)]
-pub(crate) struct SharedSampling {
+pub(crate) struct SharedBuffers {
     service: ReplayService,
     generated: ReplayServer<ReplayService>,
     max_message_bytes: usize,
 }
 
-impl SharedSampling {
+impl SharedBuffers {
     /// `service`, with messages of at most `max_message_bytes` either way (for the generated
     /// server's methods too).
     pub(crate) fn new(service: ReplayService, max_message_bytes: usize) -> Self {
@@ -88,9 +99,16 @@ impl SharedSampling {
         Ok(Request::from_parts(metadata, extensions, message))
     }
 
+    async fn insert(self, request: http::Request<Body>) -> http::Response<Body> {
+        let codec = Codec::<pb::InsertResponse, pb::EncodedInsertRequest>::default();
+        let limit = Some(self.max_message_bytes);
+        let mut grpc = tonic::server::Grpc::new(codec).apply_max_message_size_config(limit, limit);
+        grpc.streaming(EncodedInsert(self.service), request).await
+    }
+
     async fn sample(self, request: http::Request<Body>) -> http::Response<Body> {
         let response = match self.unary(request).await {
-            Ok(request) => self.service.sample(request).await.map(|response| {
+            Ok(request) => self.service.sample_as(request).await.map(|response| {
                 let (metadata, batch, extensions) = response.into_parts();
                 let once = tokio_stream::once(Ok(batch));
                 Response::from_parts(metadata, once, extensions)
@@ -102,7 +120,7 @@ impl SharedSampling {
 
     async fn sample_stream(self, request: http::Request<Body>) -> http::Response<Body> {
         let response = match self.unary(request).await {
-            Ok(request) => self.service.sample_stream(request).await,
+            Ok(request) => self.service.sample_stream_as(request).await,
             Err(status) => Err(status),
         };
         self.respond(response)
@@ -110,7 +128,7 @@ impl SharedSampling {
 
     async fn sample_on_demand(self, request: http::Request<Body>) -> http::Response<Body> {
         let response = match self.decoded::<pb::SampleCreditRequest>(request) {
-            Ok(request) => self.service.sample_on_demand(request).await,
+            Ok(request) => self.service.sample_on_demand_as(request).await,
             Err(status) => Err(status),
         };
         self.respond(response)
@@ -120,7 +138,7 @@ impl SharedSampling {
     /// trailers-only response), its batches (one for `Sample`) as [`SharedBatches`].
     fn respond<S>(&self, response: Result<Response<S>, Status>) -> http::Response<Body>
     where
-        S: Stream<Item = Result<pb::SampleResponse, Status>> + Send + 'static,
+        S: Stream<Item = Result<pb::EncodedSampleResponse, Status>> + Send + 'static,
     {
         let response = match response {
             Ok(response) => response,
@@ -144,11 +162,11 @@ impl SharedSampling {
     }
 }
 
-impl NamedService for SharedSampling {
+impl NamedService for SharedBuffers {
     const NAME: &'static str = SERVICE_NAME;
 }
 
-impl Service<http::Request<Body>> for SharedSampling {
+impl Service<http::Request<Body>> for SharedBuffers {
     type Response = http::Response<Body>;
     type Error = Infallible;
     type Future = BoxFuture<Self::Response, Infallible>;
@@ -159,6 +177,10 @@ impl Service<http::Request<Body>> for SharedSampling {
 
     fn call(&mut self, request: http::Request<Body>) -> Self::Future {
         match request.uri().path() {
+            INSERT_PATH => {
+                let this = self.clone();
+                Box::pin(async move { Ok(this.insert(request).await) })
+            }
             SAMPLE_PATH => {
                 let this = self.clone();
                 Box::pin(async move { Ok(this.sample(request).await) })
@@ -176,11 +198,25 @@ impl Service<http::Request<Body>> for SharedSampling {
     }
 }
 
+/// `Insert` for tonic's server machinery, its requests decoded as `pb::EncodedInsertRequest`.
+struct EncodedInsert(ReplayService);
+
+impl tonic::server::StreamingService<pb::EncodedInsertRequest> for EncodedInsert {
+    type Response = pb::InsertResponse;
+    type ResponseStream = Acks;
+    type Future = BoxFuture<Response<Acks>, Status>;
+
+    fn call(&mut self, request: Request<Streaming<pb::EncodedInsertRequest>>) -> Self::Future {
+        let service = self.0.clone();
+        Box::pin(async move { service.insert_as(request).await })
+    }
+}
+
 /// A response body of sampled batches: each batch's chunks ([`shared_frame`]) in turn as DATA
 /// frames, then the status in the trailers (OK when the batches end, the first error
 /// otherwise), as tonic's encoder ends a stream.
 struct SharedBatches {
-    batches: Pin<Box<dyn Stream<Item = Result<pb::SampleResponse, Status>> + Send>>,
+    batches: Pin<Box<dyn Stream<Item = Result<pb::EncodedSampleResponse, Status>> + Send>>,
     /// What is left of the batch being sent.
     chunks: VecDeque<Bytes>,
     max_message_bytes: usize,
@@ -246,7 +282,7 @@ mod tests {
     use std::time::Duration;
     use tonic::Code;
 
-    fn sampling() -> SharedSampling {
+    fn sampling() -> SharedBuffers {
         let config = ReplayConfig::default();
         let store = Arc::new(ReplayStore::new(&config).expect("the default config is valid"));
         let service = ReplayService::new(
@@ -257,7 +293,7 @@ mod tests {
             config.max_message_bytes,
             Tokens::default(),
         );
-        SharedSampling::new(service, config.max_message_bytes)
+        SharedBuffers::new(service, config.max_message_bytes)
     }
 
     async fn status_of(method: &str, compressed: bool) -> Status {
