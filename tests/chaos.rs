@@ -172,8 +172,9 @@ struct ReplayKill {
     restored: u64,
     /// Of the acknowledged, those not restored.
     lost: usize,
-    /// The bound: items acknowledged in the checkpoint interval plus twice the longest
-    /// checkpoint write (the snapshot of the newest one to the end of the next) before the kill.
+    /// The bound: items acknowledged, before the kill, in the checkpoint interval plus the
+    /// longest checkpoint write (from the newest one's snapshot) plus the write under way
+    /// (the longest, or the slowest rate per item times the items held, if more).
     bound: usize,
 }
 
@@ -240,16 +241,26 @@ fn roles_killed_at_random_moments_heal_and_a_killed_replay_loses_at_most_one_che
                     .first()
                     .map_or(0, |n| *n as u64);
                 let written = log_values(&previous, "replay checkpoint written", "seconds");
+                let written_items = log_values(&previous, "replay checkpoint written", "items");
                 let longest_write = written.iter().copied().fold(0.0, f64::max);
+                let lost = acknowledged.iter().filter(|&&k| k >= next_key).count();
+                // The write under way at the kill holds more items than any finished one (the
+                // table grows): at the slowest rate per item seen, for the items held then.
+                let per_item = written
+                    .iter()
+                    .zip(&written_items)
+                    .map(|(seconds, items)| seconds / items.max(1.0))
+                    .fold(0.0, f64::max);
+                let next_write = longest_write.max(per_item * (restored as usize + lost) as f64);
                 let window =
-                    Duration::from_secs_f64(INTERVAL_S as f64 + 2.0 * longest_write) + TICK;
+                    Duration::from_secs_f64(INTERVAL_S as f64 + longest_write + next_write) + TICK;
                 let before = watch
                     .acknowledged_at(killed_at - window)
                     .max(lifetime_start);
                 let kill = ReplayKill {
                     acknowledged: acknowledged.len(),
                     restored,
-                    lost: acknowledged.iter().filter(|&&k| k >= next_key).count(),
+                    lost,
                     bound: watch.keys.len() - before,
                 };
                 assert!(
