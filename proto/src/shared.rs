@@ -36,16 +36,18 @@ pub const SAMPLE_STREAM_PATH: &str = "/fa_ddqn.replay.v1.Replay/SampleStream";
 pub const SAMPLE_ON_DEMAND_PATH: &str = "/fa_ddqn.replay.v1.Replay/SampleOnDemand";
 
 /// A `bytes` field of at least this many bytes is its own chunk in [`shared_frame`], sharing
-/// the message's buffer; shorter ones are copied between them. At 16 KiB a 224² sampled item's
-/// RGB, depth, similarity and fixture planes are shared and its occupancy bits (6 KiB) copied.
+/// the message's buffer; shorter ones are copied between them. The replay server frames
+/// `EncodedSampleResponse`, whose one long field per item is its whole transition (0.7 MB at
+/// 224²); in a `SampleResponse` at 224² the RGB, depth, similarity and fixture planes would
+/// be shared and the occupancy bits (6 KiB) copied.
 pub const SHARE_AT: usize = 16 << 10;
 
 /// `message` as one gRPC message on the wire (the 5-byte prefix: not compressed, then its
 /// length; then its encoding), in chunks whose concatenation is exactly what tonic's encoder
 /// writes, but with every `Bytes` field of at least [`SHARE_AT`] bytes a chunk of its own
-/// that shares the field's buffer instead of copying it (for a sampled batch: the table's
-/// item buffers). A server that hands these chunks to HTTP/2 as they are sends a batch
-/// without copying its planes in user space. OUT_OF_RANGE when the encoding is longer than
+/// that shares the field's buffer instead of copying it (for the replay server's sampled
+/// batch: each item's encoding as the table keeps it). A server that hands these chunks to
+/// HTTP/2 as they are sends a batch without copying its planes in user space. OUT_OF_RANGE when the encoding is longer than
 /// `max_bytes` (tonic's own encoder answers the same).
 pub fn shared_frame(message: &impl Message, max_bytes: usize) -> Result<Vec<Bytes>, Status> {
     let len = message.encoded_len();

@@ -136,15 +136,15 @@ impl InsertWire for pb::EncodedInsertRequest {
         shape: &TransitionShape,
     ) -> Result<(Transition, Option<Bytes>, f64), InvalidField> {
         let raw = self.transition;
-        let decoded = if raw.is_empty() {
-            None
-        } else {
-            let wire = pb::Transition::decode(raw.clone())
-                .map_err(|e| InvalidField::new("transition", format!("does not decode: {e}")))?;
-            Some(wire)
-        };
+        let decoded = (!raw.is_empty())
+            .then(|| pb::Transition::decode(raw.clone()))
+            .transpose()
+            .map_err(|e| InvalidField::new("transition", format!("does not decode: {e}")))?;
+        // prost's encoding of what was decoded is the canonical one.
+        let canonical = decoded
+            .as_ref()
+            .is_some_and(|wire| wire.encoded_len() == raw.len());
         let transition = Transition::from_proto("transition", decoded, shape)?;
-        let canonical = transition.to_proto().encoded_len() == raw.len();
         Ok((transition, canonical.then_some(raw), self.priority))
     }
 }
