@@ -539,6 +539,7 @@ fn replay_bench_prints_every_path_side_by_side() {
         "gRPC priority updates (256 per call, separate process)",
         "gRPC priority updates (stream, 64 per message, separate process)",
         "gRPC priority updates (stream, 256 per message, separate process)",
+        "gRPC sample (on demand, batches of 8, 1 credit ahead, separate process)",
         "gRPC sample (on demand, batches of 8, 2 credits ahead, separate process)",
         "learner sampling path (batches of 8, 1 batch ahead, into tensors, separate process)",
         "learner sampling path (batches of 8, 2 batches ahead, into tensors, separate process)",
@@ -546,6 +547,7 @@ fn replay_bench_prints_every_path_side_by_side() {
         // The same server through its Unix socket.
         "gRPC insert (stream, separate process, Unix socket)",
         "gRPC sample (stream, batches of 8, 2 ahead, separate process, Unix socket)",
+        "gRPC sample (on demand, batches of 8, 1 credit ahead, separate process, Unix socket)",
         "gRPC sample (on demand, batches of 8, 2 credits ahead, separate process, Unix socket)",
         "gRPC priority updates (stream, 64 per message, separate process, Unix socket)",
         "learner sampling path (batches of 8, 1 batch ahead, into tensors, separate process, Unix socket)",

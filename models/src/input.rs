@@ -315,16 +315,17 @@ impl OccupiedRows {
     }
 }
 
-/// One observation's channels as tensors of their stored types: RGB `[H, W, 3]`, S and F
-/// `[H, W]` each as bytes, heights `[H, W]` as f16. A quarter of the float input's bytes, and
-/// not copied: the tensors are views of the observation's own buffers (the replay's, or a
-/// sampled response's), which this keeps alive; a learner stacks these and [`input_batch`]
+/// One observation's channels as tensors of their stored bytes: RGB `[H, W, 3]`, S and F
+/// `[H, W]` each, heights `[H, W, 2]` (each f16's two bytes, read as f16 once stacked into a
+/// batch: a protobuf field may start at any byte, and an f16 tensor must not). A quarter of
+/// the float input's bytes, and never copied: the tensors are views of the observation's own
+/// buffers (the replay's, or a sampled response's), which this keeps alive; a learner stacks these and [`input_batch`]
 /// turns the batch into the network's input on its device (a GPU receives bytes, not floats).
 #[derive(Debug)]
 pub struct StoredPlanes {
     /// `[H, W, 3]` u8, as stored (interleaved).
     rgb: Tensor,
-    /// `[H, W]` f16 heights in metres.
+    /// `[H, W, 2]` u8: the little-endian f16 heights in metres, as stored.
     depth: Tensor,
     /// `[H, W]` u8 of S·255 and of F·255; `None` for [`InputChannels::RgbdOnly`].
     sf: Option<[Tensor; 2]>,
@@ -341,13 +342,11 @@ pub struct StoredPlanes {
 /// decoded by this project always does: the replay's decoders check every length).
 pub fn stored_planes(obs: &Observation, channels: InputChannels) -> StoredPlanes {
     let (h, w) = (i64::from(obs.height), i64::from(obs.width));
-    let rgb = view(&obs.rgb, &[h, w, 3], Kind::Uint8);
-    // Little-endian f16 as stored, read as the host's f16: every platform libtorch's CPU
-    // wheels ship for is little-endian.
-    let depth = view(&obs.depth_f16, &[h, w], Kind::Half);
+    let rgb = view(&obs.rgb, &[h, w, 3]);
+    let depth = view(&obs.depth_f16, &[h, w, 2]);
     // S and F apart: `input_batch` stacks them straight into the batch (one copy each).
     let sf = (channels == InputChannels::Full)
-        .then(|| [&obs.similarity, &obs.fixture].map(|plane| view(plane, &[h, w], Kind::Uint8)));
+        .then(|| [&obs.similarity, &obs.fixture].map(|plane| view(plane, &[h, w])));
     StoredPlanes {
         rgb,
         depth,
@@ -356,27 +355,22 @@ pub fn stored_planes(obs: &Observation, channels: InputChannels) -> StoredPlanes
     }
 }
 
-/// A CPU tensor of `kind` and `size` over `bytes`, without a copy (a copy where `bytes` is
-/// not aligned for `kind`: a protobuf field may start at any byte).
+/// A CPU u8 tensor of `size` over `bytes`, without a copy.
 #[allow(unsafe_code)] // libtorch's from_blob: a tensor over memory it does not own
-fn view(bytes: &bytes::Bytes, size: &[i64], kind: Kind) -> Tensor {
+fn view(bytes: &bytes::Bytes, size: &[i64]) -> Tensor {
     let values: i64 = size.iter().product();
-    let element = kind.elt_size_in_bytes();
     assert_eq!(
         bytes.len() as i64,
-        values * element as i64,
-        "a stored plane of {size:?} {kind:?} has {} bytes",
+        values,
+        "a stored plane of {size:?} bytes has {} bytes",
         bytes.len()
     );
-    if !(bytes.as_ptr() as usize).is_multiple_of(element) {
-        return Tensor::from_data_size(bytes, size, kind);
-    }
-    // SAFETY: `bytes` holds exactly the tensor's initialised values (checked above), aligned
-    // for `kind` (checked above), on the CPU. The memory outlives the tensor: the only
-    // caller keeps a clone of the `Bytes` (the same allocation, reference-counted) in the
-    // `StoredPlanes` that owns the tensor and drops the tensor first, and never hands the
-    // tensor out. Nothing writes through it: `input_batch` only reads it into a new tensor.
-    unsafe { Tensor::from_blob(bytes.as_ptr(), size, &[], kind, Device::Cpu) }
+    // SAFETY: `bytes` holds exactly the tensor's initialised values (checked above), on the
+    // CPU; bytes need no alignment. The memory outlives the tensor: the only caller keeps a
+    // clone of the `Bytes` (the same allocation, reference-counted) in the `StoredPlanes`
+    // that owns the tensor and drops the tensor first, and never hands the tensor out.
+    // Nothing writes through it: `input_batch` only reads it into a new tensor.
+    unsafe { Tensor::from_blob(bytes.as_ptr(), size, &[], Kind::Uint8, Device::Cpu) }
 }
 
 /// `[B, 6, H, W]` float input of a batch of [`stored_planes`] on `device`: RGB normalised
@@ -392,13 +386,19 @@ pub fn input_batch(batch: &[StoredPlanes], device: Device) -> Tensor {
     let rgb = stack(batch.iter().map(|p| &p.rgb).collect())
         .permute([0, 3, 1, 2])
         .to_kind(Kind::Float);
+    // Stacked, the heights' bytes lie in a new (aligned) tensor, where they read as f16:
+    // `[B, H, W, 2]` u8 is `[B, H, W, 1]` f16. Little-endian as stored, read as the host's
+    // f16: every platform libtorch's wheels ship for is little-endian.
     let depth = stack(batch.iter().map(|p| &p.depth).collect())
+        .view_dtype(Kind::Half)
+        .squeeze_dim(-1)
         .to_kind(Kind::Float)
         .unsqueeze(1);
     let sf = if batch.iter().any(|p| p.sf.is_some()) {
         // S and F of item 0, then of item 1, …: `[2B, H, W]` is `[B, 2, H, W]` in memory.
         // (An item without S and F reads zero there; all items have one size.)
-        let zero = Tensor::zeros_like(&batch[0].depth).to_kind(Kind::Uint8);
+        let (h, w) = (batch[0].depth.size()[0], batch[0].depth.size()[1]);
+        let zero = Tensor::zeros([h, w], (Kind::Uint8, Device::Cpu));
         let planes: Vec<&Tensor> = batch
             .iter()
             .flat_map(|p| match &p.sf {
@@ -406,7 +406,6 @@ pub fn input_batch(batch: &[StoredPlanes], device: Device) -> Tensor {
                 None => [&zero, &zero],
             })
             .collect();
-        let (h, w) = (depth.size()[2], depth.size()[3]);
         stack(planes)
             .reshape([batch.len() as i64, 2, h, w])
             .to_kind(Kind::Float)
@@ -621,7 +620,7 @@ mod tests {
     }
 
     #[test]
-    fn stored_planes_view_their_buffers_and_copy_a_misaligned_height_plane() {
+    fn stored_planes_view_their_buffers_at_any_address() {
         let obs = observation();
         let planes = stored_planes(&obs, InputChannels::Full);
         // Views: the tensors read the observation's own memory.
@@ -630,8 +629,8 @@ mod tests {
         assert_eq!(s.data_ptr() as usize, obs.similarity.as_ptr() as usize);
         assert_eq!(f.data_ptr() as usize, obs.fixture.as_ptr() as usize);
         let expected = state_tensor(&obs, InputChannels::Full, Device::Cpu).unsqueeze(0);
-        // The same heights at an odd address (as a protobuf field may lie): copied, and the
-        // input is the same.
+        // The same heights at an odd address (as a protobuf field may lie): still a view, and
+        // the input is the same.
         for offset in [0, 1] {
             let mut buffer = vec![0u8; offset];
             buffer.extend_from_slice(&obs.depth_f16);
@@ -645,11 +644,7 @@ mod tests {
                 planes.depth.data_ptr().cast::<u8>().cast_const(),
                 depth_f16.as_ptr(),
             );
-            assert_eq!(
-                viewed,
-                (depth_f16.as_ptr() as usize).is_multiple_of(2),
-                "offset {offset}"
-            );
+            assert!(viewed, "offset {offset}");
             let input = input_batch(&[planes], Device::Cpu);
             assert!(input.equal(&expected), "offset {offset}");
         }
@@ -662,7 +657,7 @@ mod tests {
     }
 
     #[test]
-    #[should_panic(expected = "a stored plane of [4, 4] Half has 30 bytes")]
+    #[should_panic(expected = "a stored plane of [4, 4, 2] bytes has 30 bytes")]
     fn a_plane_of_the_wrong_length_is_refused_before_libtorch_reads_it() {
         let obs = observation();
         let short = Observation {

@@ -599,48 +599,14 @@ pub async fn grpc_figures(
         Some(payload_bytes(&t)),
         started.elapsed(),
     ));
-    // The same batches from one SampleOnDemand stream with two credits ahead of the
-    // client: a credit for the batch after next goes out as each batch arrives (the
-    // learner's pattern with `distributed.prefetch_batches = 2`, without its copies).
-    let started = Instant::now();
-    let (credits, rx) = tokio::sync::mpsc::channel(4);
-    let credit = |first: bool, n: u32| pb::SampleCreditRequest {
-        batch: first.then(|| sample_request(settings)),
-        credits: n,
-    };
-    let closed = |_| ServeError::Bench("the credit queue closed".into());
-    let ahead = 2.min(batches) as u32;
-    credits.send(credit(true, ahead)).await.map_err(closed)?;
-    let mut stream: SharedStreaming<pb::SampleResponse> = shared_streaming(
-        &mut channel,
-        SAMPLE_ON_DEMAND_PATH,
-        tokio_stream::wrappers::ReceiverStream::new(rx),
-        BENCH_MAX_MESSAGE,
-    )
-    .await
-    .map_err(status)?;
-    let (mut sampled, mut granted) = (0, ahead as usize);
-    for _ in 0..batches {
-        let batch =
-            stream.message().await.map_err(status)?.ok_or_else(|| {
-                ServeError::Bench("the sample-on-demand stream ended early".into())
-            })?;
-        sampled += batch.items.len();
-        if granted < batches {
-            credits.send(credit(false, 1)).await.map_err(closed)?;
-            granted += 1;
-        }
+    // The same batches from one SampleOnDemand stream with one credit ahead of the client,
+    // then two: a credit for the batch `ahead` past the one arriving goes out as each batch
+    // arrives (the learner's pattern with `distributed.prefetch_batches = ahead`, without its
+    // checks and tensors: the learner's rows are measured against these).
+    for ahead in [1, 2] {
+        figures
+            .push(on_demand_figure(&mut channel, settings, batches, ahead, placement, &t).await?);
     }
-    drop(credits);
-    figures.push(figure(
-        format!(
-            "gRPC sample (on demand, batches of {}, 2 credits ahead, {placement})",
-            settings.batch
-        ),
-        sampled,
-        Some(payload_bytes(&t)),
-        started.elapsed(),
-    ));
     let keys: Vec<u64> = client
         .list_items(pb::ListItemsRequest {
             table: String::new(),
@@ -874,6 +840,61 @@ fn bench_shm(settings: &BenchSettings, t: &Transition) -> Result<Figure, ServeEr
         inserted,
         Some(bytes),
         elapsed,
+    ))
+}
+
+/// `batches` batches of `settings.batch` from one `SampleOnDemand` stream over `channel`,
+/// the client keeping `ahead` credits granted beyond the batch it is reading.
+async fn on_demand_figure(
+    channel: &mut tonic::transport::Channel,
+    settings: &BenchSettings,
+    batches: usize,
+    ahead: u32,
+    placement: Placement,
+    t: &Transition,
+) -> Result<Figure, ServeError> {
+    let started = Instant::now();
+    let (credits, rx) = tokio::sync::mpsc::channel(4);
+    let credit = |first: bool, n: u32| pb::SampleCreditRequest {
+        batch: first.then(|| sample_request(settings)),
+        credits: n,
+    };
+    let closed = |_| ServeError::Bench("the credit queue closed".into());
+    let first = ahead.min(batches as u32);
+    credits.send(credit(true, first)).await.map_err(closed)?;
+    let mut stream: SharedStreaming<pb::SampleResponse> = shared_streaming(
+        channel,
+        SAMPLE_ON_DEMAND_PATH,
+        tokio_stream::wrappers::ReceiverStream::new(rx),
+        BENCH_MAX_MESSAGE,
+    )
+    .await
+    .map_err(status)?;
+    let (mut sampled, mut granted) = (0, first as usize);
+    for _ in 0..batches {
+        let batch =
+            stream.message().await.map_err(status)?.ok_or_else(|| {
+                ServeError::Bench("the sample-on-demand stream ended early".into())
+            })?;
+        sampled += batch.items.len();
+        if granted < batches {
+            credits.send(credit(false, 1)).await.map_err(closed)?;
+            granted += 1;
+        }
+    }
+    drop(credits);
+    let ahead = match ahead {
+        1 => "1 credit".to_owned(),
+        n => format!("{n} credits"),
+    };
+    Ok(figure(
+        format!(
+            "gRPC sample (on demand, batches of {}, {ahead} ahead, {placement})",
+            settings.batch
+        ),
+        sampled,
+        Some(payload_bytes(t)),
+        started.elapsed(),
     ))
 }
 

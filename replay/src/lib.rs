@@ -21,7 +21,8 @@
 //! - [`Checkpointer`]: atomic, verified checkpoints.
 //! - [`ReplayService`], [`ReplayServer`]: the gRPC service, and the server that runs it with
 //!   health and reflection (a transition kept in the buffer it arrived in, and sampled
-//!   batches sent from those buffers without a copy, `shared_buffers.rs`).
+//!   batches sent from those buffers without a copy, `shared_buffers.rs`; a `SampleOnDemand`
+//!   batch drawn on the task that reads its credit, `on_demand.rs`).
 //! - [`Tokens`], [`AuthConfig`], [`BearerToken`]: bearer-token access to the gRPC services.
 //! - [`Tls`], [`TlsConfig`], [`endpoint`], [`generate`]: TLS and mutual TLS of the gRPC
 //!   services (rustls), and certificates for them.
@@ -42,6 +43,7 @@ mod dial;
 mod error;
 mod local;
 pub mod metrics;
+mod on_demand;
 mod rate_limiter;
 mod server;
 mod service;

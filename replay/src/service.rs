@@ -1,6 +1,7 @@
 //! The gRPC `Replay` service: converts requests at the edge (validation included), runs the
-//! table operations on blocking threads (they may wait for the rate limiter), and maps
-//! errors to status codes.
+//! table operations on blocking threads (they may wait for the rate limiter; a
+//! `SampleOnDemand` batch the limiter allows at once is drawn on its response's task,
+//! `on_demand.rs`), and maps errors to status codes.
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -18,6 +19,7 @@ use tracing::{debug, warn};
 use crate::auth::{Access, Tokens};
 use crate::checkpoint::Checkpointer;
 use crate::error::ReplayError;
+use crate::on_demand::OnDemand;
 use crate::store::{ReplayStore, RequestLimits};
 use crate::table::{ItemOrder, Table};
 use crate::transition::TransitionWire;
@@ -74,7 +76,8 @@ impl ReplayService {
 }
 
 /// A `Sample` request checked against this server's bounds, ready to draw batches.
-struct Sampler {
+#[derive(Clone)]
+pub(crate) struct Sampler {
     table: Arc<Table>,
     batch_size: usize,
     timeout: Duration,
@@ -82,10 +85,15 @@ struct Sampler {
 
 impl Sampler {
     /// One batch (waiting for the rate limiter up to the request's timeout), on the wire.
-    fn batch<B: BatchWire>(&self) -> Result<B, ReplayError> {
+    pub(crate) fn batch<B: BatchWire>(&self) -> Result<B, ReplayError> {
         Ok(B::of(
             self.table.sample_encoded(self.batch_size, self.timeout)?,
         ))
+    }
+
+    /// One batch if the rate limiter lets it be drawn now (`None`: it would wait).
+    pub(crate) fn try_batch<B: BatchWire>(&self) -> Result<Option<B>, ReplayError> {
+        Ok(self.table.try_sample_encoded(self.batch_size)?.map(B::of))
     }
 }
 
@@ -303,41 +311,14 @@ impl ReplayService {
             Status::invalid_argument("field `batch`: missing in the stream's first request")
         })?;
         let sampler = self.sampler("batch.", batch)?;
-        let credits = Arc::new(Credits::new(self.limits.max_sample_in_flight));
-        credits.grant(first_credits)?;
-        // One batch waits for the client beside the one being sampled: credits, not this
-        // channel, decide how far ahead batches are drawn.
-        let (batches, rx) = mpsc::channel(1);
-        let errors = batches.clone();
-        let reader = credits.closer();
-        tokio::spawn(async move {
-            loop {
-                match inbound.message().await {
-                    Ok(Some(request)) => {
-                        if let Err(status) =
-                            credits_of(&request, false).and_then(|n| reader.0.grant(n))
-                        {
-                            debug!(%status, "sample credits refused");
-                            let _ = errors.send(Err(status)).await;
-                            break;
-                        }
-                    }
-                    Ok(None) => break,
-                    Err(status) => {
-                        debug!(%status, "sample credit stream failed");
-                        let _ = errors
-                            .send(Err(oversize_as_resource_exhausted(
-                                "SampleOnDemand",
-                                status,
-                            )))
-                            .await;
-                        break;
-                    }
-                }
-            }
-        });
-        send_batches(sampler, batches, permit, move |_| credits.take());
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+        let batches = OnDemand::<B>::new(
+            inbound,
+            sampler,
+            first_credits,
+            self.limits.max_sample_in_flight,
+            permit,
+        )?;
+        Ok(Response::new(Box::pin(batches)))
     }
 
     /// One of the `limits.max_sample_streams` permits for a sample stream of either kind.
@@ -416,8 +397,6 @@ impl ReplayService {
     }
 }
 
-/// Checks `value` of request field `field` against this server's `bound` (config key
-/// `replay.<key>`): INVALID_ARGUMENT naming both when it is over.
 /// A stream's sampling thread: draws a batch whenever `next(batches sent so far)` says so and
 /// sends it, holding `permit` (one of `limits.max_sample_streams`); it stops when `next` says
 /// no, when the client has gone (the receiver is dropped), or after sending a batch that failed.
@@ -446,7 +425,7 @@ fn send_batches<B: BatchWire>(
 
 /// The credits of one `SampleOnDemand` request (`first`: the stream's first), checked: at
 /// least one, and the batches named in the first request only.
-fn credits_of(request: &pb::SampleCreditRequest, first: bool) -> Result<u32, Status> {
+pub(crate) fn credits_of(request: &pb::SampleCreditRequest, first: bool) -> Result<u32, Status> {
     if request.credits == 0 {
         return Err(Status::invalid_argument(
             "field `credits`: must be at least 1",
@@ -460,100 +439,9 @@ fn credits_of(request: &pb::SampleCreditRequest, first: bool) -> Result<u32, Sta
     Ok(request.credits)
 }
 
-/// Credits a `SampleOnDemand` stream has granted and its thread not yet used, bounded by
-/// `limits.max_sample_in_flight`; shared by the task that reads the client's requests and the
-/// thread that answers them.
-struct Credits {
-    state: std::sync::Mutex<CreditState>,
-    granted: std::sync::Condvar,
-    limit: u32,
-}
-
-struct CreditState {
-    outstanding: u32,
-    /// No more credits can come (the client closed its side or went away).
-    closed: bool,
-}
-
-impl Credits {
-    /// No credits yet, at most `limit` outstanding.
-    fn new(limit: u32) -> Self {
-        Self {
-            state: std::sync::Mutex::new(CreditState {
-                outstanding: 0,
-                closed: false,
-            }),
-            granted: std::sync::Condvar::new(),
-            limit,
-        }
-    }
-
-    /// Adds `n` credits, refused when the outstanding ones would pass the limit.
-    fn grant(&self, n: u32) -> Result<(), Status> {
-        let mut state = self.lock();
-        let total = u64::from(state.outstanding) + u64::from(n);
-        within(
-            "credits (granted and not yet used)",
-            total,
-            u64::from(self.limit),
-            LIMIT_KEY,
-        )?;
-        state.outstanding = total as u32;
-        self.granted.notify_one();
-        Ok(())
-    }
-
-    /// No more credits will come: the answering thread ends once the outstanding ones are used.
-    fn close(&self) {
-        self.lock().closed = true;
-        self.granted.notify_one();
-    }
-
-    /// Blocks until a credit is there and takes it; false once none is left and none can come.
-    fn take(&self) -> bool {
-        let mut state = self.lock();
-        loop {
-            if state.outstanding > 0 {
-                state.outstanding -= 1;
-                return true;
-            }
-            if state.closed {
-                return false;
-            }
-            state = self
-                .granted
-                .wait(state)
-                .unwrap_or_else(std::sync::PoisonError::into_inner);
-        }
-    }
-
-    /// A guard that closes the credits when dropped: the reader's task holds it, so the
-    /// answering thread is released however the task ends, a server shutting down (which
-    /// drops tasks without running them to the end, and waits for blocking threads) included.
-    fn closer(self: &Arc<Self>) -> CloseOnDrop {
-        CloseOnDrop(Arc::clone(self))
-    }
-
-    fn lock(&self) -> std::sync::MutexGuard<'_, CreditState> {
-        self.state
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-    }
-}
-
-/// Closes its [`Credits`] when dropped.
-struct CloseOnDrop(Arc<Credits>);
-
-impl Drop for CloseOnDrop {
-    fn drop(&mut self) {
-        self.0.close();
-    }
-}
-
-/// The limit that bounds a sample stream's batches ahead of its client.
-const LIMIT_KEY: &str = "limits.max_sample_in_flight";
-
-fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> {
+/// Checks `value` of request field `field` against this server's `bound` (config key
+/// `replay.<key>`): INVALID_ARGUMENT naming both when it is over.
+pub(crate) fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> {
     if value > bound {
         Err(Status::invalid_argument(format!(
             "field `{field}`: {value} is over this server's limit of {bound} (replay.{key})"
@@ -565,7 +453,7 @@ fn within(field: &str, value: u64, bound: u64, key: &str) -> Result<(), Status> 
 
 /// tonic reports an inbound message over the decoding limit as OUT_OF_RANGE; gRPC's
 /// convention for a message too large is RESOURCE_EXHAUSTED.
-fn oversize_as_resource_exhausted(what: &str, status: Status) -> Status {
+pub(crate) fn oversize_as_resource_exhausted(what: &str, status: Status) -> Status {
     if status.code() == tonic::Code::OutOfRange {
         Status::resource_exhausted(format!("{what} request too large: {}", status.message()))
     } else {

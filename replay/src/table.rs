@@ -213,6 +213,11 @@ pub struct Table {
     changed: Condvar,
 }
 
+/// A batch of `n` can be drawn from `state` now: it holds items and the rate limiter allows it.
+fn can_sample(state: &State, n: u64) -> bool {
+    !state.items.is_empty() && state.limiter.can_sample(n)
+}
+
 fn now_ms() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -430,10 +435,23 @@ impl Table {
         at_least("batch_size", batch_size, 1)?;
         let n = batch_size as u64;
         let state = self.lock();
-        let mut state = self.wait_until(state, timeout, "sample", |s| {
-            !s.items.is_empty() && s.limiter.can_sample(n)
-        })?;
-        let state = &mut *state;
+        let mut state = self.wait_until(state, timeout, "sample", |s| can_sample(s, n))?;
+        Ok(self.draw(&mut state, batch_size))
+    }
+
+    /// [`Table::sample_encoded`] when the rate limiter lets the batch be drawn now, `None`
+    /// (nothing drawn, no wait or timeout counted) when it would have to wait.
+    pub(crate) fn try_sample_encoded(
+        &self,
+        batch_size: usize,
+    ) -> Result<Option<Vec<(SampledItem, Bytes)>>, ReplayError> {
+        at_least("batch_size", batch_size, 1)?;
+        let mut state = self.lock();
+        Ok(can_sample(&state, batch_size as u64).then(|| self.draw(&mut state, batch_size)))
+    }
+
+    /// Draws a batch of `batch_size` from `state`, which the rate limiter lets be sampled.
+    fn draw(&self, state: &mut State, batch_size: usize) -> Vec<(SampledItem, Bytes)> {
         let mut batch = Vec::with_capacity(batch_size);
         let mut exhausted = Vec::new();
         for k in 0..batch_size {
@@ -493,7 +511,7 @@ impl Table {
         state.samples += batch.len() as u64;
         state.limiter.counters.samples += batch.len() as u64;
         self.changed.notify_all();
-        Ok(batch)
+        batch
     }
 
     /// Sets priorities by key. All priorities are checked first: one invalid value rejects

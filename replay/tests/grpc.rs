@@ -834,8 +834,8 @@ async fn a_client_that_disappears_mid_stream_keeps_what_was_acknowledged() {
     server.stop().await;
 }
 
-#[tokio::test]
-async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
+/// A server whose table samples from 3 items on, holding 2.
+async fn two_short_of_sampling() -> (TestServer, ReplayClient<Channel>) {
     let table = TableConfig {
         rate_limiter: RateLimiterConfig {
             min_size_to_sample: 3,
@@ -851,6 +851,12 @@ async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
         vec![insert_request(0, 1.0), insert_request(1, 1.0)],
     )
     .await;
+    (server, client)
+}
+
+#[tokio::test]
+async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
+    let (server, mut client) = two_short_of_sampling().await;
     let timed_out = client
         .sample(pb::SampleRequest {
             table: String::new(),
@@ -898,6 +904,62 @@ async fn the_rate_limiter_blocks_a_sample_then_releases_it() {
     let limiter = info.tables[0].rate_limiter.unwrap();
     assert_eq!(limiter.sample_timeouts, 1);
     assert!(limiter.sample_wait_seconds > 0.0);
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_sample_on_demand_credit_the_rate_limiter_holds_waits_for_an_insert() {
+    let (server, mut client) = two_short_of_sampling().await;
+    let limiter = |info: pb::InfoResponse| info.tables[0].rate_limiter.unwrap();
+    let (credits, rx) = tokio::sync::mpsc::channel(4);
+    credits
+        .send(pb::SampleCreditRequest {
+            batch: Some(pb::SampleRequest {
+                table: String::new(),
+                batch_size: 2,
+                timeout_ms: 30_000,
+            }),
+            credits: 1,
+        })
+        .await
+        .unwrap();
+    let mut stream = client
+        .sample_on_demand(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    // The first credit's draw waits for the limiter (on a thread of its own) ...
+    loop {
+        let info = client.info(pb::InfoRequest::default()).await.unwrap();
+        if limiter(info.into_inner()).blocked_samples == 1 {
+            break;
+        }
+        tokio::task::yield_now().await;
+    }
+    // ... while the stream goes on taking credits.
+    let more = pb::SampleCreditRequest {
+        batch: None,
+        credits: 1,
+    };
+    credits.send(more).await.unwrap();
+    let waited = tokio::time::timeout(Duration::from_millis(100), stream.message()).await;
+    assert!(waited.is_err(), "a batch came past the limiter: {waited:?}");
+    insert_all(&mut client, vec![insert_request(2, 1.0)]).await;
+    for _ in 0..2 {
+        let batch = stream.message().await.unwrap().unwrap();
+        assert_eq!(batch.items.len(), 2);
+    }
+    // One wait counted (the second credit's draw went through at once), no timeout.
+    let info = client.info(pb::InfoRequest::default()).await.unwrap();
+    let counted = limiter(info.into_inner());
+    assert_eq!(
+        (counted.blocked_samples, counted.sample_timeouts),
+        (0, 0),
+        "{counted:?}"
+    );
+    assert!(counted.sample_wait_seconds > 0.0, "{counted:?}");
+    drop(credits);
+    assert!(stream.message().await.unwrap().is_none());
     server.stop().await;
 }
 
