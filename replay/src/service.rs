@@ -280,10 +280,7 @@ impl ReplayService {
         // The channel holds what is ready ahead of the client; the thread samples the next
         // batch meanwhile, and stops when the client has gone (the receiver is dropped).
         let (batches, rx) = mpsc::channel(in_flight as usize);
-        let wanted = request.batches;
-        send_batches(sampler, batches, permit, move |sent| {
-            wanted == 0 || sent < wanted
-        });
+        send_batches(sampler, batches, permit, request.batches);
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
@@ -397,19 +394,19 @@ impl ReplayService {
     }
 }
 
-/// A stream's sampling thread: draws a batch whenever `next(batches sent so far)` says so and
-/// sends it, holding `permit` (one of `limits.max_sample_streams`); it stops when `next` says
-/// no, when the client has gone (the receiver is dropped), or after sending a batch that failed.
+/// A `SampleStream`'s sampling thread: draws and sends `wanted` batches (0: until the client
+/// goes), holding `permit` (one of `limits.max_sample_streams`); it stops early when the
+/// client has gone (the receiver is dropped) or after sending a batch that failed.
 fn send_batches<B: BatchWire>(
     sampler: Sampler,
     batches: mpsc::Sender<Result<B, Status>>,
     permit: tokio::sync::OwnedSemaphorePermit,
-    mut next: impl FnMut(u64) -> bool + Send + 'static,
+    wanted: u64,
 ) {
     tokio::task::spawn_blocking(move || {
         let _permit = permit;
         let mut sent = 0u64;
-        while next(sent) {
+        while wanted == 0 || sent < wanted {
             let batch = sampler.batch::<B>().map_err(Status::from);
             let failed = batch.is_err();
             if let Err(status) = &batch {

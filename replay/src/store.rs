@@ -51,8 +51,9 @@ pub struct RequestLimits {
     /// client (each up to `max_message_bytes`); also the most credits a `SampleOnDemand`
     /// stream may have granted and not yet had answered.
     pub max_sample_in_flight: u32,
-    /// `SampleStream`s and `SampleOnDemand` streams open at once (each holds a sampling
-    /// thread while it is open); one more is RESOURCE_EXHAUSTED.
+    /// `SampleStream`s and `SampleOnDemand` streams open at once (a `SampleStream` holds a
+    /// sampling thread while it is open, a `SampleOnDemand` stream one while a draw waits for
+    /// the rate limiter); one more is RESOURCE_EXHAUSTED.
     pub max_sample_streams: u32,
     /// Largest number of keys in one `UpdatePriorities` call.
     pub max_priority_updates: usize,
