@@ -397,7 +397,8 @@ pub fn input_batch(batch: &[StoredPlanes], device: Device) -> Tensor {
     let sf = if batch.iter().any(|p| p.sf.is_some()) {
         // S and F of item 0, then of item 1, …: `[2B, H, W]` is `[B, 2, H, W]` in memory.
         // (An item without S and F reads zero there; all items have one size.)
-        let (h, w) = (batch[0].depth.size()[0], batch[0].depth.size()[1]);
+        let size = batch[0].depth.size();
+        let (h, w) = (size[0], size[1]);
         let zero = Tensor::zeros([h, w], (Kind::Uint8, Device::Cpu));
         let planes: Vec<&Tensor> = batch
             .iter()

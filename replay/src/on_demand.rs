@@ -10,19 +10,19 @@
 //! rate limiter (too few items, or samples ahead of inserts) goes to a blocking thread, as
 //! every draw did before, so that the wait never holds up the runtime.
 
-use std::future::Future;
 use std::pin::Pin;
 use std::task::{Context, Poll, ready};
 
 use fa_ddqn_proto::replay::v1 as pb;
 use tokio::sync::OwnedSemaphorePermit;
-use tokio::task::JoinHandle;
 use tokio_stream::Stream;
+use tonic::codegen::BoxFuture;
 use tonic::{Status, Streaming};
 use tracing::debug;
 
-use crate::error::ReplayError;
-use crate::service::{BatchWire, Sampler, credits_of, oversize_as_resource_exhausted, within};
+use crate::service::{
+    BatchWire, Sampler, blocking, credits_of, oversize_as_resource_exhausted, within,
+};
 
 /// The limit that bounds a sample stream's batches ahead of its client.
 const LIMIT_KEY: &str = "limits.max_sample_in_flight";
@@ -39,7 +39,7 @@ pub(crate) struct OnDemand<B> {
     /// No more credits can come: the client closed its side.
     closed: bool,
     /// A draw waiting for the rate limiter on a blocking thread.
-    waiting: Option<JoinHandle<Result<B, ReplayError>>>,
+    waiting: Option<BoxFuture<B, Status>>,
     /// An error ended the stream.
     ended: bool,
     /// One of `limits.max_sample_streams`, held as long as the call.
@@ -122,36 +122,34 @@ impl<B: BatchWire> Stream for OnDemand<B> {
         if let Err(status) = this.read_credits(cx) {
             return this.fail(status);
         }
-        if this.waiting.is_none() {
-            if this.credits == 0 {
-                return if this.closed {
-                    Poll::Ready(None)
-                } else {
-                    Poll::Pending
-                };
-            }
-            this.credits -= 1;
-            match this.sampler.try_batch::<B>() {
-                Ok(Some(batch)) => return Poll::Ready(Some(Ok(batch))),
-                Ok(None) => {
-                    let sampler = this.sampler.clone();
-                    this.waiting = Some(tokio::task::spawn_blocking(move || sampler.batch()));
+        let waiting = match this.waiting.take() {
+            Some(waiting) => waiting,
+            None => {
+                if this.credits == 0 {
+                    return if this.closed {
+                        Poll::Ready(None)
+                    } else {
+                        Poll::Pending
+                    };
                 }
-                Err(error) => return this.fail(Status::from(error)),
+                this.credits -= 1;
+                match this.sampler.try_batch::<B>() {
+                    Ok(Some(batch)) => return Poll::Ready(Some(Ok(batch))),
+                    Ok(None) => {}
+                    Err(error) => return this.fail(Status::from(error)),
+                }
+                let sampler = this.sampler.clone();
+                Box::pin(blocking(move || sampler.batch::<B>()))
             }
-        }
-        let Some(waiting) = this.waiting.as_mut() else {
-            return Poll::Pending;
         };
-        let drawn = ready!(Pin::new(waiting).poll(cx));
+        let drawn = ready!(this.waiting.insert(waiting).as_mut().poll(cx));
         this.waiting = None;
         match drawn {
-            Ok(Ok(batch)) => Poll::Ready(Some(Ok(batch))),
-            Ok(Err(error)) => {
-                debug!(%error, "sample stream ended");
-                this.fail(Status::from(error))
+            Ok(batch) => Poll::Ready(Some(Ok(batch))),
+            Err(status) => {
+                debug!(%status, "sample stream ended");
+                this.fail(status)
             }
-            Err(failed) => this.fail(Status::internal(format!("replay worker failed: {failed}"))),
         }
     }
 }

@@ -458,7 +458,9 @@ pub(crate) fn oversize_as_resource_exhausted(what: &str, status: Status) -> Stat
     }
 }
 
-async fn blocking<T: Send + 'static>(
+/// `f` on a blocking thread (it may wait for the rate limiter), its error, or the thread's
+/// failure, as a status.
+pub(crate) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ReplayError> + Send + 'static,
 ) -> Result<T, Status> {
     tokio::task::spawn_blocking(f)
