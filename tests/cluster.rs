@@ -413,9 +413,18 @@ fn a_restarted_replay_is_restored_and_actor_and_learner_reconnect() {
     assert!(roles.signal("replay", "TERM").success());
 }
 
+/// The learner is killed after its checkpoint at update 10 and resumed from it. The replay's
+/// rate limiter holds the actor within 12 steps of the learner (and lets the learner redo up to
+/// 12 updates the killed one had sampled for): without it the actor, free to run on while the
+/// learner restarts, once finished all its steps before the resumed learner published a
+/// version (a CI run).
 #[test]
 fn a_learner_restarted_with_resume_continues_from_its_checkpoint_version() {
     let mut roles = Roles::new(60);
+    roles.append_config(
+        "\n[[replay.tables]]\nname = \"transitions\"\n\
+         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 24.0\n",
+    );
     roles.start(&[]);
     let checkpoint = roles.run_dir().join("checkpoints").join("iter-00000010");
     roles.wait_for("the learner's checkpoint at update 10", PATIENCE, |_| {

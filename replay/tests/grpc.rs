@@ -300,14 +300,21 @@ async fn a_sample_stream_sends_its_batches_stops_with_its_client_and_is_bounded(
         stream.next().await.unwrap().unwrap();
     }
     drop(stream);
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let after = table_info(&mut client).await.samples;
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let later = table_info(&mut client).await.samples;
-    assert_eq!(
-        after, later,
-        "the server went on sampling for a client that left"
-    );
+    // Stopped: two readings 300 ms apart agree (within 10 s of the client's leaving, however
+    // slow the machine).
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let after = loop {
+        let after = table_info(&mut client).await.samples;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let later = table_info(&mut client).await.samples;
+        if after == later {
+            break after;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the server went on sampling for a client that left: {after} then {later}"
+        );
+    };
     assert!(after >= before + 5, "{before} then {after} items sampled");
 
     // Bounds, checked before anything is sampled.

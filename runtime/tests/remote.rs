@@ -106,10 +106,18 @@ fn fill(replay: &mut RemoteReplay, count: u32) -> Vec<u64> {
         .collect()
 }
 
-/// Items the server has sampled so far, once what is under way has had time to land.
-fn sampled(replay: &mut RemoteReplay) -> u64 {
+/// Asserts that the server has sampled exactly `expected` items: waits (up to 10 s) for what
+/// is under way to land, then 300 ms more, in which a draw beyond `expected` would land too.
+/// (A fixed 300 ms wait alone fails when the machine is slow rather than when the client
+/// draws too little.)
+#[track_caller]
+fn assert_sampled(replay: &mut RemoteReplay, expected: u64) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while replay.info().unwrap().samples < expected && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     std::thread::sleep(Duration::from_millis(300));
-    replay.info().unwrap().samples
+    assert_eq!(replay.info().unwrap().samples, expected, "items sampled");
 }
 
 #[test]
@@ -119,14 +127,14 @@ fn a_prefetch_draws_one_batch_ahead_and_a_later_sample_sees_the_updates_before_i
     let keys = fill(&mut replay, 8);
 
     assert_eq!(replay.sample(1).unwrap().len(), 1);
-    assert_eq!(sampled(&mut replay), 1);
+    assert_sampled(&mut replay, 1);
     // One batch ahead, and only one, however long the client takes.
     replay.prefetch(1);
-    assert_eq!(sampled(&mut replay), 2);
-    assert_eq!(sampled(&mut replay), 2);
+    assert_sampled(&mut replay, 2);
+    assert_sampled(&mut replay, 2);
     // The next sample is that batch: nothing more is drawn for it.
     assert_eq!(replay.sample(1).unwrap().len(), 1);
-    assert_eq!(sampled(&mut replay), 2);
+    assert_sampled(&mut replay, 2);
 
     // With nothing ahead, a sample asked for after an update is drawn with it.
     let heavy = keys[5];
@@ -142,7 +150,7 @@ fn a_prefetch_draws_one_batch_ahead_and_a_later_sample_sees_the_updates_before_i
     }
     // A batch drawn ahead before an update was drawn without it; the one after is not.
     replay.prefetch(1);
-    assert_eq!(sampled(&mut replay), 6);
+    assert_sampled(&mut replay, 6);
     let light = keys[2];
     assert!(
         replay
@@ -166,7 +174,7 @@ fn in_lockstep_nothing_is_drawn_ahead() {
     for round in 1..=3u64 {
         assert_eq!(replay.sample(2).unwrap().len(), 2);
         replay.prefetch(2);
-        assert_eq!(sampled(&mut replay), 2 * round);
+        assert_sampled(&mut replay, 2 * round);
     }
 }
 
@@ -176,17 +184,17 @@ fn with_two_batches_ahead_a_prefetch_keeps_exactly_two_drawn() {
     let mut replay = server.connect().with_prefetch(2);
     let keys = fill(&mut replay, 8);
     assert_eq!(replay.sample(1).unwrap().len(), 1);
-    assert_eq!(sampled(&mut replay), 1);
+    assert_sampled(&mut replay, 1);
     // Two ahead, and only two, however often or long the client waits.
     replay.prefetch(1);
-    assert_eq!(sampled(&mut replay), 3);
+    assert_sampled(&mut replay, 3);
     replay.prefetch(1);
-    assert_eq!(sampled(&mut replay), 3);
+    assert_sampled(&mut replay, 3);
     // Each sample takes one of them; the next prefetch draws one more.
     assert_eq!(replay.sample(1).unwrap().len(), 1);
-    assert_eq!(sampled(&mut replay), 3);
+    assert_sampled(&mut replay, 3);
     replay.prefetch(1);
-    assert_eq!(sampled(&mut replay), 4);
+    assert_sampled(&mut replay, 4);
     // Both batches granted before an update were drawn without it, the next with it.
     let (heavy, light) = (keys[6], keys[2]);
     assert!(
@@ -201,7 +209,7 @@ fn with_two_batches_ahead_a_prefetch_keeps_exactly_two_drawn() {
     key_of_next();
     assert_eq!(key_of_next(), heavy, "drawn after the update");
     replay.prefetch(1);
-    assert_eq!(sampled(&mut replay), 7, "two ahead again");
+    assert_sampled(&mut replay, 7); // two ahead again
     assert!(
         replay
             .update_priorities(&[(heavy, 1e-6), (light, 1e12)])

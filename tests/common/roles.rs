@@ -86,6 +86,13 @@ impl Roles {
         }
     }
 
+    /// Appends `text` (TOML tables) to the roles' config; before any role starts.
+    pub fn append_config(&self, text: &str) {
+        let mut config = fs::read_to_string(&self.config).unwrap();
+        config.push_str(text);
+        fs::write(&self.config, config).unwrap();
+    }
+
     pub fn run_dir(&self) -> std::path::PathBuf {
         self.dir.path().join("run")
     }
