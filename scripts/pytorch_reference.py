@@ -6,7 +6,8 @@ side by side (`scripts/bench-vs-pytorch.sh` runs both, one after the other).
 The same network: two trunks (RGB and D-S-F) of 3x3 convolutions with GroupNorm and ReLU
 (`small`: 16, 32, 64 channels at stride 2, then 64 at stride 1; `small-wide` adds two dilated
 3x3 layers, dilation 2 and 4), the input average-pooled by `input_downsample`, zero-padded to
-the smallest side >= side*sqrt(2) that is a multiple of 32 and keeps Q-map cells aligned,
+the smallest side >= side*sqrt(2) that is a multiple of 32 and keeps Q-map cells aligned
+(both once per state before the per-rotation copies when every rotation is evaluated),
 rotated by each angle (affine grid + bilinear grid sample), trunk features added, rotated back,
 a 1x1 ConvNorm + 1x1 conv (64) + ReLU + 1x1 conv (1, zero-initialised) head, bilinear upsampling
 to the Q-map side and the crop. The same step: Double DQN (online network picks the best valid
@@ -97,12 +98,15 @@ class QNet(nn.Module):
         nn.init.zeros_(self.head_out.weight)
         nn.init.zeros_(self.head_out.bias)
 
-    def forward_pairs(self, states, rotations):
-        angles = [self.angles[r] for r in rotations]
+    def prepare(self, states):
+        """Average-pooled by input_downsample and zero-padded: what is rotated."""
         x = F.avg_pool2d(states, self.k, self.k) if self.k > 1 else states
+        pad = (self.padded - SIDE // self.k) // 2
+        return F.pad(x, (pad, pad, pad, pad))
+
+    def forward_prepared(self, x, angles):
         h = SIDE // self.k
         pad = (self.padded - h) // 2
-        x = F.pad(x, (pad, pad, pad, pad))
         x = rotate(x, angles, False)
         features = self.rgb_trunk(x[:, :3]) + self.dsf_trunk(x[:, 3:])
         features = rotate(features, angles, True)
@@ -112,10 +116,14 @@ class QNet(nn.Module):
         q = F.interpolate(q, size=(up, up), mode="bilinear", align_corners=False)
         return q[:, :, offset:offset + side, offset:offset + side].squeeze(1)
 
+    def forward_pairs(self, states, rotations):
+        return self.forward_prepared(self.prepare(states), [self.angles[r] for r in rotations])
+
     def forward_all(self, states):
+        # Pooled and padded once per state, then copied per rotation (as ours does).
         b, r = states.shape[0], len(self.angles)
-        repeated = states.repeat_interleave(r, 0)
-        maps = self.forward_pairs(repeated, list(range(r)) * b)
+        repeated = self.prepare(states).repeat_interleave(r, 0)
+        maps = self.forward_prepared(repeated, self.angles * b)
         a = SIDE // self.f
         return maps.reshape(b, r, a, a)
 

@@ -238,6 +238,45 @@ impl QNetwork {
             .iter()
             .map(|&r| self.geometry.angles_deg[r])
             .collect();
+        Ok(self.forward_prepared(&self.prepare(states), &angles))
+    }
+
+    /// Q-maps of every state at every rotation: `[B, 6, H, H]` → `[B, R, A, A]`.
+    ///
+    /// Each state is pooled and padded once, then copied per rotation: the same values as
+    /// copying first (every copy is pooled alike), at 1/R of the pooling and with copies of
+    /// the pooled planes (a quarter of the input's at `input_downsample = 2`).
+    pub fn forward_all(&self, states: &Tensor) -> Result<Tensor, ModelError> {
+        self.check_states(states)?;
+        let b = states.size()[0];
+        let r = self.rotations() as i64;
+        let repeated = self.prepare(states).repeat_interleave_self_int(r, 0, None);
+        let angles: Vec<f32> = (0..b)
+            .flat_map(|_| self.geometry.angles_deg.iter().copied())
+            .collect();
+        let maps = self.forward_prepared(&repeated, &angles);
+        let a = self.qmap_side() as i64;
+        Ok(maps.reshape([b, r, a, a]))
+    }
+
+    /// States `[N, 6, H, H]` as the trunks take them before rotation: average-pooled by
+    /// `input_downsample`, zero-padded to the padded side.
+    fn prepare(&self, states: &Tensor) -> Tensor {
+        let k = self.config.input_downsample as i64;
+        let states = if k > 1 {
+            states.avg_pool2d([k, k], [k, k], [0, 0], false, true, None)
+        } else {
+            states.shallow_clone()
+        };
+        let h = self.geometry.heightmap as i64 / k;
+        let pad = (self.padded - h) / 2;
+        states.constant_pad_nd([pad, pad, pad, pad])
+    }
+
+    /// Q-maps of [`prepare`](Self::prepare)d states, `prepared[i]` at `angles_deg[i]`, through
+    /// the network `max_batch` states at a time.
+    fn forward_prepared(&self, prepared: &Tensor, angles_deg: &[f32]) -> Tensor {
+        let n = prepared.size()[0];
         let chunk = if self.config.max_batch == 0 {
             n.max(1)
         } else {
@@ -247,37 +286,19 @@ impl QNetwork {
         let mut start = 0;
         while start < n {
             let len = chunk.min(n - start);
-            let part = states.narrow(0, start, len);
-            let part_angles = &angles[start as usize..(start + len) as usize];
+            let part = prepared.narrow(0, start, len);
+            let part_angles = &angles_deg[start as usize..(start + len) as usize];
             outputs.push(self.forward_rotated(&part, part_angles));
             start += len;
         }
-        Ok(Tensor::cat(&outputs, 0))
+        Tensor::cat(&outputs, 0)
     }
 
-    /// Q-maps of every state at every rotation: `[B, 6, H, H]` → `[B, R, A, A]`.
-    pub fn forward_all(&self, states: &Tensor) -> Result<Tensor, ModelError> {
-        self.check_states(states)?;
-        let b = states.size()[0];
-        let r = self.rotations() as i64;
-        let repeated = states.repeat_interleave_self_int(r, 0, None);
-        let rotations: Vec<usize> = (0..b).flat_map(|_| 0..self.rotations()).collect();
-        let maps = self.forward_pairs(&repeated, &rotations)?;
-        let a = self.qmap_side() as i64;
-        Ok(maps.reshape([b, r, a, a]))
-    }
-
-    fn forward_rotated(&self, states: &Tensor, angles_deg: &[f32]) -> Tensor {
+    fn forward_rotated(&self, padded: &Tensor, angles_deg: &[f32]) -> Tensor {
         let k = self.config.input_downsample as i64;
-        let states = if k > 1 {
-            states.avg_pool2d([k, k], [k, k], [0, 0], false, true, None)
-        } else {
-            states.shallow_clone()
-        };
         let h = self.geometry.heightmap as i64 / k;
         let pad = (self.padded - h) / 2;
-        let padded = states.constant_pad_nd([pad, pad, pad, pad]);
-        let rotated = rotate(&padded, angles_deg, false);
+        let rotated = rotate(padded, angles_deg, false);
         let features = rotated.narrow(1, 0, 3).apply(&self.rgb_trunk)
             + rotated.narrow(1, 3, 3).apply(&self.dsf_trunk);
         let features = rotate(&features, angles_deg, true);
@@ -446,6 +467,37 @@ mod tests {
         weights::copy_variables(whole.var_store(), chunked.var_store_mut()).unwrap();
         let got = chunked.forward_all(&states).unwrap();
         assert!(expected.allclose(&got, 1e-5, 1e-5, false));
+    }
+
+    /// forward_all pools and pads each state once before its per-rotation copies; the Q-maps
+    /// are those of copying the raw states first (each copy pooled alike), bit for bit.
+    #[test]
+    fn every_rotation_from_one_pooling_is_every_copy_pooled() {
+        tch::manual_seed(2);
+        for k in [1, 2] {
+            let config = QNetConfig {
+                input_downsample: k,
+                ..QNetConfig::default()
+            };
+            let net = QNetwork::new(&config, &geometry(), Device::Cpu).unwrap();
+            // The output layer starts at zero: weights drawn at random so the maps are not.
+            tch::no_grad(|| {
+                for (_, mut var) in net.var_store().variables() {
+                    let _ = var.uniform_(-0.5, 0.5);
+                }
+            });
+            let states = Tensor::rand([2, 6, 64, 64], (Kind::Float, Device::Cpu));
+            let r = net.rotations();
+            let copies = states.repeat_interleave_self_int(r as i64, 0, None);
+            let rotations: Vec<usize> = (0..2).flat_map(|_| 0..r).collect();
+            let expected = net.forward_pairs(&copies, &rotations).unwrap();
+            let got = net.forward_all(&states).unwrap();
+            assert!(got.abs().sum(Kind::Double).double_value(&[]) > 0.0);
+            assert!(
+                got.reshape_as(&expected).equal(&expected),
+                "input_downsample {k}"
+            );
+        }
     }
 
     #[test]
