@@ -87,6 +87,13 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str, iterations: u64) {
     );
     for row in &learner {
         assert!(column(row, "priorities_updated") >= 1, "{row:?}");
+        // ci.toml's constant rate, and the norm the update clipped against.
+        assert_eq!(
+            row["learning_rate"].parse::<f64>().unwrap(),
+            1e-4,
+            "{row:?}"
+        );
+        assert!(row["grad_norm"].parse::<f64>().unwrap() >= 0.0, "{row:?}");
     }
     // The replay filled: the learner saw the actor's inserts grow to the run's length.
     let inserts: Vec<u64> = learner.iter().map(|r| column(r, "inserts")).collect();

@@ -594,6 +594,35 @@ fn a_linear_learning_rate_schedule_changes_the_run_only_after_its_decay_starts()
         loss(&constant),
         "the schedule changed nothing"
     );
+    // metrics.csv says the rate of each row's last update: ci.toml's 1e-4 throughout the
+    // constant run (empty before learning starts), falling to 0.1 × that in the linear one.
+    let header = fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let at = header
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == "learning_rate")
+        .expect("a learning_rate column");
+    let rates = |rows: &[Vec<String>]| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| !r[at].is_empty())
+            .map(|r| r[at].parse().unwrap())
+            .collect()
+    };
+    let (constant_rates, linear_rates) = (rates(&constant), rates(&linear));
+    assert_eq!(constant_rates.len(), 11, "{constant_rates:?}");
+    assert!(
+        constant_rates.iter().all(|&r| r == 1e-4),
+        "{constant_rates:?}"
+    );
+    assert_eq!(linear_rates[..5], constant_rates[..5]);
+    assert!(
+        linear_rates.windows(2).all(|w| w[1] <= w[0])
+            && *linear_rates.last().unwrap() < 1e-4
+            && *linear_rates.last().unwrap() >= 1e-5 - 1e-12,
+        "{linear_rates:?}"
+    );
     let resolved = read_toml(&run.join("config.toml"));
     let schedule = resolved["learner"]["lr_schedule"].as_table().unwrap();
     assert_eq!(schedule["kind"].as_str(), Some("linear"));

@@ -71,7 +71,7 @@ const IDLE: Duration = Duration::from_millis(20);
 /// The same in lockstep, where an actor waits for the learner at every step.
 const LOCKSTEP_IDLE: Duration = Duration::from_millis(2);
 
-const METRICS_HEADER: &str = "update,loss,mean_q,mean_target,priorities_updated,weight_version,inserts,replay_size,sample_ms,learn_ms,elapsed_s";
+const METRICS_HEADER: &str = "update,loss,mean_q,mean_target,priorities_updated,weight_version,inserts,replay_size,sample_ms,learn_ms,grad_norm,learning_rate,elapsed_s";
 
 /// Whether a learner continues from a checkpoint of its run directory.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -343,7 +343,7 @@ impl LearnerRole<'_> {
         }
         // One write per row (`run_dir::open_csv`): whole or absent if the process is killed.
         let row = format!(
-            "{updates},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{:.2},{:.3}\n",
+            "{updates},{:.6},{:.6},{:.6},{},{},{},{},{:.2},{:.2},{:.6},{:e},{:.3}\n",
             update.step.loss,
             update.step.mean_q,
             update.step.mean_target,
@@ -353,6 +353,8 @@ impl LearnerRole<'_> {
             info.size,
             update.sample_ms,
             update.learn_ms,
+            update.step.grad_norm,
+            update.step.learning_rate,
             self.began.elapsed().as_secs_f64()
         );
         self.metrics

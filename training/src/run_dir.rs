@@ -88,35 +88,69 @@ pub fn write_checkpoint(
 /// `None`), appended to by a resumed one. `resume_at` is the key (first column: iteration or
 /// update) of the first row the resumed process writes; the rows from it on were written
 /// after the checkpoint by the process that stopped, and would be written twice, so they
-/// are dropped first (with a row that a killed process left without its line break).
+/// are dropped first (with a row that a killed process left without its line break). A file
+/// an older build wrote with fewer columns (each of them in `header`, in its order) gets
+/// `header`, its rows empty in the new columns; one with other columns is refused, untouched.
 pub fn open_metrics(run_dir: &Path, resume_at: Option<u64>, header: &str) -> Result<fs::File> {
     let path = run_dir.join("metrics.csv");
     if let Some(next) = resume_at {
-        drop_rows_from(&path, next)?;
+        rewrite_for_resume(&path, next, header)?;
     }
     open_csv(&path, header, resume_at.is_some())
 }
 
-/// Rewrites the CSV file at `path` (atomically; untouched when nothing goes) without its
-/// rows keyed `next` or later and without an unterminated last line. The first line (the
-/// header) and rows whose key is not a number stay: only rows known to be repeated go.
-fn drop_rows_from(path: &Path, next: u64) -> Result<()> {
+/// Rewrites the CSV file at `path` (atomically; untouched when nothing changes) for a
+/// process that resumes at key `next` under `header`: without its rows keyed `next` or later
+/// and without an unterminated last line, and under `header` if the file's own columns are
+/// all in it, in the same order (each row's values moved to their columns, the new ones
+/// empty). The first line and rows whose key is not a number stay: only rows known to be
+/// repeated go.
+fn rewrite_for_resume(path: &Path, next: u64, header: &str) -> Result<()> {
     let text = match fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
         Err(e) => return Err(e).io("read", path),
     };
-    let mut kept = String::with_capacity(text.len());
+    let written = text.lines().next().unwrap_or_default();
+    // For each of today's columns, where the file holds it (None: added since).
+    let mut sources: Vec<Option<usize>> = Vec::new();
+    if !written.is_empty() && written != header {
+        let old: Vec<&str> = written.split(',').collect();
+        let mut from = 0;
+        for column in header.split(',') {
+            let found = old[from..].iter().position(|&c| c == column);
+            sources.push(found.map(|i| from + i));
+            from += found.map_or(0, |i| i + 1);
+        }
+        if sources.iter().flatten().count() != old.len() {
+            return Err(TrainingError::Refused(format!(
+                "{} has the columns `{written}`, this build writes `{header}`: move it aside to resume",
+                path.display()
+            )));
+        }
+    }
+    let mut kept = String::with_capacity(text.len() + 8 * sources.len());
     let mut dropped = 0usize;
     for (i, line) in text.split_inclusive('\n').enumerate() {
         let key = line.split(',').next().and_then(|k| k.parse::<u64>().ok());
-        if line.ends_with('\n') && (i == 0 || key.is_none_or(|k| k < next)) {
-            kept.push_str(line);
-        } else {
+        if !line.ends_with('\n') || (i > 0 && key.is_some_and(|k| k >= next)) {
             dropped += 1;
+        } else if sources.is_empty() {
+            kept.push_str(line);
+        } else if i == 0 {
+            kept.push_str(header);
+            kept.push('\n');
+        } else {
+            let values: Vec<&str> = line.trim_end_matches('\n').split(',').collect();
+            let row: Vec<&str> = sources
+                .iter()
+                .map(|s| s.and_then(|i| values.get(i).copied()).unwrap_or_default())
+                .collect();
+            kept.push_str(&row.join(","));
+            kept.push('\n');
         }
     }
-    if dropped == 0 {
+    if dropped == 0 && sources.is_empty() {
         return Ok(());
     }
     let tmp = path.with_extension("csv.tmp");
@@ -126,7 +160,8 @@ fn drop_rows_from(path: &Path, next: u64) -> Result<()> {
         path = %path.display(),
         dropped,
         from = next,
-        "rows written after the checkpoint dropped"
+        upgraded = !sources.is_empty(),
+        "metrics rewritten for the resumed process"
     );
     Ok(())
 }
@@ -301,6 +336,24 @@ mod tests {
         assert!(fs::read_to_string(&path).unwrap().ends_with("12,C\n"));
         drop(open_metrics(dir.path(), None, "iteration,x").unwrap());
         assert_eq!(fs::read_to_string(&path).unwrap(), "iteration,x\n");
+        // A file of an older build with fewer columns gets the new header and empty values.
+        fs::write(&path, "iteration,x,t\n10,a,1\nnote,kept\n11,b,2\n12,c,3\n").unwrap();
+        drop(open_metrics(dir.path(), Some(12), "iteration,lr,x,y,t").unwrap());
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "iteration,lr,x,y,t\n10,,a,,1\nnote,,kept,,\n11,,b,,2\n"
+        );
+        // One with other columns (or the same in another order) is refused, left as it was.
+        for other in ["iteration,z", "iteration,x,lr,t,y", "iteration,y,x,t,lr"] {
+            let err = open_metrics(dir.path(), Some(12), other)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("has the columns `iteration,lr,x,y,t`") && err.contains(other),
+                "{err}"
+            );
+        }
+        assert!(fs::read_to_string(&path).unwrap().ends_with("11,,b,,2\n"));
         // A resume into a directory without metrics starts them.
         let empty = tempfile::tempdir().unwrap();
         drop(open_metrics(empty.path(), Some(5), "iteration,x").unwrap());

@@ -144,17 +144,20 @@ pub struct MetricsRow {
     pub replay_size: usize,
     /// Success rate of the last 20 finished episodes.
     pub recent_success: f64,
+    /// The learning rate of the last update (`[learner.lr_schedule]` applied; empty before
+    /// learning starts).
+    pub learning_rate: Option<f64>,
     /// Seconds since the start of this invocation.
     pub elapsed_s: f64,
 }
 
-const CSV_HEADER: &str = "iteration,scenes,epsilon,episode,step,reward,explored,end,grasp_success,reward_cause,acted_on,q_chosen,loss,grad_norm,mean_q,replay_size,recent_success,elapsed_s";
+const CSV_HEADER: &str = "iteration,scenes,epsilon,episode,step,reward,explored,end,grasp_success,reward_cause,acted_on,q_chosen,loss,grad_norm,mean_q,replay_size,recent_success,learning_rate,elapsed_s";
 
 impl MetricsRow {
     fn csv(&self) -> String {
         let opt = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
         format!(
-            "{},{},{:.5},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.2}",
+            "{},{},{:.5},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{:.2}",
             self.iteration,
             self.scenes,
             self.epsilon,
@@ -172,6 +175,9 @@ impl MetricsRow {
             opt(self.mean_q),
             self.replay_size,
             self.recent_success,
+            self.learning_rate
+                .map(|v| format!("{v:e}"))
+                .unwrap_or_default(),
             self.elapsed_s
         )
     }
@@ -378,6 +384,7 @@ impl ActorDriver for Embedded<'_> {
             } else {
                 self.recent.iter().filter(|&&s| s).count() as f64 / self.recent.len() as f64
             },
+            learning_rate: last.as_ref().map(|l| l.learning_rate),
             elapsed_s: self.began.elapsed().as_secs_f64(),
         };
         // One write per row (`open_csv`): whole or absent if the process is killed.
