@@ -23,9 +23,14 @@ fn cluster_config(dir: &Path) -> String {
 }
 
 /// The replay's table with its rate limiter at the learner's own ratio (ci.toml: batch 2 × 1
-/// update per insert), an error buffer of 4 samples.
-const LEARNER_PACED_TABLE: &str = "\n[[replay.tables]]\nname = \"transitions\"\n\
-     [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 4.0\n";
+/// update per insert) and an error buffer of `samples` samples (the actor stays within
+/// `samples / 2` steps of the learner).
+fn learner_paced_table(samples: f64) -> String {
+    format!(
+        "\n[[replay.tables]]\nname = \"transitions\"\n\
+         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = {samples:.1}\n"
+    )
+}
 
 /// Asserts that a `train --actors N` run exited successfully, showing its stderr and the
 /// learner's, the first actor's and the replay's logs from `run/logs` when not.
@@ -59,7 +64,7 @@ fn one_actor_cluster_learns_and_broadcasts(transport: &str, iterations: u64) {
     let dir = tempfile::tempdir().unwrap();
     let config = cluster_config(dir.path());
     let mut text = fs::read_to_string(&config).unwrap();
-    text.push_str(LEARNER_PACED_TABLE);
+    text.push_str(&learner_paced_table(4.0));
     fs::write(&config, text).unwrap();
     let run = dir.path().join("run");
     let output = fa_ddqn(&[
@@ -272,8 +277,9 @@ fn a_rate_limited_replay_holds_the_actor_to_the_learner_and_the_run_finishes() {
     assert!(made.status.success(), "{}", stderr(&made));
     text.push_str(&format!(
         "\n[tls]\nrequire_client_cert = true\n\n[auth]\ntoken_file = \"{}\"\n\n[replay]\ninsert_timeout_ms = 1\n\
-         {LEARNER_PACED_TABLE}",
-        token.display()
+         {}",
+        token.display(),
+        learner_paced_table(4.0)
     ));
     let config = dir.path().join("paced.toml");
     fs::write(&config, text).unwrap();
@@ -428,10 +434,7 @@ fn a_restarted_replay_is_restored_and_actor_and_learner_reconnect() {
 #[test]
 fn a_learner_restarted_with_resume_continues_from_its_checkpoint_version() {
     let mut roles = Roles::new(60);
-    roles.append_config(
-        "\n[[replay.tables]]\nname = \"transitions\"\n\
-         [replay.tables.rate_limiter]\nsamples_per_insert = 2.0\nerror_buffer = 24.0\n",
-    );
+    roles.append_config(&learner_paced_table(24.0));
     roles.start(&[]);
     let checkpoint = roles.run_dir().join("checkpoints").join("iter-00000010");
     roles.wait_for("the learner's checkpoint at update 10", PATIENCE, |_| {

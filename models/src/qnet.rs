@@ -268,9 +268,14 @@ impl QNetwork {
         } else {
             states.shallow_clone()
         };
-        let h = self.geometry.heightmap as i64 / k;
-        let pad = (self.padded - h) / 2;
+        let (_, pad) = self.pooled_side_and_pad();
         states.constant_pad_nd([pad, pad, pad, pad])
+    }
+
+    /// The pooled input's side and the zero padding on each side of it.
+    fn pooled_side_and_pad(&self) -> (i64, i64) {
+        let h = self.geometry.heightmap as i64 / self.config.input_downsample as i64;
+        (h, (self.padded - h) / 2)
     }
 
     /// Q-maps of [`prepare`](Self::prepare)d states, `prepared[i]` at `angles_deg[i]`, through
@@ -296,8 +301,7 @@ impl QNetwork {
 
     fn forward_rotated(&self, padded: &Tensor, angles_deg: &[f32]) -> Tensor {
         let k = self.config.input_downsample as i64;
-        let h = self.geometry.heightmap as i64 / k;
-        let pad = (self.padded - h) / 2;
+        let (h, pad) = self.pooled_side_and_pad();
         let rotated = rotate(padded, angles_deg, false);
         let features = rotated.narrow(1, 0, 3).apply(&self.rgb_trunk)
             + rotated.narrow(1, 3, 3).apply(&self.dsf_trunk);
